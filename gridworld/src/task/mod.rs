@@ -1,0 +1,1 @@
+//! The person-following task.

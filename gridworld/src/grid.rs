@@ -14,11 +14,7 @@ pub struct Grid {
 impl Grid {
     /// An empty grid.
     pub fn new(width: usize, height: usize) -> Grid {
-        Grid {
-            width: width as i32,
-            height: height as i32,
-            cells: vec![None; width * height],
-        }
+        Grid { width: width as i32, height: height as i32, cells: vec![None; width * height] }
     }
 
     /// Number of columns.
@@ -42,11 +38,7 @@ impl Grid {
     /// The cell at (x, y); outside the grid this is a wall.
     #[inline]
     pub fn get(&self, x: i32, y: i32) -> Option<Object> {
-        if self.contains(x, y) {
-            self.cells[(y * self.width + x) as usize]
-        } else {
-            Some(Object::WALL)
-        }
+        if self.contains(x, y) { self.cells[(y * self.width + x) as usize] } else { Some(Object::WALL) }
     }
 
     /// Sets the cell at (x, y). Panics outside the grid.

@@ -163,9 +163,7 @@ impl Layout {
 fn apply_table_line(grid: &mut Grid, line: usize, l: &str) -> Result<(), LayoutError> {
     let mut words = l.split_whitespace();
     let pos = words.next().unwrap();
-    let (xs, ys) = pos
-        .split_once(',')
-        .ok_or_else(|| err(line, format!("expected `x,y`, got {pos:?}")))?;
+    let (xs, ys) = pos.split_once(',').ok_or_else(|| err(line, format!("expected `x,y`, got {pos:?}")))?;
     let parse = |s: &str| s.trim().parse::<i32>().map_err(|_| err(line, format!("bad coordinate {s:?}")));
     let (x, y) = (parse(xs)?, parse(ys)?);
     if !grid.contains(x, y) {
@@ -217,7 +215,10 @@ mod tests {
         assert_eq!(l.agent, Some(Pose::new(1, 1, 0)));
         assert_eq!(l.grid.get(2, 1).unwrap().color, Color::Yellow);
         let bx = l.grid.get(1, 2).unwrap();
-        assert_eq!((bx.kind, bx.color, bx.contains), (Kind::Box, Color::Red, Some((Kind::Key, Color::Purple))));
+        assert_eq!(
+            (bx.kind, bx.color, bx.contains),
+            (Kind::Box, Color::Red, Some((Kind::Key, Color::Purple)))
+        );
         assert_eq!(l.grid.get(2, 2).unwrap().state, DOOR_LOCKED);
         assert_eq!(Layout::parse(&l.to_text()).unwrap(), l);
     }

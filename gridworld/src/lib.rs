@@ -13,7 +13,9 @@ pub mod grid;
 pub mod layout;
 pub mod minigrid;
 pub mod object;
+pub mod reference;
 pub mod render;
+pub mod replay;
 pub mod task;
 pub mod view;
 

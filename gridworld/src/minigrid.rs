@@ -59,7 +59,7 @@ pub enum EnvError {
 impl MiniGrid {
     /// An environment over `grid` with the agent at `agent`, after MiniGrid's `reset`.
     pub fn new(grid: Grid, agent: Pose, config: MiniGridConfig) -> Result<MiniGrid, EnvError> {
-        if config.view_size < 3 || config.view_size % 2 == 0 {
+        if config.view_size < 3 || config.view_size.is_multiple_of(2) {
             return Err(EnvError::BadViewSize(config.view_size));
         }
         if config.max_steps == 0 {
@@ -211,7 +211,10 @@ mod tests {
         assert_eq!(e.agent.x, 3);
         let mut e = env("#####\n#>X.#\n#####\n\n2,1 red contains ball green\n", 50);
         e.step(Action::Toggle);
-        assert_eq!(e.grid.get(2, 1).map(|o| (o.kind, o.color)), Some((Kind::Ball, crate::object::Color::Green)));
+        assert_eq!(
+            e.grid.get(2, 1).map(|o| (o.kind, o.color)),
+            Some((Kind::Ball, crate::object::Color::Green))
+        );
         // a locked door without the matching key stays locked
         let mut e = env("####\n#>Z#\n####\n", 50);
         e.step(Action::Toggle);

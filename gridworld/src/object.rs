@@ -96,14 +96,8 @@ pub enum Color {
 
 impl Color {
     /// All colours in id order.
-    pub const ALL: [Color; 6] = [
-        Color::Red,
-        Color::Green,
-        Color::Blue,
-        Color::Purple,
-        Color::Yellow,
-        Color::Grey,
-    ];
+    pub const ALL: [Color; 6] =
+        [Color::Red, Color::Green, Color::Blue, Color::Purple, Color::Yellow, Color::Grey];
 
     /// Parses a colour id.
     pub fn from_id(id: u8) -> Option<Color> {

@@ -20,12 +20,8 @@ pub struct ViewScratch {
 impl ViewScratch {
     /// Buffers for a `vs × vs` view. Panics unless `vs` is odd and at least 3.
     pub fn new(vs: usize) -> ViewScratch {
-        assert!(vs >= 3 && vs % 2 == 1, "view size must be odd and >= 3, got {vs}");
-        ViewScratch {
-            vs,
-            cells: vec![None; vs * vs],
-            mask: vec![false; vs * vs],
-        }
+        assert!(vs >= 3 && !vs.is_multiple_of(2), "view size must be odd and >= 3, got {vs}");
+        ViewScratch { vs, cells: vec![None; vs * vs], mask: vec![false; vs * vs] }
     }
 
     /// The view size.
@@ -144,9 +140,7 @@ mod tests {
             _ => (pose.x - hs, pose.y - vs + 1),
         };
         // [i][j] of the sliced window
-        let mut w: Vec<Option<Object>> = (0..vs * vs)
-            .map(|k| grid.get(tx + k / vs, ty + k % vs))
-            .collect();
+        let mut w: Vec<Option<Object>> = (0..vs * vs).map(|k| grid.get(tx + k / vs, ty + k % vs)).collect();
         for _ in 0..=pose.dir {
             let mut r = vec![None; (vs * vs) as usize];
             for i in 0..vs {

@@ -1,0 +1,650 @@
+//! The person-following task (SPEC §2): a follower robot (the learner) escorts a leader through a
+//! SimpleCrossing map to the goal.
+//!
+//! The leader is not an object in the grid: like MiniGrid's agent it lives beside it. That makes
+//! the follower's `ego_image` leader-free and the leader's `leader_image` follower-free by
+//! construction, and lets both agents share a cell.
+//!
+//! Per step, in this order: the follower takes a MiniGrid step; its view is generated; the leader
+//! waits or moves; the reward is computed from the plan distance `d` after both moved; the
+//! leader's view, the follower's estimate of the leader's relative pose and the local plan are
+//! refreshed. Nothing here allocates after construction.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{ConfigError, PersonFollowingConfig};
+use super::plan::{FORWARD, LEFT, PoseSearch, RIGHT, STAY, UNREACHABLE};
+use crate::grid::{Action, Grid, Pose};
+use crate::minigrid::{MiniGrid, MiniGridConfig};
+use crate::object::{Kind, Object};
+use crate::view::{ViewScratch, gen_view, world_to_view};
+
+/// Number of follower actions: left, right, forward, stay.
+pub const NUM_ACTIONS: usize = 4;
+
+/// Why an episode ended (or `Running`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum EndReason {
+    Running,
+    /// Terminated: the leader reached the goal while the close follower saw it.
+    Escorted,
+    /// Truncated: `lost_limit` far steps in a row.
+    Lost,
+    /// Truncated: the leader reached the goal while the follower was far.
+    Unescorted,
+    /// Terminated: the follower itself stepped on the goal (MiniGrid rule).
+    FollowerGoal,
+    /// Terminated: the follower stepped into lava (MiniGrid rule; no lava in generated maps).
+    FollowerLava,
+    /// Truncated: `max_steps` reached.
+    MaxSteps,
+}
+
+/// What the follower knows of the leader: its relative pose when visible, else the last seen
+/// one carried along by the follower's own odometry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LeaderEstimate {
+    /// Whether the leader was seen at least once this episode.
+    pub known: bool,
+    /// Whether the leader is visible now.
+    pub visible: bool,
+    /// View column of the leader's cell in the follower's current frame (may lie outside the view
+    /// once odometry carries it).
+    pub vx: i16,
+    /// View row (the follower sits at (vs/2, vs − 1) facing view-up).
+    pub vy: i16,
+    /// Leader heading minus follower heading, mod 4 (0 same way, 1 turned right, …).
+    pub heading: u8,
+    /// Steps since it was last seen (0 when visible; `u16::MAX` when never seen).
+    pub age: u16,
+}
+
+/// What one step reports besides the observation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TaskStep {
+    pub reward: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+    /// Plan distance from the follower to the leader after both moved.
+    pub distance: u16,
+    pub end: EndReason,
+}
+
+/// Why a step was refused.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum TaskError {
+    #[error("action {0} is not a follower action (0 left, 1 right, 2 forward, 3 stay)")]
+    BadAction(u8),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("custom layout is {got}x{got_h}, the task is configured for {want}x{want}")]
+    LayoutSize { got: usize, got_h: usize, want: usize },
+    #[error("{who} at ({x}, {y}) stands on a cell it cannot enter")]
+    BadStart { who: &'static str, x: i32, y: i32 },
+}
+
+/// Whether an agent of the task may stand on a cell: enterable and not lava.
+#[inline]
+fn passable(grid: &Grid, x: i32, y: i32) -> bool {
+    match grid.get(x, y) {
+        None => true,
+        Some(o) => o.can_overlap() && o.kind != Kind::Lava,
+    }
+}
+
+/// Whether a view cell (by its encoding) is known to be passable, for the local planner.
+#[inline]
+fn view_passable(image: &[u8], vs: usize, vx: i32, vy: i32) -> bool {
+    let i = (vx as usize * vs + vy as usize) * 3;
+    match Kind::from_id(image[i]) {
+        Some(Kind::Empty | Kind::Floor | Kind::Goal) => true,
+        Some(Kind::Door) => image[i + 2] == crate::object::DOOR_OPEN,
+        _ => false,
+    }
+}
+
+/// One person-following episode stream, seeded once; `reset` draws the next map.
+#[derive(Clone, Debug)]
+pub struct PersonFollowing {
+    cfg: PersonFollowingConfig,
+    rng: ChaCha8Rng,
+    world: MiniGrid,
+    leader: Pose,
+    goal: (i32, i32),
+    waits: u32,
+    lost: u32,
+    last_seen: Option<Pose>,
+    age: u16,
+    visible: bool,
+    episode: u64,
+    episode_return: f64,
+    last: TaskStep,
+    goal_field: Vec<u16>,
+    world_search: PoseSearch,
+    view_search: PoseSearch,
+    ego_scratch: ViewScratch,
+    leader_scratch: ViewScratch,
+    ego_image: Vec<u8>,
+    leader_image: Vec<u8>,
+    plan: Vec<u8>,
+    plan_len: usize,
+    plan_reached: bool,
+    // map generation buffers
+    lines: Vec<(bool, i32)>,
+    vertical: Vec<i32>,
+    horizontal: Vec<i32>,
+    path: Vec<bool>,
+    openings: Vec<(i32, i32)>,
+    cell_queue: Vec<(i32, i32)>,
+    cell_seen: Vec<bool>,
+}
+
+impl PersonFollowing {
+    /// A task stream with its own generator seeded by `(seed, stream)`, reset to its first episode.
+    pub fn new(cfg: PersonFollowingConfig, seed: u64, stream: u64) -> Result<PersonFollowing, TaskError> {
+        cfg.validate()?;
+        let n = cfg.size;
+        let vs = cfg.view_size;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(stream);
+        let mut grid = Grid::new(n, n);
+        grid.wall_border();
+        let mg_cfg = MiniGridConfig { view_size: vs, see_through: cfg.see_through, max_steps: cfg.max_steps };
+        let world = MiniGrid::new(grid, Pose::new(1, 1, 0), mg_cfg).expect("validated config");
+        let k = cfg.river_lines();
+        let mut env = PersonFollowing {
+            cfg,
+            rng,
+            world,
+            leader: Pose::new(2, 2, 0),
+            goal: (n as i32 - 2, n as i32 - 2),
+            waits: 0,
+            lost: 0,
+            last_seen: None,
+            age: u16::MAX,
+            visible: false,
+            episode: 0,
+            episode_return: 0.0,
+            last: TaskStep {
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+                distance: 0,
+                end: EndReason::Running,
+            },
+            goal_field: vec![UNREACHABLE; n * n * 4],
+            world_search: PoseSearch::new(n, n),
+            view_search: PoseSearch::new(vs, vs),
+            ego_scratch: ViewScratch::new(vs),
+            leader_scratch: ViewScratch::new(vs),
+            ego_image: vec![0; vs * vs * 3],
+            leader_image: vec![0; vs * vs * 3],
+            plan: vec![STAY; cfg.horizon],
+            plan_len: 0,
+            plan_reached: false,
+            lines: Vec::with_capacity(k),
+            vertical: Vec::with_capacity(k),
+            horizontal: Vec::with_capacity(k),
+            path: Vec::with_capacity(k),
+            openings: Vec::with_capacity(k),
+            cell_queue: Vec::with_capacity(n * n),
+            cell_seen: vec![false; n * n],
+        };
+        env.reset();
+        Ok(env)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PersonFollowingConfig {
+        &self.cfg
+    }
+
+    /// Starts the next episode on a freshly drawn SimpleCrossing map.
+    pub fn reset(&mut self) {
+        self.draw_crossing();
+        self.build_crossing();
+        self.start_episode();
+    }
+
+    /// Starts an episode on the crossing given explicitly: vertical river columns, horizontal
+    /// river rows and the opening cells (one per river, as SimpleCrossing makes them).
+    pub fn reset_crossing(&mut self, vertical: &[i32], horizontal: &[i32], openings: &[(i32, i32)]) {
+        self.vertical.clear();
+        self.vertical.extend_from_slice(vertical);
+        self.horizontal.clear();
+        self.horizontal.extend_from_slice(horizontal);
+        self.openings.clear();
+        self.openings.extend_from_slice(openings);
+        self.build_crossing();
+        self.start_episode();
+    }
+
+    /// Starts an episode on a custom map of the configured size, with the given poses and goal.
+    pub fn reset_custom(
+        &mut self,
+        grid: &Grid,
+        follower: Pose,
+        leader: Pose,
+        goal: (i32, i32),
+    ) -> Result<(), TaskError> {
+        let n = self.cfg.size;
+        if grid.width() != n || grid.height() != n {
+            return Err(TaskError::LayoutSize { got: grid.width(), got_h: grid.height(), want: n });
+        }
+        for (who, p) in [("follower", follower), ("leader", leader)] {
+            if !grid.contains(p.x, p.y) || !passable(grid, p.x, p.y) {
+                return Err(TaskError::BadStart { who, x: p.x, y: p.y });
+            }
+        }
+        self.world.grid.clone_from(grid);
+        self.goal = goal;
+        self.begin(follower, leader);
+        Ok(())
+    }
+
+    /// SimpleCrossing's river and opening draw (MiniGrid's `CrossingEnv._gen_grid`), with our
+    /// generator: shuffle the candidate lines, keep `rivers` of them, then open one cell per river
+    /// along a random monotone room path from the top-left room to the goal's room.
+    fn draw_crossing(&mut self) {
+        let n = self.cfg.size as i32;
+        self.lines.clear();
+        for p in (2..n - 2).step_by(2) {
+            self.lines.push((true, p));
+        }
+        for p in (2..n - 2).step_by(2) {
+            self.lines.push((false, p));
+        }
+        shuffle(&mut self.rng, &mut self.lines);
+        self.vertical.clear();
+        self.horizontal.clear();
+        for &(is_vertical, p) in &self.lines[..self.cfg.rivers] {
+            if is_vertical { self.vertical.push(p) } else { self.horizontal.push(p) }
+        }
+        self.vertical.sort_unstable();
+        self.horizontal.sort_unstable();
+        // true = cross a vertical river (move right), false = cross a horizontal one (move down)
+        self.path.clear();
+        self.path.extend(std::iter::repeat_n(true, self.vertical.len()));
+        self.path.extend(std::iter::repeat_n(false, self.horizontal.len()));
+        shuffle(&mut self.rng, &mut self.path);
+        let limit = |v: &[i32], k: usize| -> i32 {
+            if k == 0 {
+                0
+            } else if k <= v.len() {
+                v[k - 1]
+            } else {
+                n - 1
+            }
+        };
+        let (mut room_i, mut room_j) = (0usize, 0usize);
+        self.openings.clear();
+        for k in 0..self.path.len() {
+            if self.path[k] {
+                let x = limit(&self.vertical, room_i + 1);
+                let y = self
+                    .rng
+                    .random_range(limit(&self.horizontal, room_j) + 1..limit(&self.horizontal, room_j + 1));
+                room_i += 1;
+                self.openings.push((x, y));
+            } else {
+                let x = self
+                    .rng
+                    .random_range(limit(&self.vertical, room_i) + 1..limit(&self.vertical, room_i + 1));
+                let y = limit(&self.horizontal, room_j + 1);
+                room_j += 1;
+                self.openings.push((x, y));
+            }
+        }
+    }
+
+    /// Writes the map of `vertical`/`horizontal`/`openings` into the grid and places the goal.
+    fn build_crossing(&mut self) {
+        let n = self.cfg.size as i32;
+        let g = &mut self.world.grid;
+        g.clear();
+        g.wall_border();
+        for &x in &self.vertical {
+            for y in 1..n - 1 {
+                g.set(x, y, Some(Object::WALL));
+            }
+        }
+        for &y in &self.horizontal {
+            for x in 1..n - 1 {
+                g.set(x, y, Some(Object::WALL));
+            }
+        }
+        for &(x, y) in &self.openings {
+            g.set(x, y, None);
+        }
+        self.goal = (n - 2, n - 2);
+        g.set(self.goal.0, self.goal.1, Some(Object::of(Kind::Goal)));
+    }
+
+    /// Places the agents on the built map: follower (1,1) facing right; leader (2,2) facing
+    /// right, or **(fix)** the first free cell in breadth-first order from (2,2) (neighbours
+    /// right, down, left, up) when a river covers it.
+    fn start_episode(&mut self) {
+        let follower = Pose::new(1, 1, 0);
+        let (lx, ly) = self.first_free_cell((2, 2), (follower.x, follower.y));
+        self.begin(follower, Pose::new(lx, ly, 0));
+    }
+
+    fn first_free_cell(&mut self, from: (i32, i32), taken: (i32, i32)) -> (i32, i32) {
+        let n = self.cfg.size as i32;
+        let free = |g: &Grid, (x, y): (i32, i32)| g.get(x, y).is_none() && (x, y) != taken;
+        self.cell_seen.fill(false);
+        self.cell_queue.clear();
+        self.cell_queue.push(from);
+        self.cell_seen[(from.1 * n + from.0) as usize] = true;
+        let mut head = 0;
+        while head < self.cell_queue.len() {
+            let c = self.cell_queue[head];
+            head += 1;
+            if free(&self.world.grid, c) {
+                return c;
+            }
+            for (dx, dy) in [(1, 0), (0, 1), (-1, 0), (0, -1)] {
+                let (x, y) = (c.0 + dx, c.1 + dy);
+                if x > 0 && y > 0 && x < n - 1 && y < n - 1 && !self.cell_seen[(y * n + x) as usize] {
+                    self.cell_seen[(y * n + x) as usize] = true;
+                    self.cell_queue.push((x, y));
+                }
+            }
+        }
+        panic!("no free cell for the leader on a {n}x{n} map")
+    }
+
+    fn begin(&mut self, follower: Pose, leader: Pose) {
+        self.world.agent = follower;
+        self.world.carrying = None;
+        self.world.step_count = 0;
+        self.leader = leader;
+        self.waits = 0;
+        self.lost = 0;
+        self.last_seen = None;
+        self.age = u16::MAX;
+        self.episode += 1;
+        self.episode_return = 0.0;
+        let grid = &self.world.grid;
+        self.world_search.field_to_cell(|x, y| passable(grid, x, y), self.goal, &mut self.goal_field);
+        self.observe_ego();
+        self.visible = self.sees_leader();
+        let d = self.distance();
+        self.last = TaskStep {
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            distance: d,
+            end: EndReason::Running,
+        };
+        self.observe_leader();
+    }
+
+    /// One step with a follower action (0 left, 1 right, 2 forward, 3 stay), SPEC §2 step order.
+    pub fn step(&mut self, action: u8) -> Result<TaskStep, TaskError> {
+        let mg_action = match action {
+            LEFT => Action::Left,
+            RIGHT => Action::Right,
+            FORWARD => Action::Forward,
+            STAY => Action::Done,
+            a => return Err(TaskError::BadAction(a)),
+        };
+        let r = self.cfg.rewards;
+        // 1. the follower acts (a MiniGrid step)
+        let before = self.world.agent;
+        let mg = self.world.step(mg_action);
+        let f = self.world.agent;
+        let bumped = action == FORWARD
+            && (f.x, f.y) != (before.x, before.y)
+            && (f.x, f.y) == (self.leader.x, self.leader.y);
+        self.observe_ego();
+        // 2. the leader acts
+        self.leader_act();
+        // 3. reward from the distance after both moved
+        let mut reward = mg.reward;
+        if bumped {
+            reward -= r.bump;
+        }
+        if (f.x, f.y) == (self.leader.x, self.leader.y) {
+            reward -= r.share;
+        }
+        let d = self.distance();
+        let seen = self.sees_leader();
+        let leader_home = (self.leader.x, self.leader.y) == self.goal;
+        let mut terminated = mg.terminated;
+        let mut truncated = mg.truncated;
+        let mut end = EndReason::Running;
+        if mg.terminated {
+            let on_goal = self.world.grid.get(f.x, f.y).map(|o| o.kind) == Some(Kind::Goal);
+            end = if on_goal { EndReason::FollowerGoal } else { EndReason::FollowerLava };
+        }
+        if d <= self.cfg.near {
+            self.lost = 0;
+            if d > 0 {
+                reward += r.near_bonus / (1.0 + d as f64);
+            }
+            if seen {
+                reward += r.seen_bonus;
+            }
+            if leader_home && seen {
+                reward += r.escort_bonus;
+                terminated = true;
+                end = EndReason::Escorted;
+            }
+        } else {
+            self.lost += 1;
+            let cap = (self.cfg.size * self.cfg.size * 4) as f64;
+            reward -= r.far_penalty * (d as f64).min(cap);
+            if self.lost >= self.cfg.lost_limit {
+                truncated = true;
+                end = EndReason::Lost;
+            } else if leader_home {
+                truncated = true;
+                end = EndReason::Unescorted;
+            }
+        }
+        if mg.truncated && end == EndReason::Running {
+            end = EndReason::MaxSteps;
+        }
+        self.visible = seen;
+        self.observe_leader();
+        self.episode_return += reward;
+        self.last = TaskStep { reward, terminated, truncated, distance: d, end };
+        Ok(self.last)
+    }
+
+    /// The leader's move: wait while unseen or far (at most `max_waits` in a row), else follow
+    /// its shortest plan to the goal. The plan is read off the goal's distance field, cached per
+    /// episode: the first of forward, left, right that lowers the distance by one.
+    fn leader_act(&mut self) {
+        let p = self.leader;
+        if (p.x, p.y) == self.goal {
+            return;
+        }
+        let wants_wait = !self.sees_leader() || self.distance() > self.cfg.near;
+        if wants_wait && self.waits < self.cfg.max_waits {
+            self.waits += 1;
+            return;
+        }
+        self.waits = 0;
+        let field =
+            |q: Pose| self.goal_field[((q.y * self.cfg.size as i32 + q.x) * 4 + q.dir as i32) as usize];
+        let here = field(p);
+        if here == UNREACHABLE {
+            return;
+        }
+        let (fx, fy) = p.front();
+        let fwd = Pose::new(fx, fy, p.dir);
+        self.leader = if passable(&self.world.grid, fx, fy) && field(fwd) + 1 == here {
+            fwd
+        } else if field(p.left()) + 1 == here {
+            p.left()
+        } else {
+            p.right()
+        };
+    }
+
+    /// Plan distance from the follower's pose to the leader's cell.
+    fn distance(&mut self) -> u16 {
+        let grid = &self.world.grid;
+        self.world_search.distance_to_cell(
+            |x, y| passable(grid, x, y),
+            self.world.agent,
+            (self.leader.x, self.leader.y),
+        )
+    }
+
+    fn observe_ego(&mut self) {
+        let w = &self.world;
+        gen_view(
+            &w.grid,
+            w.agent,
+            self.cfg.see_through,
+            w.carrying,
+            &mut self.ego_scratch,
+            &mut self.ego_image,
+        );
+    }
+
+    /// Whether the leader's cell is in the follower's current view and visible.
+    fn sees_leader(&self) -> bool {
+        let vs = self.cfg.view_size as i32;
+        let (vx, vy) = world_to_view(self.world.agent, self.cfg.view_size, self.leader.x, self.leader.y);
+        (0..vs).contains(&vx) && (0..vs).contains(&vy) && self.ego_scratch.visible(vx as usize, vy as usize)
+    }
+
+    /// Refreshes the leader's view, the follower's estimate of the leader and the local plan.
+    fn observe_leader(&mut self) {
+        gen_view(
+            &self.world.grid,
+            self.leader,
+            self.cfg.see_through,
+            None,
+            &mut self.leader_scratch,
+            &mut self.leader_image,
+        );
+        if self.visible {
+            self.last_seen = Some(self.leader);
+            self.age = 0;
+        } else if self.last_seen.is_some() {
+            self.age = self.age.saturating_add(1).min(u16::MAX - 1);
+        }
+        let est = self.leader_estimate();
+        self.plan_len = 0;
+        self.plan_reached = false;
+        if !est.known {
+            self.plan.fill(STAY);
+            return;
+        }
+        let vs = self.cfg.view_size;
+        let start = Pose::new(vs as i32 / 2, vs as i32 - 1, 3);
+        let target = Pose::new(est.vx as i32, est.vy as i32, (3 + est.heading) & 3);
+        let img = &self.ego_image;
+        let (n, reached) = self.view_search.plan_to_pose(
+            |x, y| (x, y) == (start.x, start.y) || view_passable(img, vs, x, y),
+            start,
+            target,
+            &mut self.plan,
+        );
+        self.plan_len = n;
+        self.plan_reached = reached;
+    }
+
+    /// The follower's estimate of the leader's relative pose. Odometry is exact in a gridworld, so
+    /// the last seen global pose is re-expressed in the follower's current frame.
+    pub fn leader_estimate(&self) -> LeaderEstimate {
+        match self.last_seen {
+            None => LeaderEstimate { known: false, visible: false, vx: 0, vy: 0, heading: 0, age: u16::MAX },
+            Some(l) => {
+                let (vx, vy) = world_to_view(self.world.agent, self.cfg.view_size, l.x, l.y);
+                LeaderEstimate {
+                    known: true,
+                    visible: self.visible,
+                    vx: vx as i16,
+                    vy: vy as i16,
+                    heading: (l.dir + 4 - self.world.agent.dir) & 3,
+                    age: self.age,
+                }
+            }
+        }
+    }
+
+    /// The follower's view, leader removed (`[vx][vy][c]`, `vs × vs × 3`).
+    pub fn ego_image(&self) -> &[u8] {
+        &self.ego_image
+    }
+
+    /// The privileged view from the leader's pose with the follower's perception model.
+    pub fn leader_image(&self) -> &[u8] {
+        &self.leader_image
+    }
+
+    /// The local planner's action sequence (length H, padded with stay).
+    pub fn plan(&self) -> &[u8] {
+        &self.plan
+    }
+
+    /// Real actions in the plan, and whether it reaches the leader's estimated pose.
+    pub fn plan_info(&self) -> (usize, bool) {
+        (self.plan_len, self.plan_reached)
+    }
+
+    /// The follower's pose.
+    pub fn follower(&self) -> Pose {
+        self.world.agent
+    }
+
+    /// The leader's true pose (privileged).
+    pub fn leader(&self) -> Pose {
+        self.leader
+    }
+
+    /// The goal cell.
+    pub fn goal(&self) -> (i32, i32) {
+        self.goal
+    }
+
+    /// The map.
+    pub fn grid(&self) -> &Grid {
+        &self.world.grid
+    }
+
+    /// Steps taken this episode.
+    pub fn step_count(&self) -> u32 {
+        self.world.step_count
+    }
+
+    /// Episodes started by this stream (1 after construction).
+    pub fn episode(&self) -> u64 {
+        self.episode
+    }
+
+    /// Sum of rewards so far this episode.
+    pub fn episode_return(&self) -> f64 {
+        self.episode_return
+    }
+
+    /// The last step's outcome (the reset's, with reward 0, right after a reset).
+    pub fn last_step(&self) -> TaskStep {
+        self.last
+    }
+
+    /// The visibility mask of the follower's current view.
+    pub fn ego_scratch(&self) -> &ViewScratch {
+        &self.ego_scratch
+    }
+
+    /// Far steps in a row so far.
+    pub fn lost_counter(&self) -> u32 {
+        self.lost
+    }
+}
+
+/// Fisher–Yates shuffle with our generator (no allocation).
+fn shuffle<T>(rng: &mut ChaCha8Rng, v: &mut [T]) {
+    for i in (1..v.len()).rev() {
+        let j = rng.random_range(0..=i);
+        v.swap(i, j);
+    }
+}

@@ -1,0 +1,169 @@
+//! Differential test against the real Python `minigrid` package (SPEC §1, §9): random layouts
+//! with every object kind, random poses, random sequences over all seven actions, view sizes 3, 5
+//! and 7, both see-through settings. Every step's image, direction, position, reward and flags
+//! must be identical.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use gridworld::layout::Layout;
+use gridworld::object::{Color, DOOR_CLOSED, DOOR_LOCKED, DOOR_OPEN, Kind, Object};
+use gridworld::replay::{ReplayStep, replay};
+use gridworld::{Action, Grid, MiniGridConfig, Pose};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const CASES: usize = 1200;
+
+fn random_color(rng: &mut ChaCha8Rng) -> Color {
+    Color::ALL[rng.random_range(0..6)]
+}
+
+fn random_object(rng: &mut ChaCha8Rng) -> Option<Object> {
+    let roll = rng.random_range(0..100);
+    let c = random_color(rng);
+    Some(match roll {
+        0..45 => return None,
+        45..62 => Object::WALL,
+        62..65 => Object::of(Kind::Goal),
+        65..68 => Object::of(Kind::Lava),
+        68..72 => Object::new(Kind::Floor, c),
+        72..79 => Object::new(Kind::Key, c),
+        79..84 => Object::new(Kind::Ball, c),
+        84..90 => {
+            let mut b = Object::new(Kind::Box, c);
+            if rng.random_bool(0.6) {
+                let k = [Kind::Key, Kind::Ball, Kind::Box][rng.random_range(0..3)];
+                b.contains = Some((k, random_color(rng)));
+            }
+            b
+        }
+        _ => Object::door(c, [DOOR_OPEN, DOOR_CLOSED, DOOR_LOCKED][rng.random_range(0..3)]),
+    })
+}
+
+/// A random walled layout with the agent on an empty cell, as text (so the parser is exercised).
+fn random_case(rng: &mut ChaCha8Rng) -> (Layout, MiniGridConfig, Vec<Action>) {
+    let (w, h) = (rng.random_range(4..=11), rng.random_range(4..=11));
+    let mut grid = Grid::new(w, h);
+    grid.wall_border();
+    for y in 1..h as i32 - 1 {
+        for x in 1..w as i32 - 1 {
+            grid.set(x, y, random_object(rng));
+        }
+    }
+    let (ax, ay) = (rng.random_range(1..w as i32 - 1), rng.random_range(1..h as i32 - 1));
+    grid.set(ax, ay, None);
+    let layout = Layout { grid, agent: Some(Pose::new(ax, ay, rng.random_range(0..4))) };
+    let layout = Layout::parse(&layout.to_text()).expect("generated layouts parse");
+    let cfg = MiniGridConfig {
+        view_size: [3, 5, 7][rng.random_range(0..3)],
+        see_through: rng.random_bool(0.5),
+        max_steps: rng.random_range(5..60),
+    };
+    let n = rng.random_range(1..70);
+    let actions = (0..n)
+        .map(|_| {
+            // forward twice as often as the rest, so agents travel
+            let k = rng.random_range(0..8);
+            Action::from_id(if k == 7 { 2 } else { k as u8 }).unwrap()
+        })
+        .collect();
+    (layout, cfg, actions)
+}
+
+fn case_json(layout: &Layout, cfg: &MiniGridConfig, actions: &[Action]) -> serde_json::Value {
+    let g = &layout.grid;
+    let mut cells = Vec::new();
+    for y in 0..g.height() as i32 {
+        for x in 0..g.width() as i32 {
+            if let Some(o) = g.get(x, y) {
+                let (ck, cc) = match o.contains {
+                    Some((k, c)) => (Some(k as u8), Some(c as u8)),
+                    None => (None, None),
+                };
+                cells.push(serde_json::json!([x, y, o.kind as u8, o.color as u8, o.state, ck, cc]));
+            }
+        }
+    }
+    let a = layout.agent.unwrap();
+    serde_json::json!({
+        "width": g.width(), "height": g.height(), "cells": cells,
+        "agent": [a.x, a.y, a.dir], "view": cfg.view_size, "see_through": cfg.see_through,
+        "max_steps": cfg.max_steps, "actions": actions.iter().map(|&a| a as u8).collect::<Vec<_>>(),
+    })
+}
+
+fn show_image(img: &[Vec<[u8; 3]>]) -> String {
+    let vs = img.len();
+    (0..vs)
+        .map(|y| (0..vs).map(|x| format!("{:?}", img[x][y])).collect::<Vec<_>>().join(" "))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn observations_and_steps_match_python_minigrid() {
+    let python = gridworld::reference::python().unwrap_or_else(|e| panic!("{e}"));
+    let script = gridworld::reference::scripts_dir().join("minigrid_ref.py");
+    let mut rng = ChaCha8Rng::seed_from_u64(0x6d696e69);
+    let cases: Vec<_> = (0..CASES).map(|_| random_case(&mut rng)).collect();
+    let mut input = Vec::new();
+    for (l, c, a) in &cases {
+        serde_json::to_writer(&mut input, &case_json(l, c, a)).unwrap();
+        input.push(b'\n');
+    }
+    let mut child = Command::new(&python)
+        .arg(&script)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {}: {e} (run scripts/setup)", python.display()));
+    let mut stdin = child.stdin.take().unwrap();
+    let writer = std::thread::spawn(move || stdin.write_all(&input));
+    let out = child.wait_with_output().unwrap();
+    writer.join().unwrap().unwrap();
+    assert!(
+        out.status.success(),
+        "the MiniGrid reference failed (run scripts/setup?):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<&str> = std::str::from_utf8(&out.stdout).unwrap().lines().collect();
+    assert_eq!(lines.len(), cases.len(), "one output line per case");
+    let (mut steps, mut configs) = (0usize, std::collections::BTreeSet::new());
+    for (k, ((layout, cfg, actions), line)) in cases.iter().zip(lines).enumerate() {
+        let want: Vec<ReplayStep> = serde_json::from_str(line).unwrap();
+        let got = replay(layout, *cfg, actions).unwrap();
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(&want) {
+            if g != w || g.reward.to_bits() != w.reward.to_bits() {
+                panic!(
+                    "case {k} differs at step {} (action {:?}), view {} see_through {} max_steps {}\nlayout:\n{}\nours: dir {} pos {:?} reward {} term {} trunc {}\n{}\nminigrid: dir {} pos {:?} reward {} term {} trunc {}\n{}",
+                    g.step,
+                    g.action,
+                    cfg.view_size,
+                    cfg.see_through,
+                    cfg.max_steps,
+                    layout.to_text(),
+                    g.direction,
+                    g.agent_pos,
+                    g.reward,
+                    g.terminated,
+                    g.truncated,
+                    show_image(&g.image),
+                    w.direction,
+                    w.agent_pos,
+                    w.reward,
+                    w.terminated,
+                    w.truncated,
+                    show_image(&w.image),
+                );
+            }
+        }
+        steps += got.len();
+        configs.insert((cfg.view_size, cfg.see_through));
+    }
+    assert_eq!(configs.len(), 6, "every view size with both see-through settings");
+    eprintln!("{} cases, {steps} steps identical to minigrid", cases.len());
+}

@@ -102,15 +102,13 @@ fn show_image(img: &[Vec<[u8; 3]>]) -> String {
         .join("\n")
 }
 
-#[test]
-fn observations_and_steps_match_python_minigrid() {
+/// Runs the MiniGrid reference on JSON-line cases; one parsed record list per case.
+fn run_reference(cases: &[serde_json::Value]) -> Vec<Vec<ReplayStep>> {
     let python = gridworld::reference::python().unwrap_or_else(|e| panic!("{e}"));
     let script = gridworld::reference::scripts_dir().join("minigrid_ref.py");
-    let mut rng = ChaCha8Rng::seed_from_u64(0x6d696e69);
-    let cases: Vec<_> = (0..CASES).map(|_| random_case(&mut rng)).collect();
     let mut input = Vec::new();
-    for (l, c, a) in &cases {
-        serde_json::to_writer(&mut input, &case_json(l, c, a)).unwrap();
+    for c in cases {
+        serde_json::to_writer(&mut input, c).unwrap();
         input.push(b'\n');
     }
     let mut child = Command::new(&python)
@@ -131,9 +129,17 @@ fn observations_and_steps_match_python_minigrid() {
     );
     let lines: Vec<&str> = std::str::from_utf8(&out.stdout).unwrap().lines().collect();
     assert_eq!(lines.len(), cases.len(), "one output line per case");
+    lines.iter().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[test]
+fn observations_and_steps_match_python_minigrid() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0x6d696e69);
+    let cases: Vec<_> = (0..CASES).map(|_| random_case(&mut rng)).collect();
+    let json: Vec<_> = cases.iter().map(|(l, c, a)| case_json(l, c, a)).collect();
+    let reference = run_reference(&json);
     let (mut steps, mut configs) = (0usize, std::collections::BTreeSet::new());
-    for (k, ((layout, cfg, actions), line)) in cases.iter().zip(lines).enumerate() {
-        let want: Vec<ReplayStep> = serde_json::from_str(line).unwrap();
+    for (k, ((layout, cfg, actions), want)) in cases.iter().zip(reference).enumerate() {
         let got = replay(layout, *cfg, actions).unwrap();
         assert_eq!(got.len(), want.len());
         for (g, w) in got.iter().zip(&want) {
@@ -166,4 +172,48 @@ fn observations_and_steps_match_python_minigrid() {
     }
     assert_eq!(configs.len(), 6, "every view size with both see-through settings");
     eprintln!("{} cases, {steps} steps identical to minigrid", cases.len());
+}
+
+/// The person-following views are MiniGrid views: `ego_image` is MiniGrid's observation at the
+/// follower's pose and `leader_image` MiniGrid's observation at the leader's pose, on the task's
+/// map, for both see-through settings, along scripted and random episodes.
+#[test]
+fn person_following_views_match_python_minigrid() {
+    use gridworld::task::{NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower};
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7066);
+    let mut cases = Vec::new();
+    let mut ours = Vec::new();
+    for (k, see_through) in [(0u64, true), (1, false), (2, true), (3, false)] {
+        let cfg = PersonFollowingConfig {
+            see_through,
+            size: [9, 11, 9, 15][k as usize],
+            rivers: 1 + k as usize % 2,
+            ..Default::default()
+        };
+        let mut env = PersonFollowing::new(cfg, 99, k).unwrap();
+        for step in 0..150 {
+            let mg = MiniGridConfig { view_size: cfg.view_size, see_through, max_steps: 1000 };
+            for (pose, image) in [(env.follower(), env.ego_image()), (env.leader(), env.leader_image())] {
+                let layout = Layout { grid: env.grid().clone(), agent: Some(pose) };
+                cases.push(case_json(&layout, &mg, &[]));
+                ours.push(image.to_vec());
+            }
+            let a = if step % 3 == 0 {
+                rng.random_range(0..NUM_ACTIONS as u8)
+            } else {
+                scripted_follower(&mut env)
+            };
+            let s = env.step(a).unwrap();
+            if s.terminated || s.truncated {
+                env.reset();
+            }
+        }
+    }
+    let reference = run_reference(&cases);
+    for (k, (want, got)) in reference.iter().zip(&ours).enumerate() {
+        let vs = want[0].image.len();
+        let flat: Vec<u8> = want[0].image.iter().flat_map(|col| col.iter().flatten().copied()).collect();
+        assert_eq!(flat.len(), vs * vs * 3);
+        assert_eq!(&flat, got, "person-following view {k} differs from minigrid's");
+    }
 }

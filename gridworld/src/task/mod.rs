@@ -9,4 +9,6 @@ pub mod plan;
 
 pub use batch::{BatchEnv, BatchObs};
 pub use config::{ConfigError, PersonFollowingConfig, RewardConfig};
-pub use person_following::{EndReason, LeaderEstimate, NUM_ACTIONS, PersonFollowing, TaskError, TaskStep};
+pub use person_following::{
+    EndReason, LeaderEstimate, NUM_ACTIONS, PersonFollowing, TaskError, TaskStep, scripted_follower,
+};

@@ -648,3 +648,28 @@ fn shuffle<T>(rng: &mut ChaCha8Rng, v: &mut [T]) {
         v.swap(i, j);
     }
 }
+
+/// A scripted follower for demos and baselines. It uses the map (privileged) and its estimate
+/// of the leader: among left, right, forward and stay it takes the action whose resulting pose
+/// is closest, in plan distance, to the leader's last seen cell (distance 1 counts as 0: it keeps
+/// a cell of room), preferring forward, then turns, then stay. Never seen: it turns right.
+pub fn scripted_follower(env: &mut PersonFollowing) -> u8 {
+    let est = env.leader_estimate();
+    let Some(target) = env.last_seen else {
+        return RIGHT;
+    };
+    debug_assert!(est.known);
+    let f = env.world.agent;
+    let (fx, fy) = f.front();
+    let forward = if passable(&env.world.grid, fx, fy) { Pose::new(fx, fy, f.dir) } else { f };
+    let mut best = (u16::MAX, STAY);
+    for (pose, a) in [(forward, FORWARD), (f.left(), LEFT), (f.right(), RIGHT), (f, STAY)] {
+        let grid = &env.world.grid;
+        let d = env.world_search.distance_to_cell(|x, y| passable(grid, x, y), pose, (target.x, target.y));
+        let score = d.max(1);
+        if score < best.0 {
+            best = (score, a);
+        }
+    }
+    best.1
+}

@@ -1,0 +1,52 @@
+//! One rendered person-following episode.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use gridworld::render::{RenderOptions, render_person_following, save_gif, save_png_strip};
+use gridworld::task::{EndReason, NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::FollowerKind;
+
+/// Plays one episode from `seed` and writes it to `out` (.gif, or .png as a strip). Returns a
+/// one-line summary.
+pub fn render_episode(
+    cfg: PersonFollowingConfig,
+    seed: u64,
+    follower: FollowerKind,
+    out: &Path,
+) -> Result<String> {
+    let mut env = PersonFollowing::new(cfg, seed, 0)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xf011);
+    let opts = RenderOptions::default();
+    let mut frames = vec![render_person_following(&env, &opts)];
+    let last = loop {
+        let a = match follower {
+            FollowerKind::Scripted => scripted_follower(&mut env),
+            FollowerKind::Random => rng.random_range(0..NUM_ACTIONS as u8),
+        };
+        let s = env.step(a)?;
+        frames.push(render_person_following(&env, &opts));
+        if s.terminated || s.truncated {
+            break s;
+        }
+    };
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("gif") => save_gif(&frames, 25, out),
+        Some("png") => save_png_strip(&frames, out),
+        _ => bail!("{}: the output must end in .gif or .png", out.display()),
+    }
+    .with_context(|| format!("writing {}", out.display()))?;
+    let end = match last.end {
+        EndReason::Escorted => "escorted the leader to the goal",
+        EndReason::Lost => "lost the leader",
+        EndReason::Unescorted => "the leader arrived alone",
+        EndReason::FollowerGoal => "follower stepped on the goal",
+        EndReason::FollowerLava => "follower stepped into lava",
+        EndReason::MaxSteps => "step limit",
+        EndReason::Running => "running",
+    };
+    Ok(format!("{} steps, return {:.2}, {end}", env.step_count(), env.episode_return()))
+}

@@ -1,0 +1,37 @@
+# Sourced by the other scripts: where things live, and the idempotent set-up.
+#
+#   MINDBRIDGE_CACHE   cache outside the clone (default ~/.cache/mindbridge): the Python reference
+#                      venv and the cargo target directory, so fresh clones reuse both.
+#   MINDBRIDGE_PYTHON  the venv's python (exported for tests and benchmarks).
+
+MB_ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+export MINDBRIDGE_CACHE=${MINDBRIDGE_CACHE:-$HOME/.cache/mindbridge}
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$MINDBRIDGE_CACHE/target}
+MB_VENV=$MINDBRIDGE_CACHE/venv
+export MINDBRIDGE_PYTHON=$MB_VENV/bin/python
+
+mb_log() { printf '[mindbridge] %s\n' "$*" >&2; }
+
+# Creates or refreshes the reference venv when python/requirements.txt changed; quick otherwise.
+mb_setup_python() {
+    local req=$MB_ROOT/python/requirements.txt stamp=$MB_VENV/.requirements.sha256 want
+    want=$(sha256sum "$req" | cut -d' ' -f1)
+    if [ -x "$MINDBRIDGE_PYTHON" ] && [ "$(cat "$stamp" 2>/dev/null)" = "$want" ]; then
+        return 0
+    fi
+    command -v python3 >/dev/null || { mb_log "python3 is missing: install it (apt-get install python3 python3-venv)"; return 1; }
+    mb_log "creating the Python reference venv in $MB_VENV (minigrid and friends, pinned) ..."
+    mkdir -p "$MINDBRIDGE_CACHE"
+    if ! python3 -m venv "$MB_VENV" 2>/dev/null; then
+        mb_log "python3 -m venv failed; installing python3-venv"
+        apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
+        python3 -m venv "$MB_VENV"
+    fi
+    "$MB_VENV/bin/pip" install --quiet --disable-pip-version-check -r "$req"
+    echo "$want" > "$stamp"
+}
+
+mb_setup() {
+    command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
+    mb_setup_python
+}

@@ -486,6 +486,26 @@ fn agent_triangle(dir: u8) -> impl Fn(f64, f64) -> bool {
     }
 }
 
+/// A person-following state as one picture: the map with the follower (red) and the leader
+/// (purple), the follower's view brightened; then the follower's `ego_image` and the privileged
+/// `leader_image` as the follower's model would see them.
+pub fn render_person_following(env: &crate::task::PersonFollowing, opts: &RenderOptions) -> Frame {
+    let vs = env.config().view_size;
+    let markers = [
+        Marker { pose: env.leader(), color: Color::Purple.rgb() },
+        Marker { pose: env.follower(), color: Color::Red.rgb() },
+    ];
+    let grid = env.grid();
+    let seen: Vec<(i32, i32)> = view_cells(env.follower(), vs, env.ego_scratch())
+        .into_iter()
+        .filter(|&(x, y)| grid.contains(x, y))
+        .collect();
+    let world = render(grid, &markers, &seen, opts);
+    let ego = render_observation(env.ego_image(), vs, opts);
+    let leader = render_observation(env.leader_image(), vs, opts);
+    hstack(&[world, ego, leader], opts.tile / 2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -743,24 +763,4 @@ mod tests {
             }
         }
     }
-}
-
-/// A person-following state as one picture: the map with the follower (red) and the leader
-/// (purple), the follower's view brightened; then the follower's `ego_image` and the privileged
-/// `leader_image` as the follower's model would see them.
-pub fn render_person_following(env: &crate::task::PersonFollowing, opts: &RenderOptions) -> Frame {
-    let vs = env.config().view_size;
-    let markers = [
-        Marker { pose: env.leader(), color: Color::Purple.rgb() },
-        Marker { pose: env.follower(), color: Color::Red.rgb() },
-    ];
-    let grid = env.grid();
-    let seen: Vec<(i32, i32)> = view_cells(env.follower(), vs, env.ego_scratch())
-        .into_iter()
-        .filter(|&(x, y)| grid.contains(x, y))
-        .collect();
-    let world = render(grid, &markers, &seen, opts);
-    let ego = render_observation(env.ego_image(), vs, opts);
-    let leader = render_observation(env.leader_image(), vs, opts);
-    hstack(&[world, ego, leader], opts.tile / 2)
 }

@@ -6,6 +6,8 @@ mod batch;
 mod config;
 mod person_following;
 pub mod plan;
+#[cfg(test)]
+mod tests;
 
 pub use batch::{BatchEnv, BatchObs};
 pub use config::{ConfigError, PersonFollowingConfig, RewardConfig};

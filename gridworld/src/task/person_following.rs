@@ -436,12 +436,17 @@ impl PersonFollowing {
             self.lost += 1;
             let cap = (self.cfg.size * self.cfg.size * 4) as f64;
             reward -= r.far_penalty * (d as f64).min(cap);
+            // A termination in the same step (the follower on the goal) keeps its reason.
             if self.lost >= self.cfg.lost_limit {
                 truncated = true;
-                end = EndReason::Lost;
+                if !terminated {
+                    end = EndReason::Lost;
+                }
             } else if leader_home {
                 truncated = true;
-                end = EndReason::Unescorted;
+                if !terminated {
+                    end = EndReason::Unescorted;
+                }
             }
         }
         if mg.truncated && end == EndReason::Running {

@@ -50,3 +50,47 @@ pub fn render_episode(
     };
     Ok(format!("{} steps, return {:.2}, {end}", env.step_count(), env.episode_return()))
 }
+
+/// Mean return, escorted fraction and mean length of `episodes` episodes of one follower.
+pub struct Evaluation {
+    pub mean_return: f64,
+    pub escorted: f64,
+    pub lost: f64,
+    pub mean_steps: f64,
+}
+
+/// Plays `episodes` episodes from `seed` with `follower`.
+pub fn evaluate(
+    cfg: PersonFollowingConfig,
+    seed: u64,
+    follower: FollowerKind,
+    episodes: usize,
+) -> Result<Evaluation> {
+    let mut env = PersonFollowing::new(cfg, seed, 1)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xe7a1);
+    let (mut ret, mut escorted, mut lost, mut steps) = (0.0, 0usize, 0usize, 0u64);
+    for _ in 0..episodes {
+        loop {
+            let a = match follower {
+                FollowerKind::Scripted => scripted_follower(&mut env),
+                FollowerKind::Random => rng.random_range(0..NUM_ACTIONS as u8),
+            };
+            let s = env.step(a)?;
+            if s.terminated || s.truncated {
+                ret += env.episode_return();
+                steps += env.step_count() as u64;
+                escorted += (s.end == EndReason::Escorted) as usize;
+                lost += (s.end == EndReason::Lost) as usize;
+                env.reset();
+                break;
+            }
+        }
+    }
+    let n = episodes as f64;
+    Ok(Evaluation {
+        mean_return: ret / n,
+        escorted: escorted as f64 / n,
+        lost: lost as f64 / n,
+        mean_steps: steps as f64 / n,
+    })
+}

@@ -146,6 +146,16 @@ fn main() -> Result<()> {
             let gif = dir.join("episode.gif");
             let summary = episode::render_episode(PersonFollowingConfig::default(), seed, follower, &gif)?;
             println!("episode: {} ({summary})", gif.display());
+            for (label, kind) in [("scripted", FollowerKind::Scripted), ("random", FollowerKind::Random)] {
+                let e = episode::evaluate(PersonFollowingConfig::default(), seed, kind, 1000)?;
+                println!(
+                    "{label:>8} follower over 1000 episodes: mean return {:.2}, escorted {:.1} %, lost {:.1} %, {:.1} steps",
+                    e.mean_return,
+                    100.0 * e.escorted,
+                    100.0 * e.lost,
+                    e.mean_steps
+                );
+            }
             let sps = bench::person_following_steps_per_s(1, seconds);
             let sps16 = bench::person_following_steps_per_s(16, seconds);
             println!(

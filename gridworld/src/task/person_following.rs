@@ -20,6 +20,9 @@ use crate::minigrid::{MiniGrid, MiniGridConfig};
 use crate::object::{Kind, Object};
 use crate::view::{ViewScratch, gen_view, world_to_view};
 
+/// Generated maps whose goal fields each stream keeps.
+const FIELD_CACHE: usize = 64;
+
 /// Number of follower actions: left, right, forward, stay.
 pub const NUM_ACTIONS: usize = 4;
 
@@ -121,6 +124,12 @@ pub struct PersonFollowing {
     episode_return: f64,
     last: TaskStep,
     goal_field: Vec<u16>,
+    /// Goal fields of recently seen generated maps (the map depends only on its rivers and
+    /// openings; 9×9 with one river has 42), keyed by a 64-bit hash of that description.
+    layout_key: Option<u64>,
+    field_keys: Vec<u64>,
+    field_store: Vec<u16>,
+    field_next: usize,
     world_search: PoseSearch,
     view_search: PoseSearch,
     ego_scratch: ViewScratch,
@@ -174,6 +183,10 @@ impl PersonFollowing {
                 end: EndReason::Running,
             },
             goal_field: vec![UNREACHABLE; n * n * 4],
+            layout_key: None,
+            field_keys: Vec::with_capacity(FIELD_CACHE),
+            field_store: vec![UNREACHABLE; FIELD_CACHE * n * n * 4],
+            field_next: 0,
             world_search: PoseSearch::new(n, n),
             view_search: PoseSearch::new(vs, vs),
             ego_scratch: ViewScratch::new(vs),
@@ -238,6 +251,7 @@ impl PersonFollowing {
             }
         }
         self.world.grid.clone_from(grid);
+        self.layout_key = None;
         self.goal = goal;
         self.begin(follower, leader);
         Ok(())
@@ -319,6 +333,46 @@ impl PersonFollowing {
         }
         self.goal = (n - 2, n - 2);
         g.set(self.goal.0, self.goal.1, Some(Object::of(Kind::Goal)));
+        // FNV-1a over the map's description.
+        let mut h: u64 = 0xcbf29ce484222325;
+        let mut eat = |v: i32| {
+            h ^= v as u32 as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        };
+        self.vertical.iter().for_each(|&v| eat(v));
+        eat(-1);
+        self.horizontal.iter().for_each(|&v| eat(v));
+        eat(-1);
+        self.openings.iter().for_each(|&(x, y)| {
+            eat(x);
+            eat(y)
+        });
+        self.layout_key = Some(h);
+    }
+
+    /// The leader's distance-to-goal field for the current map: from the cache when this map
+    /// was seen recently, else by backward search (and cached, replacing round-robin).
+    fn load_goal_field(&mut self) {
+        let p = self.goal_field.len();
+        let cached = self.layout_key.and_then(|k| self.field_keys.iter().position(|&c| c == k));
+        if let Some(slot) = cached {
+            self.goal_field.copy_from_slice(&self.field_store[slot * p..(slot + 1) * p]);
+            return;
+        }
+        let grid = &self.world.grid;
+        self.world_search.field_to_cell(|x, y| passable(grid, x, y), self.goal, &mut self.goal_field);
+        if let Some(k) = self.layout_key {
+            let slot = if self.field_keys.len() < FIELD_CACHE {
+                self.field_keys.push(k);
+                self.field_keys.len() - 1
+            } else {
+                let s = self.field_next;
+                self.field_next = (s + 1) % FIELD_CACHE;
+                self.field_keys[s] = k;
+                s
+            };
+            self.field_store[slot * p..(slot + 1) * p].copy_from_slice(&self.goal_field);
+        }
     }
 
     /// Places the agents on the built map: follower (1,1) facing right; leader (2,2) facing
@@ -366,8 +420,7 @@ impl PersonFollowing {
         self.age = u16::MAX;
         self.episode += 1;
         self.episode_return = 0.0;
-        let grid = &self.world.grid;
-        self.world_search.field_to_cell(|x, y| passable(grid, x, y), self.goal, &mut self.goal_field);
+        self.load_goal_field();
         self.observe_ego();
         self.visible = self.sees_leader();
         let d = self.distance();

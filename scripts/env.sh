@@ -31,7 +31,31 @@ mb_setup_python() {
     echo "$want" > "$stamp"
 }
 
+# Points cargo at the venv's libtorch (tch 0.26 needs PyTorch 2.13.0) and at the cached target
+# directory, in an untracked .cargo/config.toml, so plain `cargo build` / `cargo test` work too.
+mb_setup_cargo() {
+    local torch cfg=$MB_ROOT/.cargo/config.toml
+    torch=$("$MINDBRIDGE_PYTHON" -c 'import pathlib, torch; print(pathlib.Path(torch.__file__).parent)')
+    local want
+    want=$(cat <<TOML
+# Written by scripts/setup for this machine (not tracked): libtorch from the reference venv.
+[build]
+target-dir = "$CARGO_TARGET_DIR"
+
+[env]
+LIBTORCH = "$torch"
+LIBTORCH_CXX11_ABI = "1"
+TOML
+)
+    if [ "$(cat "$cfg" 2>/dev/null)" != "$want" ]; then
+        mkdir -p "$MB_ROOT/.cargo"
+        printf '%s\n' "$want" > "$cfg"
+        mb_log "wrote $cfg (libtorch: $torch)"
+    fi
+}
+
 mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python
+    mb_setup_cargo
 }

@@ -1,0 +1,119 @@
+//! `models bench` (issue 3 §4): decision-time latency of each belief provider and of the exact
+//! bridge solve on the same problems, at batch 1 and 64, and training updates/s of the world
+//! model, the bridge and the DQN at default sizes. Numbers, not asserts.
+
+use std::time::Instant;
+
+use gridworld::task::PersonFollowingConfig;
+use tch::{Device, Kind, Tensor};
+
+use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, PerspectiveInput, Reference, Sb};
+use crate::bridge::{BridgeBatch, BridgeConfig, BridgeTrainer, reference_rollout};
+use crate::dqn::{Dqn, DqnBatch, DqnConfig};
+use crate::rollouts::Rollouts;
+use crate::world_model::{WorldModelConfig, WorldModelTrainer};
+
+/// Median milliseconds of `f` over `reps` runs after 2 warm-ups.
+fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    f();
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    t[t.len() / 2]
+}
+
+/// Runs every measurement and returns the markdown tables. Untrained weights: latency and
+/// throughput do not depend on the values (the exact solve's iteration count does, and is
+/// reported beside it).
+pub fn run(device: Device, reps: usize) -> Result<String, tch::TchError> {
+    let task = PersonFollowingConfig::default();
+    let data = Rollouts::collect(task, 2048, 7, 0.5);
+    let wm = WorldModelTrainer::new(&WorldModelConfig::default(), device)?;
+    let bridge = BridgeTrainer::new(&BridgeConfig::default(), device)?;
+    let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
+    let mut out = String::new();
+    out += "| decision-time operation | batch 1 (ms) | batch 64 (ms) |\n|---|---:|---:|\n";
+    let batch = |b: usize| -> BridgeBatch {
+        let idx: Vec<usize> = (0..b).collect();
+        BridgeBatch {
+            ego: data.batch(&idx, device).obs,
+            leader: data.leader_batch(&idx, device),
+            plan: data.plan_batch(&idx, device),
+            pose: data.pose_batch(&idx, device),
+        }
+    };
+    let (b1, b64) = (batch(1), batch(64));
+    let providers: [&dyn BeliefProvider; 4] = [&Sb, &Reference, &NoBelief, &Perfect];
+    for p in providers {
+        let mut row = Vec::new();
+        for b in [&b1, &b64] {
+            let input =
+                PerspectiveInput { ego: &b.ego, plan: &b.plan, pose: &b.pose, leader: Some(&b.leader) };
+            row.push(median_ms(reps, || {
+                let _ = p.estimate(&models, &input).unwrap().sum(Kind::Float).double_value(&[]);
+            }));
+        }
+        out += &format!("| provider `{}` | {:.3} | {:.3} |\n", p.name(), row[0], row[1]);
+    }
+    // the exact bridge on the same problems: reference kernels + Sinkhorn to the true b_n
+    let mut row = Vec::new();
+    let mut iters = Vec::new();
+    for b in [&b1, &b64] {
+        row.push(median_ms(reps, || {
+            tch::no_grad(|| {
+                let b0 = wm.model.belief(&b.ego);
+                let bn = wm.model.belief(&b.leader);
+                let r = reference_rollout(&wm.model, &b0, &b.plan);
+                match crate::sinkhorn::solve(&r.kernels, &b0, &bn, 1e-6, 1000) {
+                    Ok(s) => iters.push(s.iterations),
+                    Err(e) => panic!("exact solve failed: {e}"),
+                }
+            })
+        }));
+    }
+    iters.sort();
+    out += &format!(
+        "| exact bridge (kernels + Sinkhorn, tol 1e-6; median {} iterations) | {:.3} | {:.3} |\n",
+        iters[iters.len() / 2],
+        row[0],
+        row[1]
+    );
+
+    out += "\n| training update (batch 64) | updates/s |\n|---|---:|\n";
+    let mut wm_t = WorldModelTrainer::new(&WorldModelConfig::default(), device)?;
+    let idx: Vec<usize> = (0..64).collect();
+    let wb = data.batch(&idx, device);
+    let ms = median_ms(reps, || {
+        wm_t.train_step(&wb);
+    });
+    out += &format!("| world model | {:.1} |\n", 1e3 / ms);
+    let mut br = BridgeTrainer::new(&BridgeConfig::default(), device)?;
+    let ms = median_ms(reps.min(10), || {
+        br.train_step(&wm.model, &b64);
+    });
+    out += &format!("| bridge (with the exact-bridge teacher) | {:.1} |\n", 1e3 / ms);
+    let cfg = DqnConfig::default();
+    let mut dqn = Dqn::new(cfg.clone(), device)?;
+    let d = cfg.input_dim as i64;
+    let opts = (Kind::Float, device);
+    let db = DqnBatch {
+        obs: Tensor::rand([64, d], opts),
+        action: Tensor::randint(cfg.n_actions as i64, [64], (Kind::Int64, device)),
+        reward: Tensor::rand([64], opts),
+        next_obs: Tensor::rand([64, d], opts),
+        terminated: Tensor::zeros([64], opts),
+        discount: None,
+        weights: None,
+    };
+    let ms = median_ms(reps, || {
+        dqn.train_step(&db);
+    });
+    out += &format!("| DQN (double DQN, 2×256) | {:.1} |\n", 1e3 / ms);
+    Ok(out)
+}

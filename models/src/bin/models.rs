@@ -1,0 +1,106 @@
+//! `models`: offline pre-training with its quality report, and the models' benchmarks.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use models::pretrain::{PretrainConfig, run};
+
+#[derive(Parser)]
+#[command(name = "models", about = "mindbridge's learning core: pre-training and benchmarks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Collect rollouts, train the world model then the bridge, print held-out quality.
+    Pretrain {
+        #[arg(long, default_value_t = 40_000)]
+        transitions: usize,
+        #[arg(long, default_value_t = 8_000)]
+        held_out: usize,
+        #[arg(long, default_value_t = 6_000)]
+        wm_steps: usize,
+        #[arg(long, default_value_t = 2_000)]
+        bridge_steps: usize,
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// cpu, cuda, cuda:N or auto.
+        #[arg(long, default_value = "auto")]
+        device: String,
+        /// Where to write the weights (world_model.safetensors, bridge.safetensors) and report.md.
+        #[arg(long, default_value = "runs/pretrain")]
+        out: PathBuf,
+        /// libtorch intra-op threads (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Print progress every this many updates.
+        #[arg(long, default_value_t = 500)]
+        log_every: usize,
+    },
+    /// Decision-time latency of the belief providers and the exact bridge; updates/s.
+    Bench {
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        /// libtorch intra-op threads (1: one core, as actors run).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Repetitions per measurement (the median is reported).
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Cmd::Pretrain {
+            transitions,
+            held_out,
+            wm_steps,
+            bridge_steps,
+            batch,
+            seed,
+            device,
+            out,
+            threads,
+            log_every,
+        } => {
+            let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            tch::set_num_threads(if threads == 0 { cores } else { threads } as i32);
+            let cfg = PretrainConfig {
+                transitions,
+                held_out,
+                wm_steps,
+                bridge_steps,
+                batch,
+                seed,
+                device,
+                log_every,
+                ..PretrainConfig::default()
+            };
+            let report = run(&cfg).context("pre-training")?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let table = report.table();
+            println!("{table}");
+            println!(
+                "world model: {} updates in {:.0} s; bridge: {} updates in {:.0} s; device {:?}",
+                wm_steps, report.seconds_wm, bridge_steps, report.seconds_bridge, device
+            );
+            let md = out.join("report.md");
+            std::fs::write(&md, &table).with_context(|| format!("writing {}", md.display()))?;
+            Ok(())
+        }
+        Cmd::Bench { device, threads, reps } => {
+            let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
+            tch::set_num_threads(threads as i32);
+            println!("{}", models::bench::run(device, reps).context("benchmarking")?);
+            println!("device {device:?}, {threads} libtorch thread(s), median of {reps} runs");
+            Ok(())
+        }
+    }
+}

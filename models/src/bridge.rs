@@ -1,0 +1,324 @@
+//! The amortized Schrödinger bridge Φ_SB (SPEC §4, paper §3.2): the perspective-shift operator
+//! b̂_i = Φ_SB(b_0, x̂_i, a_{0:n−1}, Ṫ).
+//!
+//! The reference rollout b_{t+1} = b_t·K_t over Ṫ's mean-field kernels is the bridge's prior. A
+//! bidirectional GRU reads the rollout history (beliefs, planned actions, the leader's relative
+//! pose); α-entmax attention over time picks, sparsely, which steps matter (the d-separating set
+//! D_{t+1}); heads give log ψ̂_t, log φ̂_t per factor and a per-factor gate in [0, 1]. The tilt is
+//! the self-normalised Doob form T̄_t(y|x) ∝ K_t(x, y)·ψ̂_{t+1}(y)^gate, row-stochastic for any
+//! ψ̂, and b̂ is b_0 pushed through T̄. Training uses epistemic counterfactuals: the target
+//! b_n = q(s | leader_image) is what the follower's own model would believe from the leader's view.
+
+use tch::nn::{self, Module, OptimizerConfig, RNN};
+use tch::{Device, Kind, Tensor};
+
+use crate::entmax::entmax;
+use crate::sinkhorn::{self, gauge_fixed, path_kl};
+use crate::world_model::WorldModel;
+
+/// Every bridge hyperparameter, with its default.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BridgeConfig {
+    /// State factors N and classes K (must match the world model: 8, 8).
+    pub n: i64,
+    pub k: i64,
+    /// Horizon n of the planned action sequence (8, the local planner's H).
+    pub horizon: i64,
+    /// Follower actions (4).
+    pub num_actions: i64,
+    /// GRU width per direction (64) and attention width (64).
+    pub hidden: i64,
+    pub attn_dim: i64,
+    /// α of the attention over time (1.5).
+    pub alpha: f64,
+    /// λ, the weight of the path KL (0.05).
+    pub path_weight: f64,
+    /// Weight of the distillation to the exact bridge's gauge-fixed log-potentials (0.05).
+    pub distill_weight: f64,
+    /// Exact-bridge tolerance and iteration cap for the distillation targets (1e-4, 100).
+    pub exact_tol: f64,
+    pub exact_max_iter: usize,
+    /// Adam learning rate (1e-3).
+    pub lr: f64,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        BridgeConfig {
+            n: 8,
+            k: 8,
+            horizon: 8,
+            num_actions: 4,
+            hidden: 64,
+            attn_dim: 64,
+            alpha: 1.5,
+            path_weight: 0.05,
+            distill_weight: 0.05,
+            exact_tol: 1e-4,
+            exact_max_iter: 100,
+            lr: 1e-3,
+        }
+    }
+}
+
+impl BridgeConfig {
+    /// The architecture string hashed into weight files.
+    pub fn arch(&self) -> String {
+        format!(
+            "bridge v1 N={} K={} H={} A={} hidden={} attn={} alpha={} pose={}",
+            self.n, self.k, self.horizon, self.num_actions, self.hidden, self.attn_dim, self.alpha, POSE_DIM
+        )
+    }
+}
+
+/// Width of the relative-pose features (see [`pose_features`]).
+pub const POSE_DIM: i64 = 8;
+
+/// The leader's relative pose as features [B, 8]: view column and row scaled by the view size,
+/// heading one-hot (4), visible flag, age scaled to [0, 1] (capped at 16 steps; never seen = 1).
+pub fn pose_features(
+    vx: &[i16],
+    vy: &[i16],
+    heading: &[u8],
+    visible: &[bool],
+    age: &[u16],
+    view_size: usize,
+) -> Tensor {
+    let vs = view_size as f32;
+    let mut out = Vec::with_capacity(vx.len() * POSE_DIM as usize);
+    for i in 0..vx.len() {
+        out.push(vx[i] as f32 / vs);
+        out.push(vy[i] as f32 / vs);
+        for h in 0..4 {
+            out.push((heading[i] == h) as u8 as f32);
+        }
+        out.push(visible[i] as u8 as f32);
+        out.push((age[i].min(16) as f32) / 16.0);
+    }
+    Tensor::from_slice(&out).view([vx.len() as i64, POSE_DIM])
+}
+
+/// What the bridge reads and tilts: the reference rollout of one batch.
+pub struct Rollout {
+    /// n kernels K_t [B, N, K, K].
+    pub kernels: Vec<Tensor>,
+    /// n + 1 reference beliefs b_0..b_n [B, N, K].
+    pub beliefs: Vec<Tensor>,
+}
+
+/// The reference rollout (SPEC §4): K_t = Ṫ's mean-field kernels at b_t under a_t, b_{t+1} = b_t·K_t.
+/// `b0`: [B, N, K]; `plan`: [B, n] i64.
+pub fn reference_rollout(wm: &WorldModel, b0: &Tensor, plan: &Tensor) -> Rollout {
+    let n = plan.size()[1];
+    let mut kernels = Vec::with_capacity(n as usize);
+    let mut beliefs = vec![b0.shallow_clone()];
+    for t in 0..n {
+        let kt = wm.transition.kernels(beliefs.last().unwrap(), &plan.select(1, t)); // [B, N, K, K]
+        let next = beliefs.last().unwrap().unsqueeze(-2).matmul(&kt).squeeze_dim(-2); // [B, N, K]
+        kernels.push(kt);
+        beliefs.push(next);
+    }
+    Rollout { kernels, beliefs }
+}
+
+/// The bridge's outputs for one batch.
+pub struct Potentials {
+    /// log ψ̂_t, t = 0..n: [B, n+1, N, K].
+    pub log_psi: Tensor,
+    /// log φ̂_t: [B, n+1, N, K].
+    pub log_phi: Tensor,
+    /// Per-factor tilt gate in [0, 1]: [B, N].
+    pub gate: Tensor,
+    /// Attention over time: [B, n+1, n+1] (rows sum to 1, exact zeros).
+    pub time_attention: Tensor,
+}
+
+/// Φ_SB's networks.
+#[derive(Debug)]
+pub struct AmortizedBridge {
+    pub cfg: BridgeConfig,
+    input: nn::Linear,
+    gru: nn::GRU,
+    query: nn::Linear,
+    key: nn::Linear,
+    value: nn::Linear,
+    psi: nn::Linear,
+    phi: nn::Linear,
+    gate: nn::Linear,
+}
+
+impl AmortizedBridge {
+    /// The networks under `p`.
+    pub fn new(p: &nn::Path, cfg: &BridgeConfig) -> AmortizedBridge {
+        let (h, d) = (cfg.hidden, cfg.attn_dim);
+        let token = cfg.n * cfg.k + cfg.num_actions + POSE_DIM;
+        let rnn = nn::RNNConfig { bidirectional: true, batch_first: true, ..Default::default() };
+        AmortizedBridge {
+            cfg: cfg.clone(),
+            input: nn::linear(p / "input", token, h, Default::default()),
+            gru: nn::gru(p / "gru", h, h, rnn),
+            query: nn::linear(p / "query", 2 * h, d, Default::default()),
+            key: nn::linear(p / "key", 2 * h, d, Default::default()),
+            value: nn::linear(p / "value", 2 * h, d, Default::default()),
+            psi: nn::linear(p / "psi", 2 * h + d, cfg.n * cfg.k, Default::default()),
+            phi: nn::linear(p / "phi", 2 * h + d, cfg.n * cfg.k, Default::default()),
+            gate: nn::linear(p / "gate", 2 * h + d, cfg.n, Default::default()),
+        }
+    }
+
+    /// Potentials for a rollout. `plan`: [B, n] i64; `pose`: [B, POSE_DIM].
+    pub fn forward(&self, rollout: &Rollout, plan: &Tensor, pose: &Tensor) -> Potentials {
+        let (n_f, k) = (self.cfg.n, self.cfg.k);
+        let b = plan.size()[0];
+        let steps = rollout.beliefs.len() as i64; // n + 1
+        let beliefs = Tensor::stack(&rollout.beliefs, 1).view([b, steps, n_f * k]); // [B, n+1, NK]
+        // a_t for t < n; the last token has no action
+        let acts = plan.one_hot(self.cfg.num_actions).to_kind(Kind::Float); // [B, n, A]
+        let acts = Tensor::cat(
+            &[acts, Tensor::zeros([b, 1, self.cfg.num_actions], (Kind::Float, plan.device()))],
+            1,
+        );
+        let pose = pose.unsqueeze(1).expand([b, steps, POSE_DIM], false); // [B, n+1, P]
+        let tokens = self.input.forward(&Tensor::cat(&[beliefs, acts, pose], -1)).relu(); // [B, n+1, H]
+        let (hs, _) = self.gru.seq(&tokens); // [B, n+1, 2H]
+        let q = self.query.forward(&hs);
+        let kk = self.key.forward(&hs);
+        let scores = q.matmul(&kk.transpose(1, 2)) / (self.cfg.attn_dim as f64).sqrt(); // [B, n+1, n+1]
+        let attn = entmax(&scores, self.cfg.alpha, -1); // the sparse selector D_{t+1}
+        let ctx = attn.matmul(&self.value.forward(&hs)); // [B, n+1, d]
+        let feat = Tensor::cat(&[&hs, &ctx], -1); // [B, n+1, 2H + d]
+        let log_psi = self.psi.forward(&feat).view([b, steps, n_f, k]).log_softmax(-1, Kind::Float);
+        let log_phi = self.phi.forward(&feat).view([b, steps, n_f, k]).log_softmax(-1, Kind::Float);
+        let gate = self.gate.forward(&feat.mean_dim(1, false, Kind::Float)).sigmoid(); // [B, N]
+        Potentials { log_psi, log_phi, gate, time_attention: attn }
+    }
+}
+
+/// The Doob tilt of SPEC §4: T̄_t(y|x) ∝ K_t(x, y)·ψ̂_{t+1}(y)^gate, and b̂ pushed through it.
+/// Returns the tilted kernels (n × [B, N, K, K]) and marginals b̂_0..b̂_n (n+1 × [B, N, K]).
+pub fn tilt(rollout: &Rollout, pot: &Potentials) -> (Vec<Tensor>, Vec<Tensor>) {
+    let gate = pot.gate.unsqueeze(-1).unsqueeze(-1); // [B, N, 1, 1]
+    let mut kernels = Vec::with_capacity(rollout.kernels.len());
+    let mut marginals = vec![rollout.beliefs[0].shallow_clone()];
+    for (t, kt) in rollout.kernels.iter().enumerate() {
+        let log_psi = pot.log_psi.select(1, t as i64 + 1).unsqueeze(-2); // [B, N, 1, K]
+        let tb = ((kt + 1e-30).log() + &gate * log_psi).softmax(-1, Kind::Float); // [B, N, K, K]
+        let next = marginals.last().unwrap().unsqueeze(-2).matmul(&tb).squeeze_dim(-2);
+        kernels.push(tb);
+        marginals.push(next);
+    }
+    (kernels, marginals)
+}
+
+/// Mean over factors and batch of KL(p ‖ q) for per-factor categoricals [B, N, K].
+pub fn factor_kl(p: &Tensor, q: &Tensor) -> Tensor {
+    (p * ((p + 1e-10).log() - (q + 1e-10).log())).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
+}
+
+/// One bridge training batch.
+pub struct BridgeBatch {
+    /// [B, vs, vs] follower view ids.
+    pub ego: Tensor,
+    /// [B, vs, vs] leader view ids (privileged: the counterfactual target).
+    pub leader: Tensor,
+    /// [B, n] planned actions.
+    pub plan: Tensor,
+    /// [B, POSE_DIM] relative-pose features.
+    pub pose: Tensor,
+}
+
+/// Losses of one bridge update.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BridgeStats {
+    pub loss: f64,
+    pub endpoint_kl: f64,
+    pub path_kl: f64,
+    pub distill: f64,
+    /// Fraction of (problem, factor) pairs whose exact solve converged (the confidence gate).
+    pub exact_converged: f64,
+}
+
+/// The bridge with its variables and optimiser.
+pub struct BridgeTrainer {
+    pub vs: nn::VarStore,
+    pub bridge: AmortizedBridge,
+    opt: nn::Optimizer,
+    pub step: u64,
+}
+
+impl BridgeTrainer {
+    /// A fresh bridge on `device`.
+    pub fn new(cfg: &BridgeConfig, device: Device) -> Result<BridgeTrainer, tch::TchError> {
+        let vs = nn::VarStore::new(device);
+        let bridge = AmortizedBridge::new(&vs.root(), cfg);
+        let opt = nn::Adam::default().build(&vs, cfg.lr)?;
+        Ok(BridgeTrainer { vs, bridge, opt, step: 0 })
+    }
+
+    /// One update with epistemic counterfactuals (SPEC §4 training): KL(b_n ‖ b̂_n) + λ·path KL
+    /// + distillation to the exact bridge's gauge-fixed log ψ where the exact solve converged.
+    pub fn train_step(&mut self, wm: &WorldModel, batch: &BridgeBatch) -> BridgeStats {
+        let cfg = self.bridge.cfg.clone();
+        let (rollout, bn) = tch::no_grad(|| {
+            let b0 = wm.belief(&batch.ego);
+            (reference_rollout(wm, &b0, &batch.plan), wm.belief(&batch.leader))
+        });
+        let pot = self.bridge.forward(&rollout, &batch.plan, &batch.pose);
+        let (tilted, marginals) = tilt(&rollout, &pot);
+        let endpoint = factor_kl(&bn, marginals.last().unwrap());
+        let path = path_kl(&marginals, &tilted, &rollout.kernels).mean(Kind::Float);
+        // teacher: the exact bridge between b_0 and b_n on the same kernels
+        let exact = tch::no_grad(|| {
+            sinkhorn::solve(&rollout.kernels, &rollout.beliefs[0], &bn, cfg.exact_tol, cfg.exact_max_iter)
+                .ok()
+        });
+        let (distill, converged) = match exact {
+            Some(sol) => {
+                let mask = sol.converged.to_kind(Kind::Float).unsqueeze(-1); // [B, N, 1]
+                let targets = gauge_fixed(&sol.log_psi[1..]);
+                let preds: Vec<Tensor> =
+                    (1..marginals.len() as i64).map(|t| pot.log_psi.select(1, t)).collect();
+                let preds = gauge_fixed(&preds);
+                let mut total = Tensor::zeros([], (Kind::Float, batch.plan.device()));
+                for (p, t) in preds.iter().zip(&targets) {
+                    let t = t.to_kind(Kind::Float).detach();
+                    let ok = t.isfinite().to_kind(Kind::Float) * &mask;
+                    let diff = (p - t.nan_to_num(0.0, 0.0, 0.0)) * &ok;
+                    total += diff.square().sum(Kind::Float) / ok.sum(Kind::Float).clamp_min(1.0);
+                }
+                (
+                    total / preds.len() as f64,
+                    sol.converged.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
+                )
+            }
+            None => (Tensor::zeros([], (Kind::Float, batch.plan.device())), 0.0),
+        };
+        let loss = &endpoint + cfg.path_weight * &path + cfg.distill_weight * &distill;
+        self.opt.backward_step_clip_norm(&loss, 10.0);
+        self.step += 1;
+        BridgeStats {
+            loss: loss.double_value(&[]),
+            endpoint_kl: endpoint.double_value(&[]),
+            path_kl: path.double_value(&[]),
+            distill: distill.double_value(&[]),
+            exact_converged: converged,
+        }
+    }
+}
+
+/// Φ_SB at decision time: b̂_n for a batch (no gradient).
+pub fn perspective_shift(
+    wm: &WorldModel,
+    bridge: &AmortizedBridge,
+    ego: &Tensor,
+    plan: &Tensor,
+    pose: &Tensor,
+) -> Tensor {
+    tch::no_grad(|| {
+        let b0 = wm.belief(ego);
+        let rollout = reference_rollout(wm, &b0, plan);
+        let pot = bridge.forward(&rollout, plan, pose);
+        let (_, marginals) = tilt(&rollout, &pot);
+        marginals.last().unwrap().shallow_clone()
+    })
+}

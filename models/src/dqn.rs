@@ -1,0 +1,629 @@
+//! The policy: double DQN over beliefs (SPEC §5).
+//!
+//! The input is the belief feature vector of [`belief_features`]: the ego belief b_0, the perspective-shifted
+//! estimate b̂_i of the leader's belief, the leader's relative heading, a visibility flag and the normalised
+//! observation age. [`QNetwork`] is a plain ReLU MLP; [`Dqn`] owns an online and a target copy of it, an Adam
+//! optimiser and the update counter, and [`Dqn::train_step`] does one double-DQN update on a [`DqnBatch`].
+//!
+//! Why the batch carries `terminated` and never `done`: an episode cut by the step limit (truncation) did
+//! not end in the MDP, so its last transition must still bootstrap from Q_target(s'). Passing truncation as
+//! `terminated` would teach the network that the world ends at the time limit. Replay with n-step returns
+//! passes the per-sample discount γ^n (0 steps left after a terminal are folded in by `terminated`);
+//! prioritised replay passes importance weights and reads back [`DqnStats::td_abs`] as new priorities.
+//!
+//! Exploration lives beside the network because actors need nothing else: Ape-X's per-actor
+//! ε_i = ε^{1 + α·i/(N−1)} ([`apex_epsilon`]) and [`epsilon_greedy`] on top of [`Dqn::greedy`].
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Reduction, Tensor};
+
+/// Number of relative-heading classes in the features (MiniGrid's four directions).
+pub const HEADINGS: usize = 4;
+
+/// Observation age that means "never seen" (the actor stores ages as `u16`).
+pub const AGE_NEVER: f64 = u16::MAX as f64;
+
+/// Every DQN hyperparameter, with its default (SPEC §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DqnConfig {
+    /// Feature size D of the input; default `feature_dim(8, 8)` = 134 for the default N = K = 8 belief.
+    pub input_dim: usize,
+    /// Number of actions A the Q-network scores (the follower's action set).
+    pub n_actions: usize,
+    /// Hidden layer widths of the MLP, each followed by ReLU (SPEC §5: 2×256).
+    pub hidden: Vec<usize>,
+    /// Discount γ per environment step (0.9, as the predecessor); n-step batches pass γ^n themselves.
+    pub gamma: f64,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Huber loss threshold δ: quadratic inside |TD| ≤ δ, linear outside.
+    pub huber_delta: f64,
+    /// Hard target update period, in updates: Q_target ← Q_online after every this many `train_step`s (0 acts as 1).
+    pub target_period: u64,
+    /// Global L2 norm the gradients are clipped to before each Adam step.
+    pub grad_clip_norm: f64,
+    /// Ape-X base exploration rate ε (actor 0 uses ε itself).
+    pub explore_eps: f64,
+    /// Ape-X exponent spread α: the last actor uses ε^{1+α}.
+    pub explore_alpha: f64,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            input_dim: feature_dim(8, 8),
+            n_actions: 4,
+            hidden: vec![256, 256],
+            gamma: 0.9,
+            lr: 1e-3,
+            huber_delta: 1.0,
+            target_period: 500,
+            grad_clip_norm: 10.0,
+            explore_eps: 0.4,
+            explore_alpha: 7.0,
+        }
+    }
+}
+
+impl DqnConfig {
+    /// The ε of actor `i` out of `num_actors` under this config's Ape-X schedule.
+    pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
+        apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
+    }
+}
+
+/// The Q-network: an MLP with ReLU between layers, scoring every action at once.
+#[derive(Debug)]
+pub struct QNetwork {
+    layers: Vec<nn::Linear>,
+}
+
+impl QNetwork {
+    /// Builds the layers under `p` (variables `l0`, `l1`, … ; the last one outputs A values).
+    pub fn new(p: &nn::Path, config: &DqnConfig) -> Self {
+        let mut dims = vec![config.input_dim as i64];
+        dims.extend(config.hidden.iter().map(|&h| h as i64));
+        dims.push(config.n_actions as i64);
+        let layers = dims
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| nn::linear(p / format!("l{i}"), w[0], w[1], Default::default()))
+            .collect();
+        Self { layers }
+    }
+
+    /// Q-values of every action: `x` [B, D] → [B, A].
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let last = self.layers.len() - 1;
+        let mut h = x.shallow_clone(); // [B, D]
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h); // [B, H_i]
+            if i < last {
+                h = h.relu();
+            }
+        }
+        h // [B, A]
+    }
+}
+
+/// A batch of experience tuples (s, a, r, s', terminated) for one update; tensors on any device.
+#[derive(Debug)]
+pub struct DqnBatch {
+    /// Features of s: [B, D] f32.
+    pub obs: Tensor,
+    /// Action taken in s: [B] i64 in 0..A.
+    pub action: Tensor,
+    /// Reward (the n-step discounted sum under n-step replay): [B] f32.
+    pub reward: Tensor,
+    /// Features of s' (s_{t+n} under n-step replay): [B, D] f32.
+    pub next_obs: Tensor,
+    /// 1 where the episode *terminated* within the transition (no bootstrap), else 0: [B] f32 or bool.
+    /// Truncation (the step limit) is not termination: pass 0 there so the target bootstraps.
+    pub terminated: Tensor,
+    /// Per-sample discount of the bootstrap term, γ^n for n-step returns: [B] f32; `None` = `config.gamma`.
+    pub discount: Option<Tensor>,
+    /// Importance-sampling weights of prioritised replay: [B] f32; `None` = all 1.
+    pub weights: Option<Tensor>,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone)]
+pub struct DqnStats {
+    /// The (weighted) mean Huber loss that was minimised.
+    pub loss: f64,
+    /// Mean Q_online(s, a) over the batch, before the update.
+    pub mean_q: f64,
+    /// |Q_online(s, a) − target| per sample, before the update (new priorities): length B.
+    pub td_abs: Vec<f32>,
+    /// Global gradient L2 norm before clipping.
+    pub grad_norm: f64,
+    /// Updates done so far, this one included.
+    pub updates: u64,
+    /// Whether this update ended with a hard target update.
+    pub target_updated: bool,
+}
+
+/// Double DQN learner state: online and target networks, optimiser and update counter.
+pub struct Dqn {
+    config: DqnConfig,
+    device: Device,
+    online_vs: nn::VarStore,
+    online: QNetwork,
+    target_vs: nn::VarStore,
+    target: QNetwork,
+    opt: nn::Optimizer,
+    updates: u64,
+}
+
+impl std::fmt::Debug for Dqn {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dqn")
+            .field("config", &self.config)
+            .field("device", &self.device)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Dqn {
+    /// Fresh online network (random init) on `device`, the target a hard copy of it, Adam at `config.lr`.
+    pub fn new(config: DqnConfig, device: Device) -> Result<Self, tch::TchError> {
+        let online_vs = nn::VarStore::new(device);
+        let online = QNetwork::new(&(online_vs.root() / "q"), &config);
+        let mut target_vs = nn::VarStore::new(device);
+        let target = QNetwork::new(&(target_vs.root() / "q"), &config);
+        target_vs.copy(&online_vs)?;
+        target_vs.freeze();
+        let opt = nn::Adam::default().build(&online_vs, config.lr)?;
+        Ok(Self { config, device, online_vs, online, target_vs, target, opt, updates: 0 })
+    }
+
+    /// The configuration this learner was built with.
+    pub fn config(&self) -> &DqnConfig {
+        &self.config
+    }
+
+    /// The device every tensor of this learner lives on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The online network's variables (what is broadcast to actors and checkpointed).
+    pub fn online_vs(&self) -> &nn::VarStore {
+        &self.online_vs
+    }
+
+    /// Mutable online variables, e.g. to load weights; call [`Dqn::update_target`] afterwards.
+    pub fn online_vs_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.online_vs
+    }
+
+    /// The target network's variables.
+    pub fn target_vs(&self) -> &nn::VarStore {
+        &self.target_vs
+    }
+
+    /// Hard target update: Q_target ← Q_online, exactly.
+    pub fn update_target(&mut self) {
+        // Both stores are built by the same `QNetwork::new` under the same path, so names always match.
+        self.target_vs.copy(&self.online_vs).expect("online and target networks have the same variables");
+    }
+
+    /// Online Q-values without gradient: `obs` [B, D] → [B, A].
+    pub fn q_values(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.online.forward(&self.to_input(obs)))
+    }
+
+    /// Greedy actions argmax_a Q_online(s, a): `obs` [B, D] → [B] i64 (on this learner's device).
+    pub fn greedy(&self, obs: &Tensor) -> Tensor {
+        self.q_values(obs).argmax(1, false) // [B]
+    }
+
+    /// ε-greedy actions for a batch of observations, one ε for all of them.
+    pub fn act<R: Rng + ?Sized>(&self, obs: &Tensor, epsilon: f64, rng: &mut R) -> Vec<i64> {
+        let greedy = Vec::<i64>::try_from(self.greedy(obs).to_device(Device::Cpu))
+            .expect("argmax yields a 1-D i64 tensor");
+        epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
+    }
+
+    /// The double-DQN target, without gradient (SPEC §5):
+    /// y = r + discount · (1 − terminated) · Q_target(s', argmax_a Q_online(s', a)), [B].
+    pub fn td_target(&self, batch: &DqnBatch) -> Tensor {
+        tch::no_grad(|| {
+            let next_obs = self.to_input(&batch.next_obs); // [B, D]
+            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float); // [B]
+            let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
+            let next_a = self.online.forward(&next_obs).argmax(1, true); // [B, 1]
+            let next_q = self.target.forward(&next_obs).gather(1, &next_a, false).squeeze_dim(1); // [B]
+            let bootstrap = not_done * next_q; // [B]
+            let bootstrap = match &batch.discount {
+                Some(d) => bootstrap * d.to_device(self.device).to_kind(Kind::Float),
+                None => bootstrap * self.config.gamma,
+            };
+            reward + bootstrap // [B]
+        })
+    }
+
+    /// One double-DQN update on `batch`: weighted Huber loss on Q_online(s, a) against [`Dqn::td_target`],
+    /// gradient norm clipped, one Adam step, and a hard target update every `target_period` updates.
+    pub fn train_step(&mut self, batch: &DqnBatch) -> DqnStats {
+        let target = self.td_target(batch); // [B]
+        let obs = self.to_input(&batch.obs); // [B, D]
+        let action = batch.action.to_device(self.device).to_kind(Kind::Int64).unsqueeze(1); // [B, 1]
+        let q_sa = self.online.forward(&obs).gather(1, &action, false).squeeze_dim(1); // [B]
+        let per_sample = q_sa.huber_loss(&target, Reduction::None, self.config.huber_delta); // [B]
+        let loss = match &batch.weights {
+            Some(w) => (per_sample * w.to_device(self.device).to_kind(Kind::Float)).mean(Kind::Float),
+            None => per_sample.mean(Kind::Float),
+        };
+        let td_abs = (q_sa.detach() - &target).abs(); // [B]
+
+        self.opt.zero_grad();
+        loss.backward();
+        let grad_norm = self.clip_grad_norm();
+        self.opt.step();
+
+        self.updates += 1;
+        let target_updated = self.updates.is_multiple_of(self.config.target_period.max(1));
+        if target_updated {
+            self.update_target();
+        }
+        DqnStats {
+            loss: loss.double_value(&[]),
+            mean_q: q_sa.detach().mean(Kind::Float).double_value(&[]),
+            td_abs: Vec::<f32>::try_from(td_abs.to_device(Device::Cpu)).expect("a 1-D f32 tensor"),
+            grad_norm,
+            updates: self.updates,
+            target_updated,
+        }
+    }
+
+    /// Scales the online gradients to global L2 norm ≤ `grad_clip_norm`; returns the norm before clipping.
+    fn clip_grad_norm(&self) -> f64 {
+        tch::no_grad(|| {
+            let grads: Vec<Tensor> = self
+                .online_vs
+                .trainable_variables()
+                .iter()
+                .map(|v| v.grad())
+                .filter(|g| g.defined())
+                .collect();
+            if grads.is_empty() {
+                return 0.0;
+            }
+            let norms: Vec<Tensor> = grads.iter().map(|g| g.norm()).collect();
+            let total = Tensor::stack(&norms, 0).norm().double_value(&[]);
+            let coef = self.config.grad_clip_norm / (total + 1e-6);
+            if coef < 1.0 {
+                for mut g in grads {
+                    let _ = g.g_mul_scalar_(coef);
+                }
+            }
+            total
+        })
+    }
+
+    fn to_input(&self, x: &Tensor) -> Tensor {
+        x.to_device(self.device).to_kind(Kind::Float)
+    }
+}
+
+/// Size of the [`belief_features`] vector for an (N, K) belief: 2·N·K + 4 + 1 + 1.
+pub fn feature_dim(n: usize, k: usize) -> usize {
+    2 * n * k + HEADINGS + 2
+}
+
+/// The DQN input of SPEC §5, [B, 2NK + 6] f32 on `b0`'s device, laid out as
+///
+/// | columns            | content                                                              |
+/// |--------------------|----------------------------------------------------------------------|
+/// | `0 .. NK`          | b_0 flattened factor-major (factor j, class c at `j·K + c`)          |
+/// | `NK .. 2NK`        | b̂_i flattened the same way                                           |
+/// | `2NK .. 2NK+4`     | one-hot of the leader's relative heading (0..4)                      |
+/// | `2NK+4`            | 1 if the leader is visible now, else 0                               |
+/// | `2NK+5`            | observation age min(age, cap)/cap; `age ≥ u16::MAX` (never seen) → 1 |
+///
+/// Inputs: `b0`, `bhat` [B, N, K]; `rel_heading` [B] integer; `visible` [B] bool or number; `age` [B]
+/// steps since the leader was last seen (any numeric kind); `age_cap` > 0.
+pub fn belief_features(
+    b0: &Tensor,
+    bhat: &Tensor,
+    rel_heading: &Tensor,
+    visible: &Tensor,
+    age: &Tensor,
+    age_cap: f64,
+) -> Tensor {
+    assert!(age_cap > 0.0, "age_cap must be positive, got {age_cap}");
+    let device = b0.device();
+    let b = b0.size()[0];
+    let b0 = b0.to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
+    let bhat = bhat.to_device(device).to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
+    let heading =
+        rel_heading.to_device(device).to_kind(Kind::Int64).one_hot(HEADINGS as i64).to_kind(Kind::Float); // [B, 4]
+    let visible = visible.to_device(device).to_kind(Kind::Float).reshape([b, 1]); // [B, 1]
+    let age = age.to_device(device).to_kind(Kind::Double).reshape([b, 1]); // [B, 1]
+    let age_norm = age.clamp_max(age_cap) / age_cap; // [B, 1]
+    let age_norm = age_norm.where_self(&age.lt(AGE_NEVER), &age_norm.ones_like()).to_kind(Kind::Float); // [B, 1]
+    Tensor::cat(&[b0, bhat, heading, visible, age_norm], 1) // [B, 2NK + 6]
+}
+
+/// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
+/// (SPEC §5; defaults ε = 0.4, α = 7 in [`DqnConfig`]).
+pub fn apex_epsilon(i: usize, num_actors: usize, eps: f64, alpha: f64) -> f64 {
+    if num_actors <= 1 {
+        return eps;
+    }
+    eps.powf(1.0 + alpha * i as f64 / (num_actors - 1) as f64)
+}
+
+/// ε-greedy: each greedy action is replaced, with probability ε, by one drawn uniformly from 0..A
+/// (which may be the greedy one again).
+pub fn epsilon_greedy<R: Rng + ?Sized>(
+    greedy: &[i64],
+    epsilon: f64,
+    n_actions: usize,
+    rng: &mut R,
+) -> Vec<i64> {
+    greedy
+        .iter()
+        .map(|&a| if rng.random::<f64>() < epsilon { rng.random_range(0..n_actions as i64) } else { a })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn small_config(input_dim: usize, n_actions: usize) -> DqnConfig {
+        DqnConfig { input_dim, n_actions, hidden: vec![16, 16], ..DqnConfig::default() }
+    }
+
+    /// Sets the last layer of `vs`'s Q-network to output `bias` whatever the input.
+    fn set_constant_output(vs: &nn::VarStore, bias: &[f32]) {
+        let vars = vs.variables();
+        let last =
+            (0..).map(|i| format!("q.l{i}")).take_while(|p| vars.contains_key(&format!("{p}.weight"))).last();
+        let last = last.unwrap();
+        tch::no_grad(|| {
+            let _ = vars[&format!("{last}.weight")].shallow_clone().zero_();
+            vars[&format!("{last}.bias")].shallow_clone().copy_(&Tensor::from_slice(bias));
+        });
+    }
+
+    fn batch(obs: Tensor, action: &[i64], reward: &[f32], next_obs: Tensor, terminated: &[f32]) -> DqnBatch {
+        DqnBatch {
+            obs,
+            action: Tensor::from_slice(action),
+            reward: Tensor::from_slice(reward),
+            next_obs,
+            terminated: Tensor::from_slice(terminated),
+            discount: None,
+            weights: None,
+        }
+    }
+
+    /// A deterministic random MDP (S states, A actions, some terminal transitions) learned from uniformly
+    /// sampled transitions with one-hot states converges to Q* from value iteration.
+    #[test]
+    fn learns_q_star_of_a_small_mdp() {
+        let _rng = crate::pyref::torch_rng();
+        const S: usize = 6;
+        const A: usize = 3;
+        let gamma = 0.9;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let next: Vec<usize> = (0..S * A).map(|_| rng.random_range(0..S)).collect();
+        let reward: Vec<f64> = (0..S * A).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let terminal: Vec<bool> = (0..S * A).map(|_| rng.random::<f64>() < 0.2).collect();
+
+        // Value iteration: Q(s,a) = r + γ(1 − term) max_a' Q(s', a').
+        let mut q_star = vec![0.0f64; S * A];
+        for _ in 0..2000 {
+            let v: Vec<f64> =
+                (0..S).map(|s| (0..A).map(|a| q_star[s * A + a]).fold(f64::NEG_INFINITY, f64::max)).collect();
+            q_star =
+                (0..S * A).map(|i| reward[i] + if terminal[i] { 0.0 } else { gamma * v[next[i]] }).collect();
+        }
+        let q_max = q_star.iter().fold(0.0f64, |m, q| m.max(q.abs()));
+
+        tch::manual_seed(0);
+        let config =
+            DqnConfig { hidden: vec![32, 32], gamma, lr: 3e-3, target_period: 50, ..small_config(S, A) };
+        let mut dqn = Dqn::new(config, Device::Cpu).unwrap();
+        let eye = Tensor::eye(S as i64, (Kind::Float, Device::Cpu)); // [S, S]
+        let t0 = std::time::Instant::now();
+        for _ in 0..2000 {
+            let idx: Vec<usize> = (0..32).map(|_| rng.random_range(0..S * A)).collect();
+            let s: Vec<i64> = idx.iter().map(|&i| (i / A) as i64).collect();
+            let s2: Vec<i64> = idx.iter().map(|&i| next[i] as i64).collect();
+            let a: Vec<i64> = idx.iter().map(|&i| (i % A) as i64).collect();
+            let r: Vec<f32> = idx.iter().map(|&i| reward[i] as f32).collect();
+            let t: Vec<f32> = idx.iter().map(|&i| terminal[i] as u8 as f32).collect();
+            let b = batch(
+                eye.index_select(0, &Tensor::from_slice(&s)),
+                &a,
+                &r,
+                eye.index_select(0, &Tensor::from_slice(&s2)),
+                &t,
+            );
+            dqn.train_step(&b);
+        }
+        let q = Vec::<f64>::try_from(dqn.q_values(&eye).to_kind(Kind::Double).reshape([-1])).unwrap();
+        let err = q.iter().zip(&q_star).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        eprintln!("MDP: max |Q − Q*| = {err:.5}, max |Q*| = {q_max:.4}, {:?}", t0.elapsed());
+        assert!(
+            err < 0.05 * q_max,
+            "max |Q − Q*| = {err} ≥ 5% of max |Q*| = {q_max}\nQ  = {q:?}\nQ* = {q_star:?}"
+        );
+        // The greedy policy is optimal wherever Q* separates the actions by more than twice the tolerance.
+        let greedy = Vec::<i64>::try_from(dqn.greedy(&eye)).unwrap();
+        for s in 0..S {
+            let row = &q_star[s * A..(s + 1) * A];
+            let best = (0..A).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap();
+            if row.iter().enumerate().all(|(a, q)| a == best || row[best] - q > 0.1 * q_max) {
+                assert_eq!(greedy[s], best as i64, "state {s}: Q* row {row:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn terminal_transitions_are_not_bootstrapped_truncated_ones_are() {
+        let _rng = crate::pyref::torch_rng();
+        let dqn = Dqn::new(small_config(3, 2), Device::Cpu).unwrap();
+        set_constant_output(dqn.online_vs(), &[1000.0, 1000.0]);
+        set_constant_output(dqn.target_vs(), &[1000.0, 1000.0]);
+        let obs = Tensor::rand([3, 3], (Kind::Float, Device::Cpu));
+        let b = batch(obs.copy(), &[0, 1, 0], &[0.5, -1.0, 2.0], obs, &[1.0, 0.0, 1.0]);
+        let y = Vec::<f32>::try_from(dqn.td_target(&b)).unwrap();
+        assert_eq!(y[0], 0.5);
+        assert_eq!(y[2], 2.0);
+        // Not terminated (e.g. truncated by the step limit): bootstraps with γ = 0.9.
+        assert!((y[1] - (-1.0 + 0.9 * 1000.0)).abs() < 1e-3, "{y:?}");
+        // A bool `terminated` works the same, and a per-sample discount replaces γ.
+        let mut b = b;
+        b.terminated = Tensor::from_slice(&[true, false, false]);
+        b.discount = Some(Tensor::from_slice(&[0.5f32, 0.25, 0.0]));
+        let y = Vec::<f32>::try_from(dqn.td_target(&b)).unwrap();
+        assert_eq!(y, vec![0.5, -1.0 + 250.0, 2.0]);
+    }
+
+    #[test]
+    fn double_dqn_takes_the_online_argmax_and_the_target_value() {
+        let _rng = crate::pyref::torch_rng();
+        let dqn = Dqn::new(small_config(3, 4), Device::Cpu).unwrap();
+        // Online prefers action 1; the target would prefer action 0 (vanilla DQN: γ·100).
+        set_constant_output(dqn.online_vs(), &[0.0, 5.0, 0.0, 0.0]);
+        set_constant_output(dqn.target_vs(), &[100.0, 7.0, 3.0, -1.0]);
+        let obs = Tensor::rand([2, 3], (Kind::Float, Device::Cpu));
+        let b = batch(obs.copy(), &[2, 3], &[1.0, 0.0], obs.copy(), &[0.0, 0.0]);
+        let y = Vec::<f32>::try_from(dqn.td_target(&b)).unwrap();
+        for (got, want) in y.iter().zip([1.0 + 0.9 * 7.0, 0.9 * 7.0]) {
+            assert!((got - want as f32).abs() < 1e-4, "target {got}, want {want}");
+        }
+        assert_eq!(Vec::<i64>::try_from(dqn.greedy(&obs)).unwrap(), vec![1, 1]);
+    }
+
+    #[test]
+    fn target_is_a_hard_copy_every_target_period_updates() {
+        let _rng = crate::pyref::torch_rng();
+        let config = DqnConfig { target_period: 3, lr: 1e-2, ..small_config(5, 4) };
+        let mut dqn = Dqn::new(config, Device::Cpu).unwrap();
+        let snapshot = |vs: &nn::VarStore| {
+            let mut v: Vec<(String, Tensor)> =
+                vs.variables().into_iter().map(|(k, t)| (k, t.copy())).collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v
+        };
+        let same = |a: &[(String, Tensor)], b: &[(String, Tensor)]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.0 == y.0 && x.1.equal(&y.1))
+        };
+        assert!(same(&snapshot(dqn.online_vs()), &snapshot(dqn.target_vs())), "target starts as a copy");
+        let initial = snapshot(dqn.target_vs());
+        let obs = Tensor::rand([8, 5], (Kind::Float, Device::Cpu));
+        let b = batch(obs.copy(), &[0, 1, 2, 3, 0, 1, 2, 3], &[1.0; 8], obs.rand_like(), &[0.0; 8]);
+        for u in 1..=2 {
+            let stats = dqn.train_step(&b);
+            assert!(!stats.target_updated);
+            assert_eq!(stats.td_abs.len(), 8);
+            assert!(same(&snapshot(dqn.target_vs()), &initial), "target moved after update {u}");
+            assert!(!same(&snapshot(dqn.online_vs()), &initial), "online did not move after update {u}");
+        }
+        let stats = dqn.train_step(&b);
+        assert!(stats.target_updated && stats.updates == 3);
+        let at3 = snapshot(dqn.online_vs());
+        assert!(same(&snapshot(dqn.target_vs()), &at3), "target is not an exact copy after update 3");
+        dqn.train_step(&b);
+        assert!(same(&snapshot(dqn.target_vs()), &at3), "target moved after update 4");
+        assert!(!same(&snapshot(dqn.online_vs()), &at3));
+    }
+
+    #[test]
+    fn importance_weights_scale_the_loss_and_td_abs_is_per_sample() {
+        let _rng = crate::pyref::torch_rng();
+        let mut dqn = Dqn::new(DqnConfig { lr: 0.0, ..small_config(3, 2) }, Device::Cpu).unwrap();
+        set_constant_output(dqn.online_vs(), &[0.0, 0.0]);
+        set_constant_output(dqn.target_vs(), &[0.0, 0.0]);
+        let obs = Tensor::rand([2, 3], (Kind::Float, Device::Cpu));
+        // TD errors −0.5 (quadratic: 0.125) and −3 (linear: 2.5) under δ = 1.
+        let mut b = batch(obs.copy(), &[0, 1], &[0.5, 3.0], obs, &[1.0, 1.0]);
+        let plain = dqn.train_step(&b);
+        assert_eq!(plain.td_abs, vec![0.5, 3.0]);
+        assert!((plain.loss - (0.125 + 2.5) / 2.0).abs() < 1e-6, "{}", plain.loss);
+        b.weights = Some(Tensor::from_slice(&[1.0f32, 0.0]));
+        let weighted = dqn.train_step(&b);
+        assert!((weighted.loss - 0.125 / 2.0).abs() < 1e-6, "{}", weighted.loss);
+    }
+
+    #[test]
+    fn apex_epsilons() {
+        let _rng = crate::pyref::torch_rng();
+        assert_eq!(apex_epsilon(0, 8, 0.4, 7.0), 0.4);
+        assert!((apex_epsilon(7, 8, 0.4, 7.0) - 0.4f64.powi(8)).abs() < 1e-15);
+        assert!((apex_epsilon(1, 3, 0.4, 7.0) - 0.4f64.powf(4.5)).abs() < 1e-15);
+        assert_eq!(apex_epsilon(0, 1, 0.4, 7.0), 0.4);
+        assert_eq!(DqnConfig::default().actor_epsilon(3, 4), 0.4f64.powi(8));
+        let eps: Vec<f64> = (0..16).map(|i| apex_epsilon(i, 16, 0.4, 7.0)).collect();
+        assert!(eps.windows(2).all(|w| w[1] < w[0]), "decreasing in i: {eps:?}");
+
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let greedy = vec![2i64; 10_000];
+        assert_eq!(epsilon_greedy(&greedy, 0.0, 4, &mut rng), greedy);
+        let acts = epsilon_greedy(&greedy, 1.0, 4, &mut rng);
+        let counts: Vec<usize> = (0..4).map(|a| acts.iter().filter(|&&x| x == a).count()).collect();
+        assert!(counts.iter().all(|&c| (2200..2800).contains(&c)), "uniform under ε = 1: {counts:?}");
+        let changed = epsilon_greedy(&greedy, 0.4, 4, &mut rng).iter().filter(|&&a| a != 2).count();
+        assert!((2700..3300).contains(&changed), "0.4 · 3/4 of actions change: {changed}");
+    }
+
+    #[test]
+    fn feature_layout() {
+        let _rng = crate::pyref::torch_rng();
+        let (n, k) = (3usize, 2usize);
+        assert_eq!(feature_dim(n, k), 2 * 6 + 6);
+        assert_eq!(feature_dim(8, 8), DqnConfig::default().input_dim);
+        let b0 = Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
+        let bhat = -Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
+        let heading = Tensor::from_slice(&[3i64, 0]);
+        let visible = Tensor::from_slice(&[true, false]);
+        let age = Tensor::from_slice(&[5.0f32, u16::MAX as f32]);
+        let f = belief_features(&b0, &bhat, &heading, &visible, &age, 20.0);
+        assert_eq!(f.size(), vec![2, feature_dim(n, k) as i64]);
+        assert_eq!(f.kind(), Kind::Float);
+        let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
+        #[rustfmt::skip]
+        assert_eq!(rows[0], vec![
+            0., 1., 2., 3., 4., 5., // b0: factor 0 classes 0,1, factor 1, factor 2
+            -0., -1., -2., -3., -4., -5., // b̂
+            0., 0., 0., 1., // heading 3
+            1., // visible
+            0.25, // age 5 / cap 20
+        ]);
+        assert_eq!(rows[1][..6], [6., 7., 8., 9., 10., 11.]);
+        assert_eq!(rows[1][12..], [1., 0., 0., 0., 0., 1.]);
+        // Ages past the cap saturate at 1.
+        let f = belief_features(&b0, &bhat, &heading, &visible, &Tensor::from_slice(&[40i64, 20]), 20.0);
+        assert_eq!(Vec::<f32>::try_from(f.select(1, 17)).unwrap(), vec![1.0, 1.0]);
+    }
+
+    #[test]
+    fn act_on_batched_features() {
+        let _rng = crate::pyref::torch_rng();
+        let config = DqnConfig::default();
+        let dqn = Dqn::new(config.clone(), Device::Cpu).unwrap();
+        let x = Tensor::rand([5, config.input_dim as i64], (Kind::Float, Device::Cpu));
+        assert_eq!(dqn.q_values(&x).size(), vec![5, 4]);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let greedy = Vec::<i64>::try_from(dqn.greedy(&x)).unwrap();
+        assert_eq!(dqn.act(&x, 0.0, &mut rng), greedy);
+        assert!(dqn.act(&x, 1.0, &mut rng).iter().all(|a| (0..4).contains(a)));
+    }
+}

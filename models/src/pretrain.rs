@@ -1,0 +1,235 @@
+//! Offline pre-training and its quality report (issue 3 §3): collect person-following rollouts,
+//! train the world model, then the bridge, and measure on held-out data.
+//!
+//! Measured: cell reconstruction accuracy of q(s|o) → p(o|s); next-observation accuracy of
+//! decode(Ṫ(s, a)) against o_{t+1}; and for the leader's belief, per provider, the mean
+//! KL(b_n ‖ b̂) to the counterfactual target b_n = q(s | leader_image) and the accuracy of the
+//! decoded leader view against the true leader view.
+
+use gridworld::task::PersonFollowingConfig;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Kind};
+
+use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, PerspectiveInput, Reference, Sb};
+use crate::bridge::{BridgeBatch, BridgeConfig, BridgeTrainer, factor_kl};
+use crate::rollouts::Rollouts;
+use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct PretrainConfig {
+    pub task: PersonFollowingConfig,
+    pub world_model: WorldModelConfig,
+    pub bridge: BridgeConfig,
+    /// Training transitions (40,000) and held-out transitions (8,000).
+    pub transitions: usize,
+    pub held_out: usize,
+    /// Fraction of expert (scripted-follower) moves (0.5).
+    pub expert_frac: f64,
+    /// World-model and bridge updates (6,000 and 2,000) and the batch size (64).
+    pub wm_steps: usize,
+    pub bridge_steps: usize,
+    pub batch: usize,
+    pub seed: u64,
+    pub device: Device,
+    /// Print progress every this many updates (0: never).
+    pub log_every: usize,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        PretrainConfig {
+            task: PersonFollowingConfig::default(),
+            world_model: WorldModelConfig::default(),
+            bridge: BridgeConfig::default(),
+            transitions: 40_000,
+            held_out: 8_000,
+            expert_frac: 0.5,
+            wm_steps: 6_000,
+            bridge_steps: 2_000,
+            batch: 64,
+            seed: 0,
+            device: Device::Cpu,
+            log_every: 500,
+        }
+    }
+}
+
+/// One provider's held-out quality.
+#[derive(Clone, Debug)]
+pub struct ProviderQuality {
+    pub name: &'static str,
+    /// Mean per-factor KL(b_n ‖ b̂).
+    pub kl: f64,
+    /// Cells of decode(mode b̂) equal to the true leader view.
+    pub leader_view_acc: f64,
+}
+
+/// The report.
+pub struct PretrainReport {
+    pub world_model: WorldModelEval,
+    pub providers: Vec<ProviderQuality>,
+    pub wm: WorldModelTrainer,
+    pub bridge: BridgeTrainer,
+    pub seconds_wm: f64,
+    /// World-model restarts after a collapsed start.
+    pub restarts: usize,
+    pub seconds_bridge: f64,
+}
+
+fn bridge_batch(r: &Rollouts, idx: &[usize], device: Device) -> BridgeBatch {
+    BridgeBatch {
+        ego: r.batch(idx, device).obs,
+        leader: r.leader_batch(idx, device),
+        plan: r.plan_batch(idx, device),
+        pose: r.pose_batch(idx, device),
+    }
+}
+
+/// Trains a world model on `data` for `steps` updates of `batch` random transitions. A fraction of
+/// initialisations collapses to a constant code on this data (docs/DECISIONS.md): after
+/// `steps / 4` updates the model is probed, and if it reconstructs no better than predicting each
+/// cell's most frequent class (+ 2 points) it restarts from a fresh initialisation, at most
+/// `max_restarts` times. Returns the trainer and the number of restarts.
+#[allow(clippy::too_many_arguments)]
+pub fn train_world_model(
+    cfg: &WorldModelConfig,
+    data: &Rollouts,
+    steps: usize,
+    batch: usize,
+    rng: &mut ChaCha8Rng,
+    device: Device,
+    log_every: usize,
+    max_restarts: usize,
+) -> Result<(WorldModelTrainer, usize), tch::TchError> {
+    let probe: Vec<usize> = (0..data.len().min(1000)).collect();
+    let constant = data.constant_accuracy(&probe);
+    let probe_batch = data.batch(&probe, device);
+    let mut restarts = 0;
+    'attempt: loop {
+        let mut wm = WorldModelTrainer::new(cfg, device)?;
+        for step in 1..=steps {
+            let idx: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len())).collect();
+            let s = wm.train_step(&data.batch(&idx, device));
+            if log_every > 0 && step % log_every == 0 {
+                eprintln!(
+                    "world model {step:>6}: loss {:.4} recon {:.4} trans_kl {:.4} next {:.4} tau {:.3}",
+                    s.loss, s.recon, s.trans_kl, s.next_recon, s.tau
+                );
+            }
+            if step == steps / 4 && restarts < max_restarts {
+                let acc = wm.evaluate(&probe_batch).recon_acc;
+                if acc < constant + 0.02 {
+                    restarts += 1;
+                    eprintln!(
+                        "world model collapsed to a constant code (reconstruction {:.1} % vs {:.1} % for the per-cell mode) after {step} updates: restart {restarts}",
+                        100.0 * acc,
+                        100.0 * constant
+                    );
+                    continue 'attempt;
+                }
+            }
+        }
+        return Ok((wm, restarts));
+    }
+}
+
+/// Collects, trains and measures.
+pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
+    tch::manual_seed(cfg.seed as i64);
+    let train = Rollouts::collect(cfg.task, cfg.transitions, cfg.seed, cfg.expert_frac);
+    let test = Rollouts::collect(cfg.task, cfg.held_out, cfg.seed + 1_000_003, cfg.expert_frac);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xb47c);
+
+    let t0 = std::time::Instant::now();
+    let (wm, restarts) = train_world_model(
+        &cfg.world_model,
+        &train,
+        cfg.wm_steps,
+        cfg.batch,
+        &mut rng,
+        cfg.device,
+        cfg.log_every,
+        3,
+    )?;
+    let seconds_wm = t0.elapsed().as_secs_f64();
+    let mut sample = |n: usize| -> Vec<usize> { (0..cfg.batch).map(|_| rng.random_range(0..n)).collect() };
+
+    let t1 = std::time::Instant::now();
+    let mut bridge = BridgeTrainer::new(&cfg.bridge, cfg.device)?;
+    for step in 1..=cfg.bridge_steps {
+        let s = bridge.train_step(&wm.model, &bridge_batch(&train, &sample(train.len()), cfg.device));
+        if cfg.log_every > 0 && step % cfg.log_every == 0 {
+            eprintln!(
+                "bridge {step:>6}: loss {:.4} endpoint_kl {:.4} path_kl {:.4} distill {:.4} exact converged {:.2}",
+                s.loss, s.endpoint_kl, s.path_kl, s.distill, s.exact_converged
+            );
+        }
+    }
+    let seconds_bridge = t1.elapsed().as_secs_f64();
+
+    // held-out evaluation, in fixed chunks over the whole held-out set
+    let mut idx: Vec<usize> = (0..test.len()).collect();
+    idx.shuffle(&mut rng);
+    let chunks: Vec<&[usize]> = idx.chunks(512).collect();
+    let weight = |c: &[usize]| c.len() as f64 / test.len() as f64;
+    let mut eval = WorldModelEval::default();
+    for c in &chunks {
+        let e = wm.evaluate(&test.batch(c, cfg.device));
+        eval.recon_acc += weight(c) * e.recon_acc;
+        eval.next_acc += weight(c) * e.next_acc;
+    }
+    let providers: [&dyn BeliefProvider; 4] = [&Sb, &Reference, &NoBelief, &Perfect];
+    let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
+    let mut quality = Vec::new();
+    for p in providers {
+        let (mut kl, mut acc) = (0.0, 0.0);
+        for c in &chunks {
+            let b = bridge_batch(&test, c, cfg.device);
+            let input =
+                PerspectiveInput { ego: &b.ego, plan: &b.plan, pose: &b.pose, leader: Some(&b.leader) };
+            let est = p.estimate(&models, &input).expect("all inputs present");
+            let (k, a) = tch::no_grad(|| {
+                let target = wm.model.belief(&b.leader);
+                let k = factor_kl(&target, &est).double_value(&[]);
+                let view = wm.model.decode_mode(&est).eq_tensor(&b.leader.reshape([c.len() as i64, -1]));
+                (k, view.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]))
+            });
+            kl += weight(c) * k;
+            acc += weight(c) * a;
+        }
+        quality.push(ProviderQuality { name: p.name(), kl, leader_view_acc: acc });
+    }
+    Ok(PretrainReport {
+        world_model: eval,
+        providers: quality,
+        wm,
+        bridge,
+        seconds_wm,
+        restarts,
+        seconds_bridge,
+    })
+}
+
+impl PretrainReport {
+    /// The quality table (markdown).
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s += "| measure | value |\n|---|---:|\n";
+        s += &format!(
+            "| world model: cell reconstruction accuracy q(s|o)→p(o|s) | {:.2} % |\n",
+            100.0 * self.world_model.recon_acc
+        );
+        s += &format!(
+            "| world model: next-observation accuracy decode(Ṫ(s,a)) vs o_t+1 | {:.2} % |\n",
+            100.0 * self.world_model.next_acc
+        );
+        s += "\n| leader belief provider | mean KL(b_n ‖ b̂) | decoded leader-view accuracy |\n|---|---:|---:|\n";
+        for p in &self.providers {
+            s += &format!("| {} | {:.4} | {:.2} % |\n", p.name, p.kl, 100.0 * p.leader_view_acc);
+        }
+        s
+    }
+}

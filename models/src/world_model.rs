@@ -1,0 +1,513 @@
+//! The influence-augmented local model as discrete VAEs (SPEC §3, paper §3.1).
+//!
+//! ```text
+//! o (ego ids, one-hot 11/cell) ─q(c|o)→ c (C×F) ─q(s|c)→ s (N×K) ─p(o|s)→ ô (per-cell id logits)
+//!                                                     s, a ─Ṫ→ s' (N×K logits)
+//! ```
+//!
+//! Ṫ is "local, influence-naive": N learned next-factor queries cross-attend, with α-entmax
+//! (α = 1.5), over the N input-factor embeddings and one action embedding. Entmax gives exact zeros,
+//! so the attention matrix (N × (N+1)) reads as the parent sets of a factored 2DBN.
+//! `WorldModel` is the networks; `WorldModelTrainer` owns the variables, the optimiser and the
+//! temperature schedule, and runs one update per `train_step`.
+
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::entmax::entmax;
+use crate::gumbel::{TemperatureSchedule, gumbel_softmax, kl_to_uniform, one_hot_argmax};
+
+/// Object classes per cell (MiniGrid ids 0..=10).
+pub const NUM_CLASSES: i64 = gridworld::object::NUM_KINDS as i64;
+
+/// Every world-model hyperparameter, with its default.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldModelConfig {
+    /// Side of the (square) observation (5, the follower's view).
+    pub view_size: i64,
+    /// Observation factors C (16) with F classes each (8).
+    pub c: i64,
+    pub f: i64,
+    /// State factors N (8) with K classes each (8), as the predecessor.
+    pub n: i64,
+    pub k: i64,
+    /// Width of the encoder/decoder MLPs (256).
+    pub hidden: i64,
+    /// Width of the transition's attention (64) and of its output MLP (64; the mean-field kernels
+    /// evaluate it B·N·K times per step, so it stays small).
+    pub attn_dim: i64,
+    pub trans_hidden: i64,
+    /// α of the transition's entmax attention (1.5).
+    pub alpha: f64,
+    /// Follower actions (4).
+    pub num_actions: i64,
+    /// Weight β of the KL of q(c|o) and q(s|c) to uniform priors (1e-3).
+    pub beta: f64,
+    /// Weight of the transition KL (1.0) and of the reconstruction of o_{t+1} from Ṫ (1.0).
+    pub trans_weight: f64,
+    pub next_recon_weight: f64,
+    /// Adam learning rate (1e-3).
+    pub lr: f64,
+    /// Power of the inverse class frequency weighting the reconstruction losses (0: unweighted;
+    /// 0.5 weighted by 1/√frequency learned less and collapsed more often, docs/DECISIONS.md).
+    pub class_weight_power: f64,
+    /// Straight-through (hard) one-hot samples in training (false).
+    pub hard: bool,
+    /// Gumbel noise in the training samples (false: the tempered softmax itself). With noise from
+    /// the first update the latents collapse to a constant code on this data (measured; see
+    /// docs/DECISIONS.md), so it is an option, not the default.
+    pub noise: bool,
+    /// Gumbel temperature τ, annealed 1.0 → 0.5.
+    pub tau: TemperatureSchedule,
+}
+
+impl Default for WorldModelConfig {
+    fn default() -> Self {
+        WorldModelConfig {
+            view_size: 5,
+            c: 16,
+            f: 8,
+            n: 8,
+            k: 8,
+            hidden: 256,
+            attn_dim: 64,
+            trans_hidden: 64,
+            alpha: 1.5,
+            num_actions: 4,
+            beta: 1e-3,
+            trans_weight: 1.0,
+            next_recon_weight: 1.0,
+            lr: 1e-3,
+            class_weight_power: 0.0,
+            hard: false,
+            noise: false,
+            tau: TemperatureSchedule::default(),
+        }
+    }
+}
+
+impl WorldModelConfig {
+    /// Cells per observation.
+    pub fn cells(&self) -> i64 {
+        self.view_size * self.view_size
+    }
+
+    /// The architecture string hashed into weight files.
+    pub fn arch(&self) -> String {
+        format!(
+            "world_model v1 vs={} C={} F={} N={} K={} hidden={} attn={} trans_hidden={} alpha={} A={}",
+            self.view_size,
+            self.c,
+            self.f,
+            self.n,
+            self.k,
+            self.hidden,
+            self.attn_dim,
+            self.trans_hidden,
+            self.alpha,
+            self.num_actions
+        )
+    }
+}
+
+/// Two-layer ReLU MLP.
+fn mlp(p: nn::Path, i: i64, h: i64, o: i64) -> nn::Sequential {
+    nn::seq()
+        .add(nn::linear(&p / "l1", i, h, Default::default()))
+        .add_fn(|x| x.relu())
+        .add(nn::linear(&p / "l2", h, h, Default::default()))
+        .add_fn(|x| x.relu())
+        .add(nn::linear(&p / "l3", h, o, Default::default()))
+}
+
+/// The local transition Ṫ(s' | s, a) with entmax cross-attention.
+#[derive(Debug)]
+pub struct TransitionModel {
+    factor_in: nn::Linear,
+    factor_pos: Tensor,
+    action: nn::Embedding,
+    queries: Tensor,
+    key: nn::Linear,
+    value: nn::Linear,
+    out: nn::Sequential,
+    n: i64,
+    k: i64,
+    d: i64,
+    alpha: f64,
+}
+
+impl TransitionModel {
+    fn new(p: nn::Path, cfg: &WorldModelConfig) -> TransitionModel {
+        let d = cfg.attn_dim;
+        let init = nn::Init::Randn { mean: 0.0, stdev: 0.1 };
+        TransitionModel {
+            factor_in: nn::linear(&p / "factor_in", cfg.k, d, Default::default()),
+            factor_pos: p.var("factor_pos", &[cfg.n, d], init),
+            action: nn::embedding(&p / "action", cfg.num_actions, d, Default::default()),
+            queries: p.var("queries", &[cfg.n, d], init),
+            key: nn::linear(&p / "key", d, d, Default::default()),
+            value: nn::linear(&p / "value", d, d, Default::default()),
+            out: mlp(&p / "out", 2 * d, cfg.trans_hidden, cfg.k),
+            n: cfg.n,
+            k: cfg.k,
+            d,
+            alpha: cfg.alpha,
+        }
+    }
+
+    /// Next-state logits and the attention matrix (the learned 2DBN parents; column N is the
+    /// action). `s`: [B, N, K] (samples or beliefs), `a`: [B] i64.
+    pub fn forward(&self, s: &Tensor, a: &Tensor) -> (Tensor, Tensor) {
+        let b = s.size()[0];
+        let tokens = self.factor_in.forward(s) + &self.factor_pos; // [B, N, d]
+        let act = self.action.forward(a).unsqueeze(1); // [B, 1, d]
+        let tokens = Tensor::cat(&[tokens, act], 1); // [B, N+1, d]
+        let keys = self.key.forward(&tokens); // [B, N+1, d]
+        let values = self.value.forward(&tokens); // [B, N+1, d]
+        let q = self.queries.unsqueeze(0).expand([b, self.n, self.d], false); // [B, N, d]
+        let scores = q.matmul(&keys.transpose(1, 2)) / (self.d as f64).sqrt(); // [B, N, N+1]
+        let attn = entmax(&scores, self.alpha, -1); // [B, N, N+1], exact zeros
+        let ctx = attn.matmul(&values); // [B, N, d]
+        let logits = self.out.forward(&Tensor::cat(&[q, ctx], -1)); // [B, N, K]
+        (logits, attn)
+    }
+
+    /// Mean-field reference kernels (SPEC §4): `K[b, j, x, y]` = Ṫ's next-state marginal of
+    /// factor j when factor j is x and every other factor is at the belief `belief[b]`.
+    /// `belief`: [B, N, K]; `a`: [B]. Returns [B, N, K, K], rows summing to one.
+    ///
+    /// Only query j's output is needed for factor j, and replacing input factor j changes only key
+    /// and value j, so this evaluates B·N·K query outputs instead of B·N·K full transitions.
+    pub fn kernels(&self, belief: &Tensor, a: &Tensor) -> Tensor {
+        let (b, n, k, d) = (belief.size()[0], self.n, self.k, self.d);
+        let opts = (belief.kind(), belief.device());
+        let tokens = self.factor_in.forward(belief) + &self.factor_pos; // [B, N, d]
+        let act = self.action.forward(a).unsqueeze(1); // [B, 1, d]
+        let tokens = Tensor::cat(&[tokens, act], 1); // [B, N+1, d]
+        let keys = self.key.forward(&tokens); // [B, N+1, d]
+        let values = self.value.forward(&tokens); // [B, N+1, d]
+        // replacement token of factor j set to class x: [N, K, d] (no batch dependence)
+        let eye = Tensor::eye(k, opts);
+        let rep = self.factor_in.forward(&eye).unsqueeze(0) + self.factor_pos.unsqueeze(1); // [N, K, d]
+        let rep_keys = self.key.forward(&rep); // [N, K, d]
+        let rep_values = self.value.forward(&rep); // [N, K, d]
+        let scale = (d as f64).sqrt();
+        let base = self.queries.unsqueeze(0).matmul(&keys.transpose(1, 2)) / scale; // [B, N, N+1]
+        let own = (self.queries.unsqueeze(1) * &rep_keys).sum_dim_intlist(-1, false, Kind::Float) / scale; // [N, K]
+        // scores[b, j, x, m]: base[b, j, m], except m = j where it is own[j, x]
+        let diag = Tensor::eye(n, opts).view([1, n, 1, n]); // [1, N, 1, N] (m = j)
+        let diag = Tensor::cat(&[diag, Tensor::zeros([1, n, 1, 1], opts)], -1); // [1, N, 1, N+1]
+        let scores: Tensor = base.unsqueeze(2) * (1.0 - &diag) + own.view([1, n, k, 1]) * &diag; // [B, N, K, N+1]
+        let attn = entmax(&scores, self.alpha, -1); // [B, N, K, N+1]
+        // context: attention over the unchanged values, plus the replaced value at m = j
+        let off: Tensor = &attn * (1.0 - &diag);
+        let ctx = off.view([b, n * k, n + 1]).matmul(&values).view([b, n, k, d])
+            + (&attn * &diag).sum_dim_intlist(-1, true, Kind::Float) * rep_values.unsqueeze(0); // [B, N, K, d]
+        let q = self.queries.view([1, n, 1, d]).expand([b, n, k, d], false);
+        self.out.forward(&Tensor::cat(&[q, ctx], -1)).softmax(-1, Kind::Float) // [B, N, K, K]
+    }
+
+    /// [`TransitionModel::kernels`] the slow, literal way: one full transition per (b, j, x).
+    pub fn kernels_naive(&self, belief: &Tensor, a: &Tensor) -> Tensor {
+        let (b, n, k) = (belief.size()[0], self.n, self.k);
+        let eye = Tensor::eye(k, (belief.kind(), belief.device())); // [K, K]
+        // inputs[b, j, x] = belief[b] with factor j replaced by one-hot x: [B, N, K, N, K]
+        let base = belief.view([b, 1, 1, n, k]).expand([b, n, k, n, k], false);
+        let factor = Tensor::eye(n, (belief.kind(), belief.device())).view([1, n, 1, n, 1]); // selects j
+        let onehot = eye.view([1, 1, k, 1, k]);
+        let inputs: Tensor = &base * (1.0 - &factor) + onehot * &factor; // [B, N, K, N, K]
+        let acts = a.view([b, 1]).expand([b, n * k], false).reshape([-1]);
+        let (logits, _) = self.forward(&inputs.reshape([b * n * k, n, k]), &acts);
+        let next = logits.softmax(-1, Kind::Float).view([b, n, k, n, k]); // [B, j, x, N, K]
+        // take factor j's own marginal: [B, N, K, K]
+        let idx = Tensor::arange(n, (Kind::Int64, belief.device()))
+            .view([1, n, 1, 1, 1])
+            .expand([b, n, k, 1, k], false);
+        next.gather(3, &idx, false).squeeze_dim(3)
+    }
+}
+
+/// Encoder logits are kept in (−LOGIT_BOUND, LOGIT_BOUND) by a scaled tanh: unbounded logits
+/// saturate the softmax within a few hundred updates on this data, its gradient vanishes and the
+/// code collapses to a constant (measured: seed-dependent collapse without the bound).
+const LOGIT_BOUND: f64 = 4.0;
+
+fn bounded(x: &Tensor) -> Tensor {
+    (x / LOGIT_BOUND).tanh() * LOGIT_BOUND
+}
+
+/// The discrete world model's networks.
+#[derive(Debug)]
+pub struct WorldModel {
+    pub cfg: WorldModelConfig,
+    obs_encoder: nn::Sequential,
+    state_encoder: nn::Sequential,
+    state_decoder: nn::Sequential,
+    obs_decoder: nn::Sequential,
+    pub transition: TransitionModel,
+}
+
+/// Object-id observations [B, vs, vs] (i64) from flat `[B, vs, vs, 3]` image bytes.
+pub fn ids_from_images(images: &[u8], batch: i64, view_size: i64, device: Device) -> Tensor {
+    Tensor::from_slice(images)
+        .view([batch, view_size, view_size, 3])
+        .select(3, 0)
+        .to_kind(Kind::Int64)
+        .to_device(device)
+}
+
+impl WorldModel {
+    /// The networks under `p`.
+    pub fn new(p: &nn::Path, cfg: &WorldModelConfig) -> WorldModel {
+        let cells = cfg.cells();
+        WorldModel {
+            cfg: cfg.clone(),
+            obs_encoder: mlp(p / "obs_encoder", cells * NUM_CLASSES, cfg.hidden, cfg.c * cfg.f),
+            state_encoder: mlp(p / "state_encoder", cfg.c * cfg.f, cfg.hidden, cfg.n * cfg.k),
+            state_decoder: mlp(p / "state_decoder", cfg.n * cfg.k, cfg.hidden, cfg.c * cfg.f),
+            obs_decoder: mlp(p / "obs_decoder", cfg.c * cfg.f, cfg.hidden, cells * NUM_CLASSES),
+            transition: TransitionModel::new(p / "transition", cfg),
+        }
+    }
+
+    /// q(c|o) logits: [B, vs, vs] ids → [B, C, F].
+    pub fn obs_logits(&self, ids: &Tensor) -> Tensor {
+        let b = ids.size()[0];
+        let x = ids.reshape([b, -1]).one_hot(NUM_CLASSES).to_kind(Kind::Float).reshape([b, -1]);
+        bounded(&self.obs_encoder.forward(&x)).view([b, self.cfg.c, self.cfg.f])
+    }
+
+    /// q(s|c) logits: [B, C, F] → [B, N, K].
+    pub fn state_logits(&self, c: &Tensor) -> Tensor {
+        let b = c.size()[0];
+        bounded(&self.state_encoder.forward(&c.reshape([b, -1]))).view([b, self.cfg.n, self.cfg.k])
+    }
+
+    /// p(o|s) per-cell logits: [B, N, K] → [B, cells, 11].
+    pub fn decode(&self, s: &Tensor) -> Tensor {
+        let b = s.size()[0];
+        let c = self.state_decoder.forward(&s.reshape([b, -1])).view([b, self.cfg.c, self.cfg.f]);
+        let c = c.softmax(-1, Kind::Float).reshape([b, -1]);
+        self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_CLASSES])
+    }
+
+    /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities
+    /// (the observation factors at their mode, no noise).
+    pub fn belief(&self, ids: &Tensor) -> Tensor {
+        let c = self.obs_logits(ids);
+        let c = if self.cfg.hard {
+            one_hot_argmax(&c, -1)
+        } else {
+            (c / self.cfg.tau.end).softmax(-1, Kind::Float)
+        };
+        self.state_logits(&c).softmax(-1, Kind::Float)
+    }
+
+    /// Decoded object ids of the most likely state of `belief` [B, N, K] → [B, cells].
+    pub fn decode_mode(&self, belief: &Tensor) -> Tensor {
+        self.decode(&one_hot_argmax(belief, -1)).argmax(-1, false)
+    }
+}
+
+/// One training batch of (o_t, a_t, o_{t+1}).
+pub struct ObsBatch {
+    /// [B, vs, vs] i64 object ids.
+    pub obs: Tensor,
+    /// [B] i64 follower actions.
+    pub action: Tensor,
+    /// [B, vs, vs] i64.
+    pub next_obs: Tensor,
+}
+
+/// Losses and accuracies of one update.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct WorldModelStats {
+    pub loss: f64,
+    pub recon: f64,
+    pub prior_kl: f64,
+    pub trans_kl: f64,
+    pub next_recon: f64,
+    pub tau: f64,
+}
+
+/// Held-out quality (SPEC issue 3 §3).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct WorldModelEval {
+    /// Cells where decode(mode q(s|o)) equals o.
+    pub recon_acc: f64,
+    /// Cells where decode(mode Ṫ(mode q(s|o_t), a_t)) equals o_{t+1}.
+    pub next_acc: f64,
+}
+
+/// Class-weighted cross-entropy of per-cell logits [B, cells, 11] against ids [B, vs, vs]:
+/// weights ∝ (1/frequency in the batch)^power (walls and empties dominate the views; power 0 is
+/// plain cross-entropy).
+fn weighted_ce(logits: &Tensor, ids: &Tensor, power: f64) -> Tensor {
+    let target = ids.reshape([-1]);
+    let counts = target.bincount::<Tensor>(None, NUM_CLASSES).to_kind(Kind::Float) + 1.0;
+    let w = (counts.sum(Kind::Float) / (&counts * NUM_CLASSES as f64)).pow_tensor_scalar(power);
+    let wt = w.index_select(0, &target); // [B*cells]
+    let logp = logits.reshape([-1, NUM_CLASSES]).log_softmax(-1, Kind::Float);
+    let nll = -logp.gather(1, &target.unsqueeze(1), false).squeeze_dim(1);
+    (nll * &wt).sum(Kind::Float) / wt.sum(Kind::Float)
+}
+
+/// Share of the uniform distribution mixed into training samples ("unimix", as DreamerV3): it keeps
+/// the softmaxes out of saturation, where their gradients vanish and the code collapses.
+const UNIMIX: f64 = 0.01;
+
+/// A relaxed categorical sample along the last dim: Gumbel-softmax with `noise`, else the
+/// tempered softmax itself; straight-through one-hot with `hard`.
+fn sample(logits: &Tensor, tau: f64, hard: bool, noise: bool) -> Tensor {
+    if noise {
+        gumbel_softmax(logits, tau, hard, -1)
+    } else {
+        let p = (logits / tau).softmax(-1, Kind::Float);
+        let k = *logits.size().last().unwrap() as f64;
+        let p = p * (1.0 - UNIMIX) + UNIMIX / k;
+        if hard { crate::gumbel::straight_through(&p, -1) } else { p }
+    }
+}
+
+/// The world model with its variables and optimiser.
+pub struct WorldModelTrainer {
+    pub vs: nn::VarStore,
+    pub model: WorldModel,
+    opt: nn::Optimizer,
+    /// Updates done.
+    pub step: u64,
+}
+
+impl WorldModelTrainer {
+    /// A fresh model on `device`.
+    pub fn new(cfg: &WorldModelConfig, device: Device) -> Result<WorldModelTrainer, tch::TchError> {
+        let vs = nn::VarStore::new(device);
+        let model = WorldModel::new(&vs.root(), cfg);
+        let opt = nn::Adam::default().build(&vs, cfg.lr)?;
+        Ok(WorldModelTrainer { vs, model, opt, step: 0 })
+    }
+
+    /// One update on (o_t, a_t, o_{t+1}) (SPEC §3 losses).
+    pub fn train_step(&mut self, batch: &ObsBatch) -> WorldModelStats {
+        let m = &self.model;
+        let cfg = &m.cfg;
+        let tau = cfg.tau.at(self.step);
+        let c_logits = m.obs_logits(&batch.obs); // [B, C, F]
+        let c = sample(&c_logits, tau, cfg.hard, cfg.noise);
+        let s_logits = m.state_logits(&c); // [B, N, K]
+        let s = sample(&s_logits, tau, cfg.hard, cfg.noise);
+        let recon = weighted_ce(&m.decode(&s), &batch.obs, cfg.class_weight_power);
+        let prior_kl = kl_to_uniform(&c_logits.softmax(-1, Kind::Float))
+            + kl_to_uniform(&s_logits.softmax(-1, Kind::Float));
+        // target: sg(q(s_{t+1} | o_{t+1}))
+        let q_next = tch::no_grad(|| {
+            let cn = one_hot_argmax(&m.obs_logits(&batch.next_obs), -1);
+            m.state_logits(&cn).softmax(-1, Kind::Float)
+        });
+        let (t_logits, _) = m.transition.forward(&s, &batch.action); // [B, N, K]
+        let log_p = t_logits.log_softmax(-1, Kind::Float);
+        let trans_kl = (&q_next * ((&q_next + 1e-10).log() - &log_p))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float);
+        let s_next = sample(&t_logits, tau, cfg.hard, cfg.noise);
+        let next_recon = weighted_ce(&m.decode(&s_next), &batch.next_obs, cfg.class_weight_power);
+        let loss = &recon
+            + cfg.beta * &prior_kl
+            + cfg.trans_weight * &trans_kl
+            + cfg.next_recon_weight * &next_recon;
+        self.opt.backward_step_clip_norm(&loss, 10.0);
+        self.step += 1;
+        WorldModelStats {
+            loss: loss.double_value(&[]),
+            recon: recon.double_value(&[]),
+            prior_kl: prior_kl.double_value(&[]),
+            trans_kl: trans_kl.double_value(&[]),
+            next_recon: next_recon.double_value(&[]),
+            tau,
+        }
+    }
+
+    /// Reconstruction and next-step accuracy on a held-out batch.
+    pub fn evaluate(&self, batch: &ObsBatch) -> WorldModelEval {
+        tch::no_grad(|| {
+            let m = &self.model;
+            let b = batch.obs.size()[0];
+            let belief = m.belief(&batch.obs);
+            let recon = m.decode_mode(&belief).eq_tensor(&batch.obs.reshape([b, -1]));
+            let s = one_hot_argmax(&belief, -1);
+            let (t_logits, _) = m.transition.forward(&s, &batch.action);
+            let next = m.decode_mode(&t_logits).eq_tensor(&batch.next_obs.reshape([b, -1]));
+            WorldModelEval {
+                recon_acc: recon.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
+                next_acc: next.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rollouts::Rollouts;
+
+    fn small() -> WorldModelConfig {
+        WorldModelConfig { hidden: 64, attn_dim: 16, ..WorldModelConfig::default() }
+    }
+
+    #[test]
+    fn kernels_are_the_mean_field_marginals_and_row_stochastic() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(3);
+        let t = WorldModelTrainer::new(&small(), Device::Cpu).unwrap();
+        let tm = &t.model.transition;
+        let belief = Tensor::randn([5, 8, 8], (Kind::Float, Device::Cpu)).softmax(-1, Kind::Float);
+        let a = Tensor::from_slice(&[0i64, 1, 2, 3, 2]);
+        let fast = tch::no_grad(|| tm.kernels(&belief, &a));
+        let slow = tch::no_grad(|| tm.kernels_naive(&belief, &a));
+        assert_eq!(fast.size(), vec![5, 8, 8, 8]);
+        let err = (&fast - &slow).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "fast and literal kernels differ by {err}");
+        let rows = fast.sum_dim_intlist(-1, false, Kind::Float);
+        assert!((rows - 1.0).abs().max().double_value(&[]) < 1e-5);
+        // one entry by hand: factor 2 set to class 5 in problem 1
+        let input = belief.get(1).copy();
+        input.get(2).copy_(&Tensor::eye(8, (Kind::Float, Device::Cpu)).get(5));
+        let (logits, attn) = tch::no_grad(|| tm.forward(&input.unsqueeze(0), &a.get(1).unsqueeze(0)));
+        let want = logits.get(0).get(2).softmax(-1, Kind::Float);
+        assert!((fast.get(1).get(2).get(5) - want).abs().max().double_value(&[]) < 1e-5);
+        // attention rows are distributions over the N factors and the action
+        assert_eq!(attn.size(), vec![1, 8, 9]);
+        assert!((attn.sum_dim_intlist(-1, false, Kind::Float) - 1.0).abs().max().double_value(&[]) < 1e-5);
+    }
+
+    #[test]
+    fn training_reduces_the_loss_and_learns_the_views() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(0);
+        let task = gridworld::task::PersonFollowingConfig::default();
+        let train = Rollouts::collect(task, 3000, 1, 0.5);
+        let test = Rollouts::collect(task, 500, 2, 0.5);
+        let idx: Vec<usize> = (0..500).collect();
+        let fresh = WorldModelTrainer::new(&WorldModelConfig::default(), Device::Cpu).unwrap();
+        let before = fresh.evaluate(&test.batch(&idx, Device::Cpu));
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+        let (t, restarts) = crate::pretrain::train_world_model(
+            &WorldModelConfig::default(),
+            &train,
+            1000,
+            64,
+            &mut rng,
+            Device::Cpu,
+            0,
+            4,
+        )
+        .unwrap();
+        let after = t.evaluate(&test.batch(&idx, Device::Cpu));
+        let constant = test.constant_accuracy(&idx);
+        // regression floors on a short run (1,000 updates), above the constant predictor; the
+        // quality goals are measured by `models pretrain` (docs/RESULTS.md)
+        let msg = format!("{before:?} -> {after:?}, constant {constant}, {restarts} restarts");
+        assert!(after.recon_acc > 0.80 && after.recon_acc > constant + 0.08, "{msg}");
+        assert!(after.next_acc > before.next_acc + 0.3, "{msg}");
+    }
+}

@@ -45,6 +45,9 @@ target-dir = "$CARGO_TARGET_DIR"
 [env]
 LIBTORCH = "$torch"
 LIBTORCH_CXX11_ABI = "1"
+# Tests run in parallel threads; libtorch's intra-op threads on top of them spin against each
+# other on a small machine. Binaries set their own thread count (--threads).
+OMP_NUM_THREADS = "1"
 TOML
 )
     if [ "$(cat "$cfg" 2>/dev/null)" != "$want" ]; then

@@ -114,3 +114,211 @@ pub fn provider(name: &str) -> Result<Box<dyn BeliefProvider>, ProviderError> {
         other => Err(ProviderError::Unknown(other.to_string())),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bridge::{BridgeConfig, BridgeTrainer, Potentials, Rollout};
+    use crate::rollouts::Rollouts;
+    use crate::weights::{self, WeightsError, WeightsMeta, arch_hash};
+    use crate::world_model::{WorldModelConfig, WorldModelTrainer};
+    use tch::Device;
+
+    const CPU: Device = Device::Cpu;
+    const NAMES: [&str; 4] = ["sb", "perfect", "none", "reference"];
+
+    fn wm_config() -> WorldModelConfig {
+        WorldModelConfig { hidden: 64, attn_dim: 16, trans_hidden: 32, ..Default::default() }
+    }
+
+    fn bridge_config() -> BridgeConfig {
+        BridgeConfig { hidden: 32, attn_dim: 16, ..Default::default() }
+    }
+
+    /// Ego views, plans, poses and leader views of `b` transitions of the default task.
+    struct Data {
+        ego: Tensor,
+        plan: Tensor,
+        pose: Tensor,
+        leader: Tensor,
+    }
+
+    fn data(b: usize, seed: u64) -> Data {
+        let r = Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 4 * b, seed, 0.5);
+        let idx: Vec<usize> = (0..4 * b).step_by(4).collect();
+        Data {
+            ego: r.batch(&idx, CPU).obs,
+            plan: r.plan_batch(&idx, CPU),
+            pose: r.pose_batch(&idx, CPU),
+            leader: r.leader_batch(&idx, CPU),
+        }
+    }
+
+    fn input(d: &Data) -> PerspectiveInput<'_> {
+        PerspectiveInput { ego: &d.ego, plan: &d.plan, pose: &d.pose, leader: Some(&d.leader) }
+    }
+
+    fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// Asserts `p` is a detached [b, 8, 8] batch of per-factor distributions.
+    fn assert_beliefs(p: &Tensor, b: i64, what: &str) {
+        assert_eq!(p.size(), vec![b, 8, 8], "{what}");
+        assert!(!p.requires_grad(), "{what}: a decision-time estimate must not build a graph");
+        assert!(p.min().double_value(&[]) >= 0.0, "{what} has negative entries");
+        let err = (p.sum_dim_intlist(-1, false, Kind::Float) - 1.0).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "{what} does not sum to 1 (off by {err})");
+    }
+
+    #[test]
+    fn providers_by_name() {
+        for name in NAMES {
+            assert_eq!(provider(name).unwrap().name(), name);
+        }
+        for bad in ["SB", "exact", ""] {
+            let err = provider(bad).err().expect("an unknown name is an error");
+            assert_eq!(err, ProviderError::Unknown(bad.to_string()));
+            let msg = err.to_string();
+            assert!(msg.contains(&format!("{bad:?}")), "{msg}");
+            for name in NAMES {
+                assert!(msg.contains(name), "the message should list {name}: {msg}");
+            }
+        }
+    }
+
+    #[test]
+    fn providers_estimate_what_their_condition_says() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(11);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let br = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
+        let d = data(6, 11);
+        let x = input(&d);
+        let models = Models { world_model: &wm.model, bridge: Some(&br.bridge) };
+        let est = |name: &str| provider(name).unwrap().estimate(&models, &x).unwrap();
+
+        let none = est("none");
+        assert_beliefs(&none, 6, "none");
+        assert!(none.equal(&Tensor::full([6, 8, 8], 0.125, (Kind::Float, CPU))), "none is not uniform");
+
+        let perfect = est("perfect");
+        assert_beliefs(&perfect, 6, "perfect");
+        assert!(max_abs(&perfect, &wm.model.belief(&d.leader)) < 1e-7, "perfect is not q(s | leader view)");
+        let no_leader = PerspectiveInput { leader: None, ..input(&d) };
+        let err = Perfect.estimate(&models, &no_leader).unwrap_err();
+        assert_eq!(err, ProviderError::NeedsLeaderView("perfect"));
+        assert!(err.to_string().contains("leader view"), "{err}");
+
+        let reference = est("reference");
+        assert_beliefs(&reference, 6, "reference");
+        let rollout = reference_rollout(&wm.model, &wm.model.belief(&d.ego), &d.plan);
+        assert!(max_abs(&reference, rollout.beliefs.last().unwrap()) < 1e-7, "reference is not b_n");
+
+        let sb = est("sb");
+        assert_beliefs(&sb, 6, "sb");
+        let shifted = perspective_shift(&wm.model, &br.bridge, &d.ego, &d.plan, &d.pose);
+        assert!(max_abs(&sb, &shifted) < 1e-7, "sb is not the perspective shift");
+        let no_bridge = Models { bridge: None, ..models };
+        assert_eq!(Sb.estimate(&no_bridge, &x).unwrap_err(), ProviderError::NeedsBridge);
+        // only `perfect` reads the leader view
+        for name in ["sb", "none", "reference"] {
+            let got = provider(name).unwrap().estimate(&models, &no_leader).unwrap();
+            assert!(got.equal(&est(name)), "{name} changed without the leader view");
+        }
+
+        // the conditions differ (the equalities above are not between identical tensors)
+        assert!(max_abs(&perfect, &reference) > 1e-3 && max_abs(&sb, &reference) > 1e-6);
+    }
+
+    /// Saves `vs` as `model`'s weights bytes for the architecture string `arch`.
+    fn save(vs: &tch::nn::VarStore, model: &str, arch: &str) -> Vec<u8> {
+        weights::to_bytes(vs, &WeightsMeta::new(model, vs, arch)).unwrap()
+    }
+
+    fn potentials(br: &BridgeTrainer, r: &Rollout, d: &Data) -> Potentials {
+        tch::no_grad(|| br.bridge.forward(r, &d.plan, &d.pose))
+    }
+
+    /// Whether two sets of potentials are bitwise equal.
+    fn same_potentials(a: &Potentials, b: &Potentials) -> bool {
+        a.log_psi.equal(&b.log_psi)
+            && a.log_phi.equal(&b.log_phi)
+            && a.gate.equal(&b.gate)
+            && a.time_attention.equal(&b.time_attention)
+    }
+
+    #[test]
+    fn weights_round_trip_for_world_model_and_bridge() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(12);
+        let (wcfg, bcfg) = (wm_config(), bridge_config());
+        let d = data(5, 12);
+
+        // world model: a fresh model believes otherwise until it loads the bytes
+        let src = WorldModelTrainer::new(&wcfg, CPU).unwrap();
+        let wm_bytes = save(&src.vs, "world_model", &wcfg.arch());
+        let mut dst = WorldModelTrainer::new(&wcfg, CPU).unwrap();
+        let (b_src, b_dst) = tch::no_grad(|| (src.model.belief(&d.ego), dst.model.belief(&d.ego)));
+        assert!(!b_src.equal(&b_dst));
+        let arch = arch_hash(&dst.vs, &wcfg.arch());
+        let meta = weights::from_bytes(&mut dst.vs, &wm_bytes, &arch).unwrap();
+        assert_eq!(meta.model, "world_model");
+        let b_dst = tch::no_grad(|| dst.model.belief(&d.ego));
+        assert!(b_src.equal(&b_dst), "beliefs differ after loading the world model's weights");
+        let (k_src, k_dst) = tch::no_grad(|| {
+            let a = d.plan.select(1, 0);
+            (src.model.transition.kernels(&b_src, &a), dst.model.transition.kernels(&b_src, &a))
+        });
+        assert!(k_src.equal(&k_dst), "transition kernels differ after loading");
+
+        // bridge: identical potentials after loading
+        let rollout = tch::no_grad(|| reference_rollout(&src.model, &b_src, &d.plan));
+        let bsrc = BridgeTrainer::new(&bcfg, CPU).unwrap();
+        let br_bytes = save(&bsrc.vs, "bridge", &bcfg.arch());
+        let mut bdst = BridgeTrainer::new(&bcfg, CPU).unwrap();
+        let before = potentials(&bdst, &rollout, &d);
+        assert!(!same_potentials(&potentials(&bsrc, &rollout, &d), &before), "two fresh bridges agree");
+        let arch = arch_hash(&bdst.vs, &bcfg.arch());
+        weights::from_bytes(&mut bdst.vs, &br_bytes, &arch).unwrap();
+        let loaded = potentials(&bdst, &rollout, &d);
+        assert!(
+            same_potentials(&potentials(&bsrc, &rollout, &d), &loaded),
+            "potentials differ after loading"
+        );
+
+        // wrong bytes are clear errors and leave the receiver as it was
+        let mut other = BridgeTrainer::new(&bcfg, CPU).unwrap();
+        let before = potentials(&other, &rollout, &d);
+        let arch = arch_hash(&other.vs, &bcfg.arch());
+        match weights::from_bytes(&mut other.vs, &wm_bytes, &arch) {
+            Err(e @ WeightsError::ArchMismatch { .. }) => {
+                let msg = e.to_string();
+                assert!(msg.contains("world_model") && msg.contains("architecture"), "{msg}");
+            }
+            r => panic!("world-model bytes loaded into a bridge: {:?}", r.map(|m| m.model)),
+        }
+        assert!(
+            same_potentials(&potentials(&other, &rollout, &d), &before),
+            "a rejected load changed the bridge"
+        );
+        // a bridge with the same variables but another α is another architecture
+        let alpha = BridgeConfig { alpha: 2.0, ..bcfg.clone() };
+        let mut other = BridgeTrainer::new(&alpha, CPU).unwrap();
+        let arch = arch_hash(&other.vs, &alpha.arch());
+        assert!(matches!(
+            weights::from_bytes(&mut other.vs, &br_bytes, &arch),
+            Err(WeightsError::ArchMismatch { .. })
+        ));
+        // a world model of another width
+        let wide = WorldModelConfig { hidden: 32, ..wcfg.clone() };
+        let mut other = WorldModelTrainer::new(&wide, CPU).unwrap();
+        let before = tch::no_grad(|| other.model.belief(&d.ego));
+        let arch = arch_hash(&other.vs, &wide.arch());
+        assert!(matches!(
+            weights::from_bytes(&mut other.vs, &wm_bytes, &arch),
+            Err(WeightsError::ArchMismatch { .. })
+        ));
+        assert!(tch::no_grad(|| other.model.belief(&d.ego)).equal(&before));
+    }
+}

@@ -2,6 +2,7 @@
 //! bridge solve on the same problems, at batch 1 and 64, and training updates/s of the world
 //! model, the bridge and the DQN at default sizes. Numbers, not asserts.
 
+use std::path::Path;
 use std::time::Instant;
 
 use gridworld::task::PersonFollowingConfig;
@@ -11,7 +12,17 @@ use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, PerspectiveInput,
 use crate::bridge::{BridgeBatch, BridgeConfig, BridgeTrainer, reference_rollout};
 use crate::dqn::{Dqn, DqnBatch, DqnConfig};
 use crate::rollouts::Rollouts;
+use crate::weights::{WeightsError, arch_hash, load_file};
 use crate::world_model::{WorldModelConfig, WorldModelTrainer};
+
+/// Why the benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Torch(#[from] tch::TchError),
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+}
 
 /// Median milliseconds of `f` over `reps` runs after 2 warm-ups.
 fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
@@ -28,14 +39,21 @@ fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
     t[t.len() / 2]
 }
 
-/// Runs every measurement and returns the markdown tables. Untrained weights: latency and
-/// throughput do not depend on the values (the exact solve's iteration count does, and is
-/// reported beside it).
-pub fn run(device: Device, reps: usize) -> Result<String, tch::TchError> {
+/// Runs every measurement and returns the markdown tables. With `weights` (a `models pretrain`
+/// output folder) the world model and bridge are the trained ones; otherwise freshly initialised:
+/// latency and throughput do not depend on the values, but the exact solve's iteration count does
+/// (it is reported beside it).
+pub fn run(device: Device, reps: usize, weights: Option<&Path>) -> Result<String, BenchError> {
     let task = PersonFollowingConfig::default();
     let data = Rollouts::collect(task, 2048, 7, 0.5);
-    let wm = WorldModelTrainer::new(&WorldModelConfig::default(), device)?;
-    let bridge = BridgeTrainer::new(&BridgeConfig::default(), device)?;
+    let mut wm = WorldModelTrainer::new(&WorldModelConfig::default(), device)?;
+    let mut bridge = BridgeTrainer::new(&BridgeConfig::default(), device)?;
+    if let Some(dir) = weights {
+        let arch = arch_hash(&wm.vs, &wm.model.cfg.arch());
+        load_file(&mut wm.vs, dir.join("world_model.safetensors"), &arch)?;
+        let arch = arch_hash(&bridge.vs, &bridge.bridge.cfg.arch());
+        load_file(&mut bridge.vs, dir.join("bridge.safetensors"), &arch)?;
+    }
     let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
     let mut out = String::new();
     out += "| decision-time operation | batch 1 (ms) | batch 64 (ms) |\n|---|---:|---:|\n";

@@ -202,7 +202,7 @@ pub fn tilt(rollout: &Rollout, pot: &Potentials) -> (Vec<Tensor>, Vec<Tensor>) {
     let mut marginals = vec![rollout.beliefs[0].shallow_clone()];
     for (t, kt) in rollout.kernels.iter().enumerate() {
         let log_psi = pot.log_psi.select(1, t as i64 + 1).unsqueeze(-2); // [B, N, 1, K]
-        let tb = ((kt + 1e-30).log() + &gate * log_psi).softmax(-1, Kind::Float); // [B, N, K, K]
+        let tb = ((kt + 1e-30).log() + &gate * log_psi).softmax(-1, kt.kind()); // [B, N, K, K]
         let next = marginals.last().unwrap().unsqueeze(-2).matmul(&tb).squeeze_dim(-2);
         kernels.push(tb);
         marginals.push(next);
@@ -321,4 +321,263 @@ pub fn perspective_shift(
         let (_, marginals) = tilt(&rollout, &pot);
         marginals.last().unwrap().shallow_clone()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rollouts::Rollouts;
+    use crate::world_model::{WorldModelConfig, WorldModelTrainer};
+
+    const CPU: Device = Device::Cpu;
+
+    fn wm_config() -> WorldModelConfig {
+        WorldModelConfig { hidden: 64, attn_dim: 16, trans_hidden: 32, ..Default::default() }
+    }
+
+    fn bridge_config() -> BridgeConfig {
+        BridgeConfig { hidden: 32, attn_dim: 16, ..Default::default() }
+    }
+
+    /// `m` transitions of the default person-following task.
+    fn data(m: usize, seed: u64) -> Rollouts {
+        Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), m, seed, 0.5)
+    }
+
+    fn batch(r: &Rollouts, idx: &[usize]) -> BridgeBatch {
+        BridgeBatch {
+            ego: r.batch(idx, CPU).obs,
+            leader: r.leader_batch(idx, CPU),
+            plan: r.plan_batch(idx, CPU),
+            pose: r.pose_batch(idx, CPU),
+        }
+    }
+
+    fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// Asserts `p` is non-negative and sums to one along its last dim.
+    fn assert_distributions(p: &Tensor, what: &str) {
+        assert!(p.min().double_value(&[]) >= 0.0, "{what} has negative entries");
+        let sums = p.sum_dim_intlist(-1, false, p.kind());
+        let err = (sums - 1.0).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "{what} does not sum to 1 (off by {err})");
+    }
+
+    /// Potentials with given log ψ̂ and gate (φ̂ and the attention are not read by `tilt`).
+    fn potentials(log_psi: Tensor, gate: Tensor) -> Potentials {
+        let (b, steps) = (log_psi.size()[0], log_psi.size()[1]);
+        let opts = (log_psi.kind(), log_psi.device());
+        Potentials {
+            log_phi: log_psi.zeros_like(),
+            log_psi,
+            gate,
+            time_attention: Tensor::full([b, steps, steps], 1.0 / steps as f64, opts),
+        }
+    }
+
+    #[test]
+    fn tilt_is_row_stochastic_reduces_to_the_reference_and_follows_the_doob_formula() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(1);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let r = data(64, 1);
+        let idx: Vec<usize> = (0..6).collect();
+        let bb = batch(&r, &idx);
+        let rollout = tch::no_grad(|| reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan));
+        let (b, n, nf, k) = (6, 8, 8, 8);
+        let opts = (Kind::Float, CPU);
+
+        // any ψ̂ and gate: row-stochastic kernels, marginals are distributions starting at b_0
+        let pot = potentials(Tensor::randn([b, n + 1, nf, k], opts) * 3.0, Tensor::rand([b, nf], opts));
+        let (kernels, marginals) = tilt(&rollout, &pot);
+        assert_eq!((kernels.len(), marginals.len()), (n as usize, n as usize + 1));
+        for (t, (tk, m)) in kernels.iter().zip(&marginals[1..]).enumerate() {
+            assert_eq!(tk.size(), vec![b, nf, k, k]);
+            assert_eq!(m.size(), vec![b, nf, k]);
+            assert_distributions(tk, &format!("tilted kernel {t}"));
+            assert_distributions(m, &format!("marginal {}", t + 1));
+        }
+        assert!(marginals[0].equal(&rollout.beliefs[0]));
+
+        // gate 0: no tilt at all, whatever ψ̂
+        let pot0 = potentials(pot.log_psi.shallow_clone(), Tensor::zeros([b, nf], opts));
+        let (k0, m0) = tilt(&rollout, &pot0);
+        assert_eq!((k0.len(), m0.len()), (rollout.kernels.len(), rollout.beliefs.len()));
+        for (t, (got, want)) in k0.iter().zip(&rollout.kernels).enumerate() {
+            let err = max_abs(got, want);
+            assert!(err < 1e-6, "gate 0: kernel {t} differs from the reference by {err}");
+        }
+        for (t, (got, want)) in m0.iter().zip(&rollout.beliefs).enumerate() {
+            let err = max_abs(got, want);
+            assert!(err < 1e-6, "gate 0: marginal {t} differs from the reference rollout by {err}");
+        }
+
+        // gate 1, ψ̂_s = v^s with v_y = y + 1: step t must use ψ̂_{t+1} (not ψ̂_t)
+        let v: Vec<f64> = (1..=k).map(|y| y as f64).collect();
+        let log_v = Tensor::from_slice(&v).log().to_kind(Kind::Float); // [K]
+        let s = Tensor::arange(n + 1, opts).view([1, n + 1, 1, 1]);
+        let pot1 =
+            potentials((s * log_v).expand([b, n + 1, nf, k], false).contiguous(), pot0.gate.ones_like());
+        let (k1, _) = tilt(&rollout, &pot1);
+        let (t, bi, j, x) = (2usize, 3, 4, 5);
+        let row: Vec<f64> =
+            Vec::try_from(rollout.kernels[t].get(bi).get(j).get(x).to_kind(Kind::Double)).unwrap();
+        let got: Vec<f64> = Vec::try_from(k1[t].get(bi).get(j).get(x).to_kind(Kind::Double)).unwrap();
+        let psi: Vec<f64> = v.iter().map(|vy| vy.powi(t as i32 + 1)).collect();
+        let z: f64 = row.iter().zip(&psi).map(|(kxy, p)| kxy * p).sum();
+        for y in 0..k as usize {
+            let want = row[y] * psi[y] / z;
+            assert!((got[y] - want).abs() < 1e-6, "T̄_{t}({y}|{x}) = {}, by hand {want}", got[y]);
+        }
+    }
+
+    #[test]
+    fn tilt_with_the_exact_potentials_hits_the_endpoint() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(2);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let r = data(200, 2);
+        let idx: Vec<usize> = (0..200).step_by(25).collect();
+        let bb = batch(&r, &idx);
+        let (rollout, bn) = tch::no_grad(|| {
+            (reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan), wm.model.belief(&bb.leader))
+        });
+        // the untrained kernels' rows barely depend on x, so K_0⋯K_7 is nearly rank one and the
+        // exact solve would be done after one iteration: perturb them per row
+        let noise: Vec<Tensor> =
+            rollout.kernels.iter().map(|kt| Tensor::randn(kt.size(), (Kind::Float, CPU)) * 3.0).collect();
+        for (kind, tol, bound) in [(Kind::Float, 1e-6, 1e-4), (Kind::Double, 1e-12, 1e-9)] {
+            let kernels: Vec<Tensor> = rollout
+                .kernels
+                .iter()
+                .zip(&noise)
+                .map(|(kt, e)| (kt.to_kind(kind).log() + e.to_kind(kind)).softmax(-1, kind))
+                .collect();
+            // renormalised in this precision: the solver rescales b_n to b_0's mass, so f32 softmax
+            // round-off would otherwise show up as an endpoint error of ~1e-7
+            let unit = |b: &Tensor| {
+                let b = b.to_kind(kind);
+                &b / b.sum_dim_intlist(-1, true, kind)
+            };
+            let (b0, bn) = (unit(&rollout.beliefs[0]), unit(&bn));
+            let sol = sinkhorn::solve(&kernels, &b0, &bn, tol, 10_000).unwrap();
+            assert!(sol.converged.all().int64_value(&[]) == 1, "{kind:?}: residual {}", sol.residual);
+            let exact = Rollout { beliefs: sinkhorn::reference_rollout(&kernels, &b0), kernels };
+            let gap = max_abs(exact.beliefs.last().unwrap(), &bn);
+            assert!(gap > 0.1, "the reference rollout already ends near b_n ({gap}): the test is vacuous");
+            let gate = Tensor::ones([idx.len() as i64, 8], (kind, CPU));
+            let pot = potentials(Tensor::stack(&sol.log_psi, 1), gate); // [B, n+1, N, K]
+            let (tilted, marginals) = tilt(&exact, &pot);
+            assert_eq!(marginals.last().unwrap().kind(), kind);
+            let err = max_abs(marginals.last().unwrap(), &bn);
+            assert!(err < bound, "{kind:?}: the tilt with exact ψ ends {err} away from b_n");
+            for t in 0..tilted.len() {
+                let err = max_abs(&tilted[t], &sol.kernels[t]);
+                assert!(err < bound, "{kind:?}: tilted kernel {t} is {err} from the Doob transform");
+                let err = max_abs(&marginals[t + 1], &sol.marginals[t + 1]);
+                assert!(err < bound, "{kind:?}: marginal {} is {err} from the bridge's", t + 1);
+            }
+        }
+    }
+
+    #[test]
+    fn forward_gives_log_potentials_gates_and_attention_of_the_right_shapes() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(3);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
+        let r = data(64, 3);
+        let idx: Vec<usize> = (0..5).collect();
+        let bb = batch(&r, &idx);
+        // the configured horizon (8) and a shorter plan (3)
+        for n in [8, 3] {
+            let plan = bb.plan.narrow(1, 0, n);
+            let rollout = tch::no_grad(|| reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &plan));
+            let pot = bridge.bridge.forward(&rollout, &plan, &bb.pose);
+            for (name, lp) in [("log ψ̂", &pot.log_psi), ("log φ̂", &pot.log_phi)] {
+                assert_eq!(lp.size(), vec![5, n + 1, 8, 8], "{name}");
+                assert!(lp.isfinite().all().int64_value(&[]) == 1, "{name} is not finite");
+                assert_distributions(&lp.exp(), name);
+            }
+            assert_eq!(pot.gate.size(), vec![5, 8]);
+            let (lo, hi) = (pot.gate.min().double_value(&[]), pot.gate.max().double_value(&[]));
+            assert!((0.0..=1.0).contains(&lo) && (0.0..=1.0).contains(&hi), "gate in [{lo}, {hi}]");
+            assert_eq!(pot.time_attention.size(), vec![5, n + 1, n + 1]);
+            assert_distributions(&pot.time_attention, "time attention");
+            assert!(pot.log_psi.requires_grad() && pot.gate.requires_grad(), "forward must be trainable");
+        }
+    }
+
+    #[test]
+    fn training_on_a_fixed_batch_reduces_the_endpoint_kl() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(4);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let r = data(300, 4);
+        let idx: Vec<usize> = (0..300).step_by(20).collect();
+        let bb = batch(&r, &idx);
+        let mut bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
+        let stats: Vec<BridgeStats> = (0..100).map(|_| bridge.train_step(&wm.model, &bb)).collect();
+        assert_eq!(bridge.step, 100);
+        for s in &stats {
+            assert!(
+                s.loss.is_finite() && s.endpoint_kl >= 0.0 && s.path_kl >= -1e-6 && s.distill >= 0.0,
+                "{s:?}"
+            );
+            assert!((0.0..=1.0).contains(&s.exact_converged), "{s:?}");
+        }
+        let first = stats[0].endpoint_kl;
+        let last: f64 = stats[90..].iter().map(|s| s.endpoint_kl).sum::<f64>() / 10.0;
+        assert!(last < 0.25 * first, "endpoint KL {first} -> {last} (mean of the last 10)");
+    }
+
+    #[test]
+    fn perspective_shift_is_the_last_tilted_marginal_without_gradient() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(5);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
+        let r = data(64, 5);
+        let idx: Vec<usize> = (10..17).collect();
+        let bb = batch(&r, &idx);
+        let got = perspective_shift(&wm.model, &bridge.bridge, &bb.ego, &bb.plan, &bb.pose);
+        let rollout = reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan);
+        let (_, marginals) = tilt(&rollout, &bridge.bridge.forward(&rollout, &bb.plan, &bb.pose));
+        let want = marginals.last().unwrap();
+        assert!(want.requires_grad(), "the comparison path should carry a gradient");
+        assert!(!got.requires_grad(), "perspective_shift must not build a graph");
+        assert_eq!(got.size(), vec![7, 8, 8]);
+        let err = max_abs(&got, want);
+        assert!(err < 1e-6, "perspective_shift differs from tilt(reference_rollout, forward) by {err}");
+        // and it is not the untilted reference endpoint
+        assert!(max_abs(&got, rollout.beliefs.last().unwrap()) > 1e-6);
+    }
+
+    #[test]
+    fn pose_features_layout() {
+        let f = pose_features(
+            &[-2, 1, 0, 2, 0],
+            &[3, 0, -1, 2, 0],
+            &[0, 3, 1, 2, 1],
+            &[true, false, false, true, false],
+            &[0, 20, u16::MAX, 4, 16],
+            5,
+        );
+        assert_eq!(f.size(), vec![5, POSE_DIM]);
+        assert_eq!(f.kind(), Kind::Float);
+        let got: Vec<f32> = Vec::try_from(f.view([-1])).unwrap();
+        #[rustfmt::skip]
+        let want: [f32; 40] = [
+            -0.4, 0.6,  1., 0., 0., 0.,  1.,  0.0,
+             0.2, 0.0,  0., 0., 0., 1.,  0.,  1.0, // age 20 is capped at 16
+             0.0, -0.2, 0., 1., 0., 0.,  0.,  1.0, // never seen
+             0.4, 0.4,  0., 0., 1., 0.,  1.,  0.25,
+             0.0, 0.0,  0., 1., 0., 0.,  0.,  1.0,
+        ];
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((g - w).abs() < 1e-7, "feature {} of row {}: {g}, want {w}", i % 8, i / 8);
+        }
+    }
 }

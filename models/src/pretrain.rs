@@ -28,7 +28,7 @@ pub struct PretrainConfig {
     pub held_out: usize,
     /// Fraction of expert (scripted-follower) moves (0.5).
     pub expert_frac: f64,
-    /// World-model and bridge updates (6,000 and 2,000) and the batch size (64).
+    /// World-model and bridge updates (10,000 and 2,000) and the batch size (64).
     pub wm_steps: usize,
     pub bridge_steps: usize,
     pub batch: usize,
@@ -47,7 +47,7 @@ impl Default for PretrainConfig {
             transitions: 40_000,
             held_out: 8_000,
             expert_frac: 0.5,
-            wm_steps: 6_000,
+            wm_steps: 10_000,
             bridge_steps: 2_000,
             batch: 64,
             seed: 0,
@@ -231,5 +231,33 @@ impl PretrainReport {
             s += &format!("| {} | {:.4} | {:.2} % |\n", p.name, p.kl, 100.0 * p.leader_view_acc);
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The whole pipeline on a small, fast configuration: a regression guard with conservative
+    /// floors, not the quality goal (that is `models pretrain` at the default size, docs/RESULTS.md).
+    #[test]
+    fn small_pretrain_orders_the_providers() {
+        let _rng = crate::pyref::torch_rng();
+        let cfg = PretrainConfig {
+            transitions: 4000,
+            held_out: 600,
+            wm_steps: 1200,
+            bridge_steps: 150,
+            log_every: 0,
+            ..PretrainConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        let kl = |name: &str| r.providers.iter().find(|p| p.name == name).unwrap().kl;
+        let table = r.table();
+        assert!(r.world_model.recon_acc > 0.85, "{table}");
+        assert!(r.world_model.next_acc > 0.75, "{table}");
+        assert!(kl("perfect") < 1e-6, "{table}");
+        assert!(kl("sb") < 0.8 * kl("reference"), "{table}");
+        assert!(kl("reference") < 0.8 * kl("none"), "{table}");
     }
 }

@@ -292,20 +292,22 @@ impl WorldModel {
     }
 
     /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities
-    /// (the observation factors at their mode, no noise).
+    /// (the observation factors coded as in training at the final temperature, without noise).
     pub fn belief(&self, ids: &Tensor) -> Tensor {
-        let c = self.obs_logits(ids);
-        let c = if self.cfg.hard {
-            one_hot_argmax(&c, -1)
-        } else {
-            (c / self.cfg.tau.end).softmax(-1, Kind::Float)
-        };
+        let c = sample(&self.obs_logits(ids), self.cfg.tau.end, self.cfg.hard, false);
         self.state_logits(&c).softmax(-1, Kind::Float)
     }
 
-    /// Decoded object ids of the most likely state of `belief` [B, N, K] → [B, cells].
+    /// The code the decoder and Ṫ read for a belief [B, N, K]: the belief sharpened to the final
+    /// training temperature with the training samples' uniform mix (one-hot with `hard`), so that
+    /// evaluation sees inputs shaped like the training samples.
+    pub fn code(&self, belief: &Tensor) -> Tensor {
+        sample(&(belief + 1e-10).log(), self.cfg.tau.end, self.cfg.hard, false)
+    }
+
+    /// Decoded object ids of a belief [B, N, K] → [B, cells] (per-cell argmax of p(o | code)).
     pub fn decode_mode(&self, belief: &Tensor) -> Tensor {
-        self.decode(&one_hot_argmax(belief, -1)).argmax(-1, false)
+        self.decode(&self.code(belief)).argmax(-1, false)
     }
 }
 
@@ -434,9 +436,9 @@ impl WorldModelTrainer {
             let b = batch.obs.size()[0];
             let belief = m.belief(&batch.obs);
             let recon = m.decode_mode(&belief).eq_tensor(&batch.obs.reshape([b, -1]));
-            let s = one_hot_argmax(&belief, -1);
-            let (t_logits, _) = m.transition.forward(&s, &batch.action);
-            let next = m.decode_mode(&t_logits).eq_tensor(&batch.next_obs.reshape([b, -1]));
+            let (t_logits, _) = m.transition.forward(&m.code(&belief), &batch.action);
+            let next =
+                m.decode_mode(&t_logits.softmax(-1, Kind::Float)).eq_tensor(&batch.next_obs.reshape([b, -1]));
             WorldModelEval {
                 recon_acc: recon.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
                 next_acc: next.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use models::pretrain::{PretrainConfig, run};
+use models::weights::{WeightsMeta, save_file};
 
 #[derive(Parser)]
 #[command(name = "models", about = "mindbridge's learning core: pre-training and benchmarks")]
@@ -21,7 +22,7 @@ enum Cmd {
         transitions: usize,
         #[arg(long, default_value_t = 8_000)]
         held_out: usize,
-        #[arg(long, default_value_t = 6_000)]
+        #[arg(long, default_value_t = 10_000)]
         wm_steps: usize,
         #[arg(long, default_value_t = 2_000)]
         bridge_steps: usize,
@@ -52,6 +53,9 @@ enum Cmd {
         /// Repetitions per measurement (the median is reported).
         #[arg(long, default_value_t = 30)]
         reps: usize,
+        /// A `models pretrain` output folder whose trained weights to use.
+        #[arg(long)]
+        weights: Option<PathBuf>,
     },
 }
 
@@ -93,12 +97,26 @@ fn main() -> Result<()> {
             );
             let md = out.join("report.md");
             std::fs::write(&md, &table).with_context(|| format!("writing {}", md.display()))?;
+            for (name, vs, arch, step) in [
+                ("world_model", &report.wm.vs, report.wm.model.cfg.arch(), report.wm.step),
+                ("bridge", &report.bridge.vs, report.bridge.bridge.cfg.arch(), report.bridge.step),
+            ] {
+                let mut meta = WeightsMeta::new(name, vs, &arch);
+                meta.step = step;
+                meta.config = Some(arch.clone());
+                let path = out.join(format!("{name}.safetensors"));
+                save_file(vs, &meta, &path).with_context(|| format!("saving {}", path.display()))?;
+                println!("wrote {}", path.display());
+            }
+            if report.restarts > 0 {
+                println!("the world model restarted {} time(s) after a collapsed start", report.restarts);
+            }
             Ok(())
         }
-        Cmd::Bench { device, threads, reps } => {
+        Cmd::Bench { device, threads, reps, weights } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
             tch::set_num_threads(threads as i32);
-            println!("{}", models::bench::run(device, reps).context("benchmarking")?);
+            println!("{}", models::bench::run(device, reps, weights.as_deref()).context("benchmarking")?);
             println!("device {device:?}, {threads} libtorch thread(s), median of {reps} runs");
             Ok(())
         }

@@ -35,3 +35,33 @@ pub fn python() -> Result<PathBuf, String> {
 pub fn scripts_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../python")
 }
+
+/// Runs `python/<script>` in the reference venv with `input` on stdin and returns its stdout;
+/// the error carries the script's stderr and says how to set the venv up.
+pub fn run_script(script: &str, input: Vec<u8>) -> Result<Vec<u8>, String> {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let python = python()?;
+    let path = scripts_dir().join(script);
+    let mut child = Command::new(&python)
+        .arg(&path)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e} (run scripts/setup)", python.display()))?;
+    let mut stdin = child.stdin.take().expect("piped stdin");
+    // write from another thread so a script that prints while reading cannot deadlock us
+    let writer = std::thread::spawn(move || stdin.write_all(&input));
+    let out = child.wait_with_output().map_err(|e| format!("waiting for python/{script}: {e}"))?;
+    let written = writer.join().expect("writer thread");
+    if !out.status.success() {
+        return Err(format!(
+            "python/{script} failed ({}; run scripts/setup?):\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    written.map_err(|e| format!("writing to python/{script}: {e}"))?;
+    Ok(out.stdout)
+}

@@ -3,9 +3,6 @@
 //! and 7, both see-through settings. Every step's image, direction, position, reward and flags
 //! must be identical.
 
-use std::io::Write;
-use std::process::{Command, Stdio};
-
 use gridworld::layout::Layout;
 use gridworld::object::{Color, DOOR_CLOSED, DOOR_LOCKED, DOOR_OPEN, Kind, Object};
 use gridworld::replay::{ReplayStep, replay};
@@ -104,30 +101,13 @@ fn show_image(img: &[Vec<[u8; 3]>]) -> String {
 
 /// Runs the MiniGrid reference on JSON-line cases; one parsed record list per case.
 fn run_reference(cases: &[serde_json::Value]) -> Vec<Vec<ReplayStep>> {
-    let python = gridworld::reference::python().unwrap_or_else(|e| panic!("{e}"));
-    let script = gridworld::reference::scripts_dir().join("minigrid_ref.py");
     let mut input = Vec::new();
     for c in cases {
         serde_json::to_writer(&mut input, c).unwrap();
         input.push(b'\n');
     }
-    let mut child = Command::new(&python)
-        .arg(&script)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start {}: {e} (run scripts/setup)", python.display()));
-    let mut stdin = child.stdin.take().unwrap();
-    let writer = std::thread::spawn(move || stdin.write_all(&input));
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap().unwrap();
-    assert!(
-        out.status.success(),
-        "the MiniGrid reference failed (run scripts/setup?):\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<&str> = std::str::from_utf8(&out.stdout).unwrap().lines().collect();
+    let stdout = gridworld::reference::run_script("minigrid_ref.py", input).unwrap_or_else(|e| panic!("{e}"));
+    let lines: Vec<&str> = std::str::from_utf8(&stdout).unwrap().lines().collect();
     assert_eq!(lines.len(), cases.len(), "one output line per case");
     lines.iter().map(|l| serde_json::from_str(l).unwrap()).collect()
 }

@@ -36,15 +36,16 @@ pub fn scripts_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../python")
 }
 
-/// Runs `python/<script>` in the reference venv with `input` on stdin and returns its stdout;
-/// the error carries the script's stderr and says how to set the venv up.
-pub fn run_script(script: &str, input: Vec<u8>) -> Result<Vec<u8>, String> {
+/// Runs `python/<script> args…` in the reference venv with `input` on stdin and returns its
+/// stdout; the error carries the script's stderr and says how to set the venv up.
+pub fn run_script(script: &str, args: &[&str], input: Vec<u8>) -> Result<Vec<u8>, String> {
     use std::io::Write;
     use std::process::{Command, Stdio};
     let python = python()?;
     let path = scripts_dir().join(script);
     let mut child = Command::new(&python)
         .arg(&path)
+        .args(args)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

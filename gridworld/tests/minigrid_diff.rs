@@ -106,7 +106,8 @@ fn run_reference(cases: &[serde_json::Value]) -> Vec<Vec<ReplayStep>> {
         serde_json::to_writer(&mut input, c).unwrap();
         input.push(b'\n');
     }
-    let stdout = gridworld::reference::run_script("minigrid_ref.py", input).unwrap_or_else(|e| panic!("{e}"));
+    let stdout =
+        gridworld::reference::run_script("minigrid_ref.py", &[], input).unwrap_or_else(|e| panic!("{e}"));
     let lines: Vec<&str> = std::str::from_utf8(&stdout).unwrap().lines().collect();
     assert_eq!(lines.len(), cases.len(), "one output line per case");
     lines.iter().map(|l| serde_json::from_str(l).unwrap()).collect()

@@ -4,7 +4,7 @@
 /// Runs `python/<script>` with `input` on stdin; panics with the script's stderr on failure.
 pub fn run(script: &str, input: &serde_json::Value) -> serde_json::Value {
     let body = serde_json::to_vec(input).unwrap();
-    let out = gridworld::reference::run_script(script, body).unwrap_or_else(|e| panic!("{e}"));
+    let out = gridworld::reference::run_script(script, &[], body).unwrap_or_else(|e| panic!("{e}"));
     serde_json::from_slice(&out).unwrap_or_else(|e| {
         panic!("python/{script} printed no JSON ({e}): {}", String::from_utf8_lossy(&out))
     })

@@ -207,8 +207,10 @@ impl TransitionModel {
         self.out.forward(&Tensor::cat(&[q, ctx], -1)).softmax(-1, Kind::Float) // [B, N, K, K]
     }
 
-    /// [`TransitionModel::kernels`] the slow, literal way: one full transition per (b, j, x).
-    pub fn kernels_naive(&self, belief: &Tensor, a: &Tensor) -> Tensor {
+    /// [`TransitionModel::kernels`] the slow, literal way: one full transition per (b, j, x); the
+    /// test's reference.
+    #[cfg(test)]
+    fn kernels_naive(&self, belief: &Tensor, a: &Tensor) -> Tensor {
         let (b, n, k) = (belief.size()[0], self.n, self.k);
         let eye = Tensor::eye(k, (belief.kind(), belief.device())); // [K, K]
         // inputs[b, j, x] = belief[b] with factor j replaced by one-hot x: [B, N, K, N, K]

@@ -2,10 +2,9 @@
 //! Numbers, not asserts: the table goes into docs/PERFORMANCE.md.
 
 use std::hint::black_box;
-use std::process::Command;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use gridworld::task::{BatchEnv, BatchObs, NUM_ACTIONS, PersonFollowing, PersonFollowingConfig};
 use gridworld::{Action, Grid, MiniGrid, MiniGridConfig, Object, Pose};
 use rand::{Rng, SeedableRng};
@@ -88,19 +87,11 @@ pub fn person_following_steps_per_s(envs: usize, seconds: f64) -> f64 {
 
 /// Python MiniGrid's steps/s for `env_id`, measured by `python/bench_minigrid.py`.
 fn python_steps_per_s(env_id: &str, seconds: f64) -> Result<(f64, String)> {
-    let python = gridworld::reference::python().map_err(anyhow::Error::msg)?;
-    let script = gridworld::reference::scripts_dir().join("bench_minigrid.py");
-    let out = Command::new(&python)
-        .arg(&script)
-        .arg(env_id)
-        .arg(seconds.to_string())
-        .output()
-        .with_context(|| format!("running {} {}", python.display(), script.display()))?;
-    if !out.status.success() {
-        bail!("the Python benchmark failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    }
+    let out =
+        gridworld::reference::run_script("bench_minigrid.py", &[env_id, &seconds.to_string()], Vec::new())
+            .map_err(anyhow::Error::msg)?;
     let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).context("parsing the Python benchmark's output")?;
+        serde_json::from_slice(&out).context("parsing the Python benchmark's output")?;
     let sps = v["steps_per_s"].as_f64().context("steps_per_s missing")?;
     Ok((sps, v["minigrid"].as_str().unwrap_or("?").to_string()))
 }

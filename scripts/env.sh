@@ -57,8 +57,21 @@ TOML
     fi
 }
 
+# The real Zenoh router, for the cluster test and broker-config/: zenohd 1.10.2 (the zenoh version the
+# workspace links) built once from crates.io into the cache, with its own lock file and target dir.
+export MINDBRIDGE_ZENOHD=$MINDBRIDGE_CACHE/zenohd/bin/zenohd
+mb_setup_zenohd() {
+    if [ -x "$MINDBRIDGE_ZENOHD" ] && "$MINDBRIDGE_ZENOHD" --version 2>/dev/null | grep -q '1\.10\.2'; then
+        return 0
+    fi
+    mb_log "building zenohd 1.10.2 into $MINDBRIDGE_CACHE/zenohd (once; about 15 minutes on 2 cores) ..."
+    cargo install zenohd --version 1.10.2 --locked --quiet \
+        --root "$MINDBRIDGE_CACHE/zenohd" --target-dir "$MINDBRIDGE_CACHE/zenohd-target"
+}
+
 mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python
     mb_setup_cargo
+    mb_setup_zenohd
 }

@@ -17,7 +17,8 @@ use crate::sinkhorn::{self, gauge_fixed, path_kl};
 use crate::world_model::WorldModel;
 
 /// Every bridge hyperparameter, with its default.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct BridgeConfig {
     /// State factors N and classes K (must match the world model: 8, 8).
     pub n: i64,

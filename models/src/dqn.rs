@@ -73,6 +73,11 @@ impl DqnConfig {
     pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
         apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
     }
+
+    /// The architecture string hashed into weight files.
+    pub fn arch(&self) -> String {
+        format!("dqn v1 D={} A={} hidden={:?}", self.input_dim, self.n_actions, self.hidden)
+    }
 }
 
 /// The Q-network: an MLP with ReLU between layers, scoring every action at once.
@@ -194,6 +199,11 @@ impl Dqn {
     /// Updates done so far.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// Sets the update counter (resuming from a checkpoint keeps the target-update phase).
+    pub fn set_updates(&mut self, updates: u64) {
+        self.updates = updates;
     }
 
     /// The online network's variables (what is broadcast to actors and checkpointed).

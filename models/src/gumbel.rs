@@ -27,7 +27,8 @@ pub fn one_hot_argmax(x: &Tensor, dim: i64) -> Tensor {
 }
 
 /// Exponential temperature annealing: `max(end, start · exp(−rate · step))`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TemperatureSchedule {
     /// Temperature at step 0 (1.0).
     pub start: f64,

@@ -21,7 +21,8 @@ use crate::gumbel::{TemperatureSchedule, gumbel_softmax, kl_to_uniform, one_hot_
 pub const NUM_CLASSES: i64 = gridworld::object::NUM_KINDS as i64;
 
 /// Every world-model hyperparameter, with its default.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct WorldModelConfig {
     /// Side of the (square) observation (5, the follower's view).
     pub view_size: i64,

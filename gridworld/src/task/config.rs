@@ -1,7 +1,8 @@
 //! Every parameter of the person-following task in one place, with its default and meaning.
 
 /// Reward constants (SPEC §2, the predecessor's values).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// Penalty for moving forward into the leader's cell.
     pub bump: f64,
@@ -31,7 +32,8 @@ impl Default for RewardConfig {
 }
 
 /// The person-following task's parameters. `Default` is PersonFollowing-9x9.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PersonFollowingConfig {
     /// Side of the square map, outer walls included (9; 11 and 15 are the larger variants).
     pub size: usize,

@@ -1,0 +1,65 @@
+//! `actor`: one actor process. Usually started by `learner --actors N`; start more by hand with
+//! `actor --connect tcp/HOST:PORT --config RUN_DIR/config.toml --id I` to join a running run.
+
+use std::path::PathBuf;
+
+use actor::run::{ActorOptions, run};
+use anyhow::Context;
+use clap::Parser;
+use node::RunConfig;
+use node::net::Join;
+
+#[derive(Parser, Debug)]
+#[command(about = "mindbridge actor: steps environments, acts on the learner's weights, sends experience")]
+struct Args {
+    /// Run config (TOML); defaults for every key not in it. The learner writes RUN_DIR/config.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set actor.num_envs=64 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// This actor's id (its environments are seeded seed + id).
+    #[arg(long, default_value_t = 0)]
+    id: u32,
+    /// Actors in the run, for the Ape-X exploration schedule.
+    #[arg(long, default_value_t = 1)]
+    num_actors: usize,
+    /// Endpoint of the learner (embedded run) or router, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// A Zenoh JSON5 config instead of --connect (cluster: broker-config/actor-client.json5).
+    #[arg(long)]
+    zenoh_config: Option<String>,
+    /// Prometheus endpoint address; port 0 picks a free port (logged).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    metrics_addr: String,
+    /// Write the bound metrics address to this file.
+    #[arg(long)]
+    metrics_file: Option<PathBuf>,
+    /// Stop after this many batched steps (0 = until stopped).
+    #[arg(long, default_value_t = 0)]
+    max_steps: u64,
+    /// Log JSON lines instead of text.
+    #[arg(long)]
+    log_json: bool,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    node::logging::init(args.log_json);
+    let cfg = RunConfig::load(args.config.as_deref(), &args.set).context("loading the run config")?;
+    let join = match (&args.zenoh_config, args.connect.is_empty()) {
+        (Some(path), _) => Join::File(path.clone()),
+        (None, false) => Join::Connect(args.connect.clone()),
+        (None, true) => Join::Connect(vec![cfg.net.listen.clone()]),
+    };
+    let opts = ActorOptions {
+        id: args.id,
+        num_actors: args.num_actors,
+        join,
+        metrics_addr: args.metrics_addr,
+        max_steps: args.max_steps,
+        metrics_file: args.metrics_file,
+    };
+    run(cfg, opts)
+}

@@ -1,0 +1,107 @@
+//! Atomic checkpoints and resume.
+//!
+//! Layout: `RUN/checkpoints/v00000042/{world_model,bridge,dqn}.safetensors` plus `state.json` (the
+//! counters, seed, config and git revision), and `RUN/checkpoints/LATEST` naming the newest one.
+//! A checkpoint is written into a temporary folder and renamed into place; LATEST is replaced
+//! atomically after that, so a crash at any moment leaves the previous checkpoint intact. The replay
+//! is not saved (it refills in seconds); optimiser moments are not saved either (documented in
+//! docs/DECISIONS.md), so Adam restarts its averages after a resume.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+use crate::core::{Counters, Learner};
+
+/// The sidecar.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct State {
+    pub counters: Counters,
+    pub seed: u64,
+    pub run_id: String,
+    pub git_revision: String,
+    pub config_toml: String,
+    pub wall_seconds: f64,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
+
+/// Writes a checkpoint of `learner` under `run_dir`; keeps the newest `keep`.
+pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -> anyhow::Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let name = format!("v{:08}-i{:010}", learner.counters.version, learner.counters.iterations);
+    let dir = root.join(&name);
+    let tmp = root.join(format!(".{name}.tmp"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp)?;
+    for model in proto::MODELS {
+        let (bytes, _) = learner.trainers.export(model, learner.counters.version)?;
+        write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
+    }
+    let state = State {
+        counters: learner.counters.clone(),
+        seed: learner.cfg.seed,
+        run_id: learner.cfg.run_id.clone(),
+        git_revision: node::config::git_revision(),
+        config_toml: learner.cfg.to_toml(),
+        wall_seconds,
+    };
+    write_atomic(&tmp.join("state.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::rename(&tmp, &dir).with_context(|| format!("publishing checkpoint {}", dir.display()))?;
+    write_atomic(&root.join("LATEST"), name.as_bytes())?;
+    // prune the oldest
+    let mut all: Vec<String> = std::fs::read_dir(&root)?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('v'))
+        .collect();
+    all.sort();
+    if all.len() > keep {
+        for old in &all[..all.len() - keep] {
+            let _ = std::fs::remove_dir_all(root.join(old));
+        }
+    }
+    Ok(dir)
+}
+
+/// The newest checkpoint under `run_dir`, if any.
+pub fn latest(run_dir: &Path) -> Option<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    let name = std::fs::read_to_string(root.join("LATEST")).ok()?;
+    let dir = root.join(name.trim());
+    dir.join("state.json").exists().then_some(dir)
+}
+
+/// Loads the checkpoint in `dir` into `learner`; returns the wall seconds already spent.
+pub fn restore(learner: &mut Learner, dir: &Path) -> anyhow::Result<f64> {
+    let text = std::fs::read_to_string(dir.join("state.json"))
+        .with_context(|| format!("reading {}", dir.join("state.json").display()))?;
+    let state: State = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}", dir.join("state.json").display()))?;
+    if state.run_id != learner.cfg.run_id {
+        anyhow::bail!(
+            "checkpoint {} belongs to run {:?}, not {:?}",
+            dir.display(),
+            state.run_id,
+            learner.cfg.run_id
+        );
+    }
+    for model in proto::MODELS {
+        let path = dir.join(format!("{model}.safetensors"));
+        learner.trainers.load(model, &path).with_context(|| format!("loading {}", path.display()))?;
+    }
+    learner.restore(state.counters);
+    Ok(state.wall_seconds)
+}

@@ -1,0 +1,79 @@
+//! Greedy evaluation on held-out seeds (SPEC §5): one episode per stream, streams seeded
+//! `eval_seed + i` (never an actor's seed), actions argmax Q under the learner's current models.
+
+use gridworld::task::{BatchEnv, BatchObs, EndReason};
+use models::belief::{BeliefProvider, Models};
+
+use actor::inference::{ObsSlices, object_ids, policy_features};
+
+use crate::trainer::Trainers;
+
+/// What an evaluation measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalResult {
+    pub episodes: usize,
+    pub mean_return: f64,
+    pub median_return: f64,
+    pub escort_rate: f64,
+}
+
+/// Runs `episodes` greedy episodes.
+pub fn evaluate(
+    trainers: &Trainers,
+    provider: &dyn BeliefProvider,
+    cfg: &node::RunConfig,
+    episodes: usize,
+) -> anyhow::Result<EvalResult> {
+    let n = episodes.max(1);
+    let mut env = BatchEnv::new(cfg.task, n, cfg.learner.eval_seed)?;
+    let mut obs = BatchObs::new(&cfg.task, n);
+    env.observe(&mut obs);
+    let mut done = vec![false; n];
+    let mut returns = vec![0.0f64; n];
+    let mut escorted = vec![false; n];
+    let (mut ids, mut lids) = (Vec::new(), Vec::new());
+    let m = Models { world_model: &trainers.wm.model, bridge: Some(&trainers.bridge.bridge) };
+    for _ in 0..=cfg.task.max_steps {
+        if done.iter().all(|&d| d) {
+            break;
+        }
+        ids.clear();
+        lids.clear();
+        object_ids(&obs.ego_image, &mut ids);
+        object_ids(&obs.leader_image, &mut lids);
+        let x = ObsSlices::of_batch(&obs, &ids, &lids);
+        let (f, _) = policy_features(&m, provider, &x, cfg.actor.age_cap, trainers.device)?;
+        let greedy: Vec<i64> = Vec::<i64>::try_from(trainers.dqn.greedy(&f).to_device(tch::Device::Cpu))?;
+        let actions: Vec<u8> = greedy.iter().map(|&a| a as u8).collect();
+        env.step(&actions, &mut obs)?;
+        for i in 0..n {
+            if !done[i] && (obs.terminated[i] || obs.truncated[i]) {
+                done[i] = true;
+                returns[i] = obs.episode_return[i] as f64;
+                escorted[i] = obs.end[i] == EndReason::Escorted;
+            }
+        }
+    }
+    for i in 0..n {
+        if !done[i] {
+            returns[i] = obs.episode_return[i] as f64;
+        }
+    }
+    let mut sorted = returns.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    Ok(EvalResult {
+        episodes: n,
+        mean_return: returns.iter().sum::<f64>() / n as f64,
+        median_return: median(&sorted),
+        escort_rate: escorted.iter().filter(|&&e| e).count() as f64 / n as f64,
+    })
+}
+
+/// Median of sorted values (NaN when empty).
+pub fn median(sorted: &[f64]) -> f64 {
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
+    }
+}

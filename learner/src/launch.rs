@@ -1,0 +1,169 @@
+//! The embedded default: the learner starts N local `actor` processes itself and restarts any that
+//! die, a bounded number of times each. The `actor` binary is looked up beside the learner's own
+//! executable (both come out of the same `cargo build`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+/// One supervised actor process.
+struct Slot {
+    id: u32,
+    child: Option<Child>,
+    restarts: u32,
+    gave_up: bool,
+}
+
+/// The local actors.
+pub struct Launcher {
+    exe: PathBuf,
+    args: Vec<String>,
+    num: usize,
+    logs: PathBuf,
+    endpoints: PathBuf,
+    slots: Vec<Slot>,
+    max_restarts: u32,
+    last_check: Instant,
+}
+
+/// The `actor` executable beside this one.
+pub fn actor_exe() -> anyhow::Result<PathBuf> {
+    let me = std::env::current_exe().context("locating the learner executable")?;
+    let exe = me.with_file_name("actor");
+    if !exe.exists() {
+        anyhow::bail!("no actor executable at {} (build it: cargo build --bins)", exe.display());
+    }
+    Ok(exe)
+}
+
+impl Launcher {
+    /// Starts `num` actors with ids 0..num, each `actor --config CONFIG --id I --num-actors N --connect EP`.
+    pub fn start(
+        num: usize,
+        config: &Path,
+        connect: &str,
+        run_dir: &Path,
+        max_restarts: u32,
+        extra: &[String],
+    ) -> anyhow::Result<Launcher> {
+        let exe = actor_exe()?;
+        let logs = run_dir.join("logs");
+        std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        let endpoints = run_dir.join("endpoints");
+        std::fs::create_dir_all(&endpoints).with_context(|| format!("creating {}", endpoints.display()))?;
+        let mut args = vec![
+            "--config".to_string(),
+            config.display().to_string(),
+            "--num-actors".into(),
+            num.to_string(),
+            "--connect".into(),
+            connect.into(),
+        ];
+        args.extend_from_slice(extra);
+        let mut l = Launcher {
+            exe,
+            args,
+            num,
+            logs,
+            endpoints,
+            slots: Vec::new(),
+            max_restarts,
+            last_check: Instant::now(),
+        };
+        for id in 0..num as u32 {
+            let child = l.spawn(id)?;
+            l.slots.push(Slot { id, child: Some(child), restarts: 0, gave_up: false });
+        }
+        Ok(l)
+    }
+
+    fn spawn(&self, id: u32) -> anyhow::Result<Child> {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.logs.join(format!("actor-{id}.log")))
+            .context("opening the actor log")?;
+        let child = Command::new(&self.exe)
+            .args(&self.args)
+            .args(["--id", &id.to_string()])
+            .arg("--metrics-file")
+            .arg(self.endpoints.join(format!("actor-{id}")))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {}", self.exe.display()))?;
+        tracing::info!(actor = id, pid = child.id(), "actor process started");
+        let _ = std::fs::write(self.endpoints.join(format!("actor-{id}.pid")), child.id().to_string());
+        Ok(child)
+    }
+
+    /// PIDs of the running actors, by id.
+    pub fn pids(&self) -> Vec<(u32, Option<u32>)> {
+        self.slots.iter().map(|s| (s.id, s.child.as_ref().map(|c| c.id()))).collect()
+    }
+
+    /// Restarts actors that exited (checked at most twice a second). Returns restarts done.
+    pub fn supervise(&mut self) -> u32 {
+        if self.last_check.elapsed() < Duration::from_millis(500) {
+            return 0;
+        }
+        self.last_check = Instant::now();
+        let mut restarted = 0;
+        for i in 0..self.slots.len() {
+            let status = match self.slots[i].child.as_mut().map(|c| c.try_wait()) {
+                Some(Ok(Some(status))) => status,
+                _ => continue,
+            };
+            let id = self.slots[i].id;
+            self.slots[i].child = None;
+            if self.slots[i].restarts >= self.max_restarts {
+                if !self.slots[i].gave_up {
+                    tracing::error!(actor = id, %status, "actor exited; restart limit reached, giving up on it");
+                    self.slots[i].gave_up = true;
+                }
+                continue;
+            }
+            self.slots[i].restarts += 1;
+            tracing::warn!(actor = id, %status, restart = self.slots[i].restarts, "actor exited; restarting");
+            match self.spawn(id) {
+                Ok(c) => {
+                    self.slots[i].child = Some(c);
+                    restarted += 1;
+                }
+                Err(e) => tracing::error!(actor = id, "restart failed: {e:#}"),
+            }
+        }
+        restarted
+    }
+
+    /// SIGTERM to every actor, then SIGKILL after `grace`.
+    pub fn stop(&mut self, grace: Duration) {
+        for s in &self.slots {
+            if let Some(c) = &s.child {
+                unsafe {
+                    libc::kill(c.id() as i32, libc::SIGTERM);
+                }
+            }
+        }
+        let t0 = Instant::now();
+        for s in &mut self.slots {
+            if let Some(c) = s.child.as_mut() {
+                loop {
+                    match c.try_wait() {
+                        Ok(Some(_)) | Err(_) => break,
+                        Ok(None) if t0.elapsed() > grace => {
+                            let _ = c.kill();
+                            let _ = c.wait();
+                            break;
+                        }
+                        Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                    }
+                }
+            }
+        }
+        tracing::info!(actors = self.num, "local actors stopped");
+    }
+}

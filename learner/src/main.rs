@@ -1,0 +1,98 @@
+//! `learner`: the training process. `learner --actors 4` is the whole system on one machine:
+//! embedded Zenoh on loopback, four local actor processes, a run directory under `runs/`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Parser;
+use learner::run::{LearnerOptions, run};
+use node::RunConfig;
+use node::net::Join;
+
+#[derive(Parser, Debug)]
+#[command(about = "mindbridge learner: trains world model, bridge and DQN from actors' experience")]
+struct Args {
+    /// Run config (TOML); every key not in it keeps its default (see --print-config).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set learner.max_seconds=60 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
+    #[arg(long)]
+    belief: Option<String>,
+    /// Run directory (default runs/<run_id>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Local actor processes to start and supervise (embedded default).
+    #[arg(long, default_value_t = 0)]
+    actors: usize,
+    /// Learner and actors in one process, deterministic for a seed (needs learner.max_env_steps).
+    #[arg(long)]
+    serial: bool,
+    /// Start from scratch even if the run directory has checkpoints.
+    #[arg(long)]
+    fresh: bool,
+    /// Endpoint to listen on (embedded; default net.listen = tcp/127.0.0.1:7447).
+    #[arg(long)]
+    listen: Option<String>,
+    /// A Zenoh JSON5 config instead of the embedded peer (cluster: broker-config/learner-client.json5).
+    #[arg(long)]
+    zenoh_config: Option<String>,
+    /// Prometheus endpoint address; port 0 picks a free port (printed).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    metrics_addr: String,
+    /// Log JSON lines instead of text (local actors too).
+    #[arg(long)]
+    log_json: bool,
+    /// Print the effective config as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    node::logging::init(args.log_json);
+    let mut set = args.set.clone();
+    if let Some(b) = &args.belief {
+        set.push(format!("belief={b}"));
+    }
+    if let Some(l) = &args.listen {
+        set.push(format!("net.listen={l:?}"));
+    }
+    let cfg = RunConfig::load(args.config.as_deref(), &set).context("loading the run config")?;
+    if args.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
+    if args.serial {
+        let summary = learner::serial::run(&cfg, &run_dir, args.actors.max(1))?;
+        println!("SUMMARY {}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
+    let join = match &args.zenoh_config {
+        Some(path) => Join::File(path.clone()),
+        None => Join::Listen(vec![cfg.net.listen.clone()]),
+    };
+    let mut actor_args = Vec::new();
+    if args.log_json {
+        actor_args.push("--log-json".to_string());
+    }
+    if let Some(path) = &args.zenoh_config {
+        // cluster: local actors join through the same router, with the actor-side config
+        let actor_cfg = path.replace("learner-client", "actor-client");
+        actor_args.extend(["--zenoh-config".to_string(), actor_cfg]);
+    }
+    run(
+        cfg,
+        LearnerOptions {
+            run_dir,
+            actors: args.actors,
+            join,
+            metrics_addr: args.metrics_addr,
+            fresh: args.fresh,
+            actor_args,
+        },
+    )
+}

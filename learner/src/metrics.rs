@@ -1,0 +1,88 @@
+//! The learner's metric set (SPEC §6 names, base units).
+
+use node::metrics::{MetricSet, latency_buckets, return_buckets};
+use prometheus::{Histogram, HistogramVec, IntCounter, IntCounterVec, IntGauge, IntGaugeVec};
+
+/// Every learner metric.
+pub struct LearnerMetrics {
+    pub set: MetricSet,
+    pub received: IntCounter,
+    pub batches: IntCounter,
+    pub rejected: IntCounterVec,
+    pub lost: IntCounter,
+    pub batch_bytes: Histogram,
+    pub env_steps: IntCounter,
+    pub replay_size: IntGauge,
+    pub updates: IntCounterVec,
+    pub update_duration: HistogramVec,
+    pub loss: prometheus::GaugeVec,
+    pub version: IntGaugeVec,
+    pub policy_lag: Histogram,
+    pub broadcast_bytes: IntCounter,
+    pub actors_alive: IntGauge,
+    pub episodes: IntCounter,
+    pub episode_return: Histogram,
+    pub eval_return: prometheus::Gauge,
+    pub actor_restarts: IntCounter,
+    pub rss: IntGauge,
+}
+
+impl LearnerMetrics {
+    pub fn new() -> LearnerMetrics {
+        let set = MetricSet::new("learner");
+        let m = LearnerMetrics {
+            received: set.counter("transitions_received_total", "Experience tuples received and accepted"),
+            batches: set.counter("batches_received_total", "Experience batches accepted"),
+            rejected: set.counter_vec(
+                "transitions_rejected_total",
+                "Experience messages rejected, by reason",
+                &["reason"],
+            ),
+            lost: set.counter("batches_lost_total", "Experience batches missing from the sequence numbers"),
+            batch_bytes: set.histogram(
+                "batch_bytes",
+                "Size of received experience messages, bytes",
+                prometheus::exponential_buckets(1024.0, 2.0, 16).unwrap(),
+            ),
+            env_steps: set.counter("env_steps_total", "Environment steps received (one per tuple)"),
+            replay_size: set.gauge("replay_size", "Tuples in replay"),
+            updates: set.counter_vec("updates_total", "Gradient updates, by model", &["model"]),
+            update_duration: set.histogram_vec(
+                "update_duration_seconds",
+                "Duration of one update, by model",
+                &["model"],
+                latency_buckets(),
+            ),
+            loss: set.float_gauge_vec("loss", "Last training loss, by model", &["model"]),
+            version: set.gauge_vec("weights_version", "Weights version broadcast, by model", &["model"]),
+            policy_lag: set.histogram(
+                "policy_lag",
+                "Learner DQN version minus the batch's behaviour version, in versions",
+                vec![0.0, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0],
+            ),
+            broadcast_bytes: set.counter("broadcast_bytes_total", "Weight bytes broadcast"),
+            actors_alive: set.gauge("actors_alive", "Actors with a live liveliness token"),
+            episodes: set.counter("episodes_total", "Episodes reported by actors"),
+            episode_return: set.histogram("episode_return", "Returns reported by actors", return_buckets()),
+            eval_return: set
+                .float_gauge("eval_return", "Mean greedy return on held-out seeds, last evaluation"),
+            actor_restarts: set.counter("actor_restarts_total", "Local actor processes restarted"),
+            rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
+            set,
+        };
+        for reason in proto::REJECT_REASONS {
+            m.rejected.with_label_values(&[reason]).inc_by(0);
+        }
+        for model in proto::MODELS {
+            m.updates.with_label_values(&[model]).inc_by(0);
+            m.version.with_label_values(&[model]).set(0);
+        }
+        m
+    }
+}
+
+impl Default for LearnerMetrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}

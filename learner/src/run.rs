@@ -1,0 +1,320 @@
+//! The learner process: Zenoh in (experience, stats, liveliness), Zenoh out (weights broadcast and
+//! the latest-weights queryable), the training loop, the run directory, local actors.
+//!
+//! The loop is single-threaded on purpose: libtorch updates are the bottleneck and run on this
+//! thread; between two updates it drains the bounded subscriber queues (experience first), so
+//! back-pressure is explicit: when the learner falls behind, the queue fills and Zenoh blocks the
+//! publishers (their puts use `CongestionControl::Block`).
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use node::RunConfig;
+use node::net::Join;
+use node::shutdown::Stop;
+use proto::{ActorReport, Keys, Limits, MODELS};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+use crate::checkpoint;
+use crate::core::Learner;
+use crate::eval::evaluate;
+use crate::launch::Launcher;
+use crate::records::Records;
+
+/// Options beyond the run config.
+#[derive(Clone, Debug)]
+pub struct LearnerOptions {
+    pub run_dir: PathBuf,
+    /// Local actor processes to start and supervise.
+    pub actors: usize,
+    pub join: Join,
+    pub metrics_addr: String,
+    /// Ignore existing checkpoints.
+    pub fresh: bool,
+    /// Extra arguments for local actors (e.g. `--log-json`).
+    pub actor_args: Vec<String>,
+}
+
+/// Writes the config (with the git revision) into the run directory; returns its path.
+pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(run_dir)
+        .with_context(|| format!("creating the run directory {}", run_dir.display()))?;
+    let path = run_dir.join("config.toml");
+    let text = format!(
+        "# mindbridge run config, git revision {}\n# every key is documented in node/src/config.rs\n{}",
+        node::config::git_revision(),
+        cfg.to_toml()
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// Runs the learner until the budget is spent or a signal arrives.
+pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
+    tch::set_num_threads(cfg.learner.threads.max(1) as i32);
+    let device = models::device::parse(&cfg.learner.device).map_err(|e| anyhow::anyhow!(e))?;
+    let run_dir = opts.run_dir.clone();
+    let config_path = write_config(&cfg, &run_dir)?;
+    let mut learner = Learner::new(&cfg, device)?;
+    let mut wall_before = 0.0;
+    if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
+        wall_before = checkpoint::restore(&mut learner, &dir)?;
+        tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
+            env_steps = learner.counters.env_steps, "resumed");
+    }
+    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.belief))?;
+    let provider = models::belief::provider(&cfg.belief)?;
+
+    let stop = Stop::new();
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    let metrics_addr = rt.block_on(async {
+        stop.on_signals();
+        node::metrics::serve(&opts.metrics_addr, learner.metrics.set.clone()).await
+    })?;
+    let endpoints = run_dir.join("endpoints");
+    std::fs::create_dir_all(&endpoints)?;
+    std::fs::write(endpoints.join("learner"), metrics_addr.to_string())?;
+
+    let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
+    let session = node::net::open(&opts.join)?;
+    let limits = Limits::default();
+    let experience = session
+        .declare_subscriber(keys.transitions_all())
+        .with(FifoChannel::new(cfg.learner.queue))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to experience: {e}"))?;
+    let stats = session
+        .declare_subscriber(keys.stats_all())
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to stats: {e}"))?;
+    let alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys.actors_all())
+        .history(true)
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to actor liveliness: {e}"))?;
+    let mut publishers = Vec::new();
+    for model in MODELS {
+        publishers.push(
+            session
+                .declare_publisher(keys.weights(model))
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the {model} weights publisher: {e}"))?,
+        );
+    }
+    // the latest encoded weights message per model, served to new actors
+    let latest: Arc<Mutex<[Option<Vec<u8>>; 3]>> = Arc::new(Mutex::new([None, None, None]));
+    let _queryable = {
+        let (latest, keys) = (latest.clone(), keys.clone());
+        session
+            .declare_queryable(keys.weights_latest_all())
+            .callback(move |query| {
+                let asked = query.key_expr().clone();
+                let slots = latest.lock().unwrap().clone();
+                for (i, model) in MODELS.iter().enumerate() {
+                    let key = keys.weights_latest(model);
+                    let Ok(k) = KeyExpr::try_from(key.clone()) else { continue };
+                    if let (true, Some(bytes)) = (asked.intersects(&k), &slots[i])
+                        && let Err(e) = query.reply(key, bytes.clone()).wait()
+                    {
+                        tracing::warn!("answering a latest-weights query: {e}");
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the latest-weights queryable: {e}"))?
+    };
+    let broadcast = |learner: &mut Learner| -> anyhow::Result<()> {
+        let msgs = learner.broadcast()?;
+        let mut slots = latest.lock().unwrap();
+        for (i, msg) in msgs.iter().enumerate() {
+            let bytes = proto::encode(msg);
+            learner.metrics.broadcast_bytes.inc_by(bytes.len() as u64);
+            if let Err(e) = publishers[i].put(bytes.clone()).wait() {
+                tracing::warn!("broadcasting {} weights: {e}", msg.model);
+            }
+            slots[i] = Some(bytes);
+        }
+        Ok(())
+    };
+    // weights exist from the start (a resumed run continues its versions), so actors never wait a
+    // whole broadcast period
+    broadcast(&mut learner)?;
+
+    let mut launcher = if opts.actors > 0 {
+        let connect = match &opts.join {
+            Join::Listen(eps) => eps.first().cloned().unwrap_or_else(|| cfg.net.listen.clone()),
+            _ => cfg.net.listen.clone(),
+        };
+        Some(Launcher::start(
+            opts.actors,
+            &config_path,
+            &connect,
+            &run_dir,
+            cfg.learner.max_actor_restarts,
+            &opts.actor_args,
+        )?)
+    } else {
+        None
+    };
+    eprintln!(
+        "mindbridge learner: run directory {}\n  learner metrics http://{metrics_addr}/metrics\n  actor metrics addresses appear in {}/",
+        run_dir.display(),
+        endpoints.display()
+    );
+
+    let t0 = Instant::now();
+    let wall = |t0: Instant| wall_before + t0.elapsed().as_secs_f64();
+    let l = cfg.learner.clone();
+    let (mut last_progress, mut last_plot, mut last_ckpt) = (Instant::now(), Instant::now(), Instant::now());
+    let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, BTreeSet::<u32>::new());
+    let mut warned = BTreeSet::<(String, u32)>::new();
+    let mut last_eval_iteration = learner.counters.iterations;
+    let reason;
+    loop {
+        if stop.is_set() {
+            reason = "signal";
+            break;
+        }
+        if l.max_env_steps > 0 && learner.counters.env_steps >= l.max_env_steps {
+            reason = "env-step budget";
+            break;
+        }
+        if l.max_seconds > 0.0 && wall(t0) >= l.max_seconds {
+            reason = "time budget";
+            break;
+        }
+        // 1. experience
+        while let Ok(Some(sample)) = experience.try_recv() {
+            let key_actor = proto::actor_from_key(sample.key_expr().as_str());
+            if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor) {
+                let label = why.split(':').next().unwrap_or("invalid").to_string();
+                if warned.insert((label, key_actor.unwrap_or(u32::MAX))) {
+                    tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
+                }
+            }
+        }
+        // 2. episode reports and liveliness
+        while let Ok(Some(sample)) = stats.try_recv() {
+            match proto::decode_report(&sample.payload().to_bytes(), &limits) {
+                Ok(ActorReport::Stats { run_id, actor_id, finished, .. }) if run_id == cfg.run_id => {
+                    for e in &finished {
+                        learner.counters.episodes += 1;
+                        learner.metrics.episodes.inc();
+                        learner.metrics.episode_return.observe(e.episode_return as f64);
+                        records.episode(wall(t0), learner.counters.env_steps, actor_id, e)?;
+                    }
+                }
+                Ok(ActorReport::Hello { actor_id, pid, belief, .. }) => {
+                    tracing::info!(actor = actor_id, pid, belief = %belief, "actor joined");
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!("refused a stats message: {e}"),
+            }
+        }
+        while let Ok(Some(sample)) = alive_sub.try_recv() {
+            if let Some(id) = proto::actor_from_key(sample.key_expr().as_str()) {
+                match sample.kind() {
+                    SampleKind::Put => alive.insert(id),
+                    SampleKind::Delete => {
+                        tracing::warn!(actor = id, "actor left (liveliness token gone)");
+                        alive.remove(&id)
+                    }
+                };
+            }
+            learner.metrics.actors_alive.set(alive.len() as i64);
+        }
+        if let Some(launcher) = launcher.as_mut() {
+            let n = launcher.supervise();
+            learner.metrics.actor_restarts.inc_by(n as u64);
+        }
+        // 3. training
+        let it = learner.iterate()?;
+        if it.broadcast {
+            broadcast(&mut learner)?;
+        }
+        let warm = learner.counters.wm_updates >= l.wm_warmup;
+        if l.eval_every > 0 && warm && learner.counters.iterations >= last_eval_iteration + l.eval_every {
+            last_eval_iteration = learner.counters.iterations;
+            let r = evaluate(&learner.trainers, &*provider, &cfg, l.eval_episodes)?;
+            learner.metrics.eval_return.set(r.mean_return);
+            records.eval(
+                wall(t0),
+                learner.counters.env_steps,
+                learner.counters.iterations,
+                learner.counters.version,
+                &r,
+            )?;
+            tracing::info!(
+                mean = r.mean_return,
+                median = r.median_return,
+                escort = r.escort_rate,
+                "greedy evaluation"
+            );
+        }
+        if !it.worked {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // 4. bookkeeping
+        if last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
+            let secs = last_progress.elapsed().as_secs_f64();
+            let c = &learner.counters;
+            eprintln!(
+                "[{:>6.0}s] {:>7.0} steps/s | env steps {:>8} | episodes {:>6} | median return {:>7.2} | v{} | actors alive {} | replay {} | updates wm {} bridge {} dqn {} | loss {:.3}/{:.3}/{:.3}",
+                wall(t0),
+                (c.env_steps - steps_at_progress) as f64 / secs,
+                c.env_steps,
+                records.episodes(),
+                records.median_recent(),
+                c.version,
+                alive.len(),
+                learner.replay.len(),
+                c.wm_updates,
+                c.bridge_updates,
+                c.dqn_updates,
+                learner.last_loss[0],
+                learner.last_loss[1],
+                learner.last_loss[2],
+            );
+            learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
+            steps_at_progress = c.env_steps;
+            last_progress = Instant::now();
+        }
+        if last_plot.elapsed().as_secs_f64() >= l.plot_every_s {
+            records.refresh()?;
+            last_plot = Instant::now();
+        }
+        if last_ckpt.elapsed().as_secs_f64() >= l.checkpoint_every_s {
+            let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
+            tracing::info!(checkpoint = %dir.display(), "checkpoint written");
+            last_ckpt = Instant::now();
+        }
+    }
+    tracing::info!(reason, "learner stopping");
+    let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
+    records.refresh()?;
+    if let Some(mut launcher) = launcher {
+        launcher.stop(Duration::from_secs(5));
+    }
+    let _ = session.close().wait();
+    eprintln!(
+        "mindbridge learner stopped ({reason}): {} env steps, {} episodes, median return of the last 100 {:.2}, version {}\n  checkpoint {}\n  curve {}",
+        learner.counters.env_steps,
+        records.episodes(),
+        records.median_recent(),
+        learner.counters.version,
+        dir.display(),
+        run_dir.join("returns.png").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,125 @@
+//! `--serial`: the learner and N actors in one process and one thread, for debugging and tests.
+//! The same [`ActorCore`] and [`Learner`] as the distributed run, the same wire encoding (every
+//! batch and weights message goes through `proto`'s encoder and decoder), no Zenoh and no clocks:
+//! the budget is counted in environment steps, so a seed gives the same run every time.
+
+use std::path::Path;
+
+use actor::ActorCore;
+use node::RunConfig;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::checkpoint;
+use crate::core::Learner;
+use crate::eval::evaluate;
+use crate::records::Records;
+
+/// What a serial run ended with (printed as one JSON line).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub env_steps: u64,
+    pub iterations: u64,
+    pub wm_updates: u64,
+    pub bridge_updates: u64,
+    pub dqn_updates: u64,
+    pub version: u64,
+    pub episodes: usize,
+    pub mean_return: f64,
+    pub last_eval_mean: Option<f64>,
+    /// SHA-256 of the final DQN weights (variable names and f32 values, in name order).
+    pub dqn_sha256: String,
+}
+
+/// Runs until `learner.max_env_steps` (which must be set).
+pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result<Summary> {
+    anyhow::ensure!(
+        cfg.learner.max_env_steps > 0,
+        "serial mode needs learner.max_env_steps > 0 (its budget)"
+    );
+    tch::set_num_threads(1);
+    crate::run::write_config(cfg, run_dir)?;
+    let device = tch::Device::Cpu;
+    let mut learner = Learner::new(cfg, device)?;
+    let mut records = Records::open(run_dir, &format!("{} - belief {} (serial)", cfg.run_id, cfg.belief))?;
+    let provider = models::belief::provider(&cfg.belief)?;
+    let mut actors: Vec<ActorCore> = (0..num_actors.max(1) as u32)
+        .map(|i| ActorCore::new(cfg, i, num_actors.max(1), device))
+        .collect::<anyhow::Result<_>>()?;
+    let limits = proto::Limits::default();
+    let mut returns = Vec::new();
+    let mut last_eval = None;
+    let deliver = |learner: &mut Learner, actors: &mut [ActorCore]| -> anyhow::Result<()> {
+        for msg in learner.broadcast()? {
+            let wire = proto::encode(&msg);
+            let msg =
+                proto::decode_weights(&wire, &limits).map_err(|e| anyhow::anyhow!("own weights: {e}"))?;
+            for a in actors.iter_mut() {
+                a.models.apply(&msg)?;
+            }
+        }
+        Ok(())
+    };
+    deliver(&mut learner, &mut actors)?;
+    while learner.counters.env_steps < cfg.learner.max_env_steps {
+        for a in actors.iter_mut() {
+            let out = a.step()?;
+            if let Some(batch) = out.batch {
+                let wire = proto::encode(&batch);
+                learner.accept(&wire, Some(a.id)).map_err(|e| anyhow::anyhow!("own batch rejected: {e}"))?;
+            }
+            for e in a.take_finished() {
+                returns.push(e.episode_return as f64);
+                records.episode(0.0, learner.counters.env_steps, a.id, &e)?;
+            }
+        }
+        let it = learner.iterate()?;
+        if it.broadcast {
+            deliver(&mut learner, &mut actors)?;
+        }
+        let l = &cfg.learner;
+        if it.worked && l.eval_every > 0 && learner.counters.iterations.is_multiple_of(l.eval_every) {
+            let r = evaluate(&learner.trainers, &*provider, cfg, l.eval_episodes)?;
+            records.eval(
+                0.0,
+                learner.counters.env_steps,
+                learner.counters.iterations,
+                learner.counters.version,
+                &r,
+            )?;
+            last_eval = Some(r.mean_return);
+        }
+    }
+    learner.counters.episodes = returns.len() as u64;
+    records.refresh()?;
+    checkpoint::save(&learner, run_dir, 0.0, 3)?;
+    // the tensors only: safetensors metadata is a hash map, its order differs between processes
+    let mut hasher = Sha256::new();
+    let vars = learner.trainers.dqn.online_vs().variables();
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    for name in names {
+        let t = vars[name].to_kind(tch::Kind::Float).flatten(0, -1);
+        hasher.update(name.as_bytes());
+        for x in Vec::<f32>::try_from(&t)? {
+            hasher.update(x.to_le_bytes());
+        }
+    }
+    let c = &learner.counters;
+    Ok(Summary {
+        env_steps: c.env_steps,
+        iterations: c.iterations,
+        wm_updates: c.wm_updates,
+        bridge_updates: c.bridge_updates,
+        dqn_updates: c.dqn_updates,
+        version: c.version,
+        episodes: returns.len(),
+        mean_return: if returns.is_empty() {
+            f64::NAN
+        } else {
+            returns.iter().sum::<f64>() / returns.len() as f64
+        },
+        last_eval_mean: last_eval,
+        dqn_sha256: format!("{:x}", hasher.finalize()),
+    })
+}

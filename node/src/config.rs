@@ -1,0 +1,372 @@
+//! The run configuration: one TOML file whose every key has a documented default
+//! (`RunConfig::default()`, printed by `learner --print-config`), overridable on the command line
+//! with `--set section.key=value`, and written into the run directory with the git revision.
+//!
+//! Overrides are applied to the TOML tree before it is deserialised, so a typo in a key or a value
+//! of the wrong type is reported with its path instead of being ignored.
+
+use std::path::Path;
+
+use gridworld::task::PersonFollowingConfig;
+use models::bridge::BridgeConfig;
+use models::dqn::DqnConfig;
+use models::world_model::WorldModelConfig;
+use serde::{Deserialize, Serialize};
+
+/// Everything a run needs, shared by the learner and its actors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Run id: the key-space prefix `mindbridge/<run_id>/` and the run directory's name.
+    pub run_id: String,
+    /// Base seed: actor i seeds its environments with `seed + i`; the learner's torch and replay
+    /// sampling derive theirs from it.
+    pub seed: u64,
+    /// Belief condition of SPEC §4: `sb`, `perfect`, `none` or `reference`.
+    pub belief: String,
+    /// The person-following task (PersonFollowing-9x9 by default).
+    pub task: PersonFollowingConfig,
+    pub actor: ActorConfig,
+    pub learner: LearnerConfig,
+    pub world_model: WorldModelConfig,
+    pub bridge: BridgeConfig,
+    pub dqn: DqnConfig,
+    pub net: NetConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            run_id: "pf".into(),
+            seed: 1,
+            belief: "sb".into(),
+            task: PersonFollowingConfig::default(),
+            actor: ActorConfig::default(),
+            learner: LearnerConfig::default(),
+            world_model: WorldModelConfig::default(),
+            bridge: BridgeConfig::default(),
+            dqn: DqnConfig::default(),
+            net: NetConfig::default(),
+        }
+    }
+}
+
+/// What each actor does.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorConfig {
+    /// Environments B stepped in lockstep, one batched inference per step (16).
+    pub num_envs: usize,
+    /// Steps per experience batch k: a batch carries k + 1 observations per environment (16).
+    pub send_every: usize,
+    /// Batched steps per second an actor takes at most (8; 0 = as fast as it can). On a small
+    /// machine the actors would otherwise starve the learner of CPU.
+    pub steps_per_second: f64,
+    /// Seconds between episode-summary reports on `stats/<actor>` (2).
+    pub stats_every_s: f64,
+    /// Seconds between latest-weights queries while some model has no weights yet (2).
+    pub weights_query_every_s: f64,
+    /// Cap of the observation age in the DQN features (16 steps).
+    pub age_cap: f64,
+    /// libtorch intra-op threads (1, SPEC §6).
+    pub threads: usize,
+    /// `cpu`, `cuda`, `cuda:N` or `auto`.
+    pub device: String,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        ActorConfig {
+            num_envs: 16,
+            send_every: 16,
+            steps_per_second: 8.0,
+            stats_every_s: 2.0,
+            weights_query_every_s: 2.0,
+            age_cap: 16.0,
+            threads: 1,
+            device: "cpu".into(),
+        }
+    }
+}
+
+/// What the learner does.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Replay capacity in experience tuples; the oldest are overwritten (200 000).
+    pub replay_capacity: usize,
+    /// Tuples in replay before the first update (2 000).
+    pub min_replay: usize,
+    /// Samples per update of each model (64).
+    pub batch_size: usize,
+    /// Reverb-style rate limit: DQN samples drawn per tuple inserted, at most (8). Updates wait
+    /// while `drawn > samples_per_insert · inserted + spi_tolerance`.
+    pub samples_per_insert: f64,
+    /// Slack of the rate limiter, in samples (4 096).
+    pub spi_tolerance: f64,
+    /// World-model-only updates before the bridge and the DQN start (1 500): the policy is
+    /// pointless over beliefs that do not yet encode the view.
+    pub wm_warmup: u64,
+    /// Update ratios: per learner iteration, a world-model update every `wm_every` iterations, a
+    /// bridge update every `bridge_every`, a DQN update every `dqn_every` (1, 2, 1).
+    pub wm_every: u64,
+    pub bridge_every: u64,
+    pub dqn_every: u64,
+    /// Broadcast all weights every this many learner iterations (100).
+    pub broadcast_every: u64,
+    /// Seconds between checkpoints (60; one more is written at the end).
+    pub checkpoint_every_s: f64,
+    /// Learner iterations between greedy evaluations on held-out seeds (1 500; 0 = never).
+    pub eval_every: u64,
+    /// Greedy evaluation episodes (32), on seeds `eval_seed + i`.
+    pub eval_episodes: usize,
+    pub eval_seed: u64,
+    /// Budget: stop after this many environment steps received (300 000; 0 = no limit) ...
+    pub max_env_steps: u64,
+    /// ... or this many seconds of wall time (720; 0 = no limit), whichever comes first.
+    pub max_seconds: f64,
+    /// Seconds between progress lines (5) and return-curve refreshes (15).
+    pub progress_every_s: f64,
+    pub plot_every_s: f64,
+    /// Subscriber queue of experience batches; the callback blocks when it is full (256).
+    pub queue: usize,
+    /// Restarts per local actor before the learner gives up on it (5).
+    pub max_actor_restarts: u32,
+    /// Highest actor id accepted (1 023): a batch from a larger id is rejected as `unknown_actor`.
+    pub max_actor_id: u32,
+    /// libtorch intra-op threads (1).
+    pub threads: usize,
+    /// `cpu`, `cuda`, `cuda:N` or `auto`.
+    pub device: String,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            replay_capacity: 200_000,
+            min_replay: 2_000,
+            batch_size: 64,
+            samples_per_insert: 8.0,
+            spi_tolerance: 4096.0,
+            wm_warmup: 1_500,
+            wm_every: 1,
+            bridge_every: 2,
+            dqn_every: 1,
+            broadcast_every: 100,
+            checkpoint_every_s: 60.0,
+            eval_every: 1_500,
+            eval_episodes: 32,
+            eval_seed: 1_000_000,
+            max_env_steps: 300_000,
+            max_seconds: 720.0,
+            progress_every_s: 5.0,
+            plot_every_s: 15.0,
+            queue: 256,
+            max_actor_restarts: 5,
+            max_actor_id: 1023,
+            threads: 1,
+            device: "cpu".into(),
+        }
+    }
+}
+
+/// How a process joins Zenoh.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// Endpoint the embedded learner listens on (`tcp/127.0.0.1:7447`); local actors connect to it.
+    pub listen: String,
+    /// A Zenoh JSON5 config file (e.g. `broker-config/learner-client.json5`) used instead of the
+    /// embedded set-up; empty = embedded.
+    pub zenoh_config: String,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        NetConfig { listen: "tcp/127.0.0.1:7447".into(), zenoh_config: String::new() }
+    }
+}
+
+/// Why a configuration could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("reading config file {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("config file {path} is not valid TOML: {source}")]
+    Parse { path: String, source: toml::de::Error },
+    #[error("override {0:?} is not of the form section.key=value")]
+    Override(String),
+    #[error("override {key}: {why}")]
+    OverridePath { key: String, why: String },
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+impl RunConfig {
+    /// The defaults, then `path` (if any), then each `key=value` override, validated.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<RunConfig, ConfigError> {
+        let mut tree = toml::Value::try_from(RunConfig::default()).expect("defaults serialise");
+        if let Some(path) = path {
+            let text = std::fs::read_to_string(path)
+                .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
+            let file: toml::Value = toml::from_str(&text)
+                .map_err(|source| ConfigError::Parse { path: path.display().to_string(), source })?;
+            merge(&mut tree, file);
+        }
+        for o in overrides {
+            apply_override(&mut tree, o)?;
+        }
+        let cfg: RunConfig =
+            tree.try_into().map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The config as TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if proto::Keys::new(&self.run_id).is_err() {
+            return bad(format!("run_id {:?} must be 1–64 characters of A–Z a–z 0–9 _ -", self.run_id));
+        }
+        if !["sb", "perfect", "none", "reference"].contains(&self.belief.as_str()) {
+            return bad(format!("belief {:?}: use sb, perfect, none or reference", self.belief));
+        }
+        if let Err(e) = self.task.validate() {
+            return bad(format!("task: {e}"));
+        }
+        let a = &self.actor;
+        if a.num_envs == 0 || a.num_envs > 1024 || a.send_every == 0 || a.send_every > 1024 {
+            return bad("actor.num_envs and actor.send_every must be in 1..=1024".into());
+        }
+        let l = &self.learner;
+        if l.batch_size == 0 || l.replay_capacity < l.batch_size || l.min_replay > l.replay_capacity {
+            return bad(
+                "learner: need 0 < batch_size <= replay_capacity and min_replay <= replay_capacity".into()
+            );
+        }
+        if l.wm_every == 0
+            || l.bridge_every == 0
+            || l.dqn_every == 0
+            || l.broadcast_every == 0
+            || l.queue == 0
+        {
+            return bad("learner: the *_every ratios, broadcast_every and queue must be >= 1".into());
+        }
+        if self.world_model.view_size as usize != self.task.view_size
+            || self.bridge.horizon as usize != self.task.horizon
+        {
+            return bad(
+                "world_model.view_size and bridge.horizon must match task.view_size and task.horizon".into(),
+            );
+        }
+        if self.dqn.input_dim
+            != models::dqn::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
+        {
+            return bad("dqn.input_dim must be 2·N·K + 6 of the world model".into());
+        }
+        Ok(())
+    }
+}
+
+/// Merges `src` into `dst` table by table (values of `src` win).
+fn merge(dst: &mut toml::Value, src: toml::Value) {
+    match (dst, src) {
+        (toml::Value::Table(d), toml::Value::Table(s)) => {
+            for (k, v) in s {
+                match d.get_mut(&k) {
+                    Some(existing) if existing.is_table() && v.is_table() => merge(existing, v),
+                    _ => {
+                        d.insert(k, v);
+                    }
+                }
+            }
+        }
+        (d, s) => *d = s,
+    }
+}
+
+/// Applies `a.b.c=value` to the tree: `value` is parsed as a TOML value, else taken as a string.
+fn apply_override(tree: &mut toml::Value, o: &str) -> Result<(), ConfigError> {
+    let (key, raw) = o.split_once('=').ok_or_else(|| ConfigError::Override(o.into()))?;
+    let key = key.trim();
+    if key.is_empty() {
+        return Err(ConfigError::Override(o.into()));
+    }
+    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut node = tree;
+    for (i, part) in parts.iter().enumerate() {
+        let table = node.as_table_mut().ok_or_else(|| ConfigError::OverridePath {
+            key: key.into(),
+            why: format!("{} is not a section", parts[..i].join(".")),
+        })?;
+        if i + 1 == parts.len() {
+            if !table.contains_key(*part) {
+                return Err(ConfigError::OverridePath { key: key.into(), why: "no such key".into() });
+            }
+            table.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = table.get_mut(*part).ok_or_else(|| ConfigError::OverridePath {
+            key: key.into(),
+            why: format!("no section {part}"),
+        })?;
+    }
+    unreachable!("split yields at least one part")
+}
+
+/// The git revision of the source tree, or "unknown" outside a checkout.
+pub fn git_revision() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let cfg = RunConfig::default();
+        let text = cfg.to_toml();
+        let dir = std::env::temp_dir().join(format!("mb-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(RunConfig::load(Some(&path), &[]).unwrap(), cfg);
+    }
+
+    #[test]
+    fn overrides_apply_and_typos_are_errors() {
+        let cfg = RunConfig::load(None, &["learner.batch_size=32".into(), "belief=none".into()]).unwrap();
+        assert_eq!(cfg.learner.batch_size, 32);
+        assert_eq!(cfg.belief, "none");
+        let e = RunConfig::load(None, &["learner.batch_sise=32".into()]).unwrap_err().to_string();
+        assert!(e.contains("no such key"), "{e}");
+        let e = RunConfig::load(None, &["learner.batch_size=\"x\"".into()]).unwrap_err().to_string();
+        assert!(e.contains("invalid"), "{e}");
+        let e = RunConfig::load(None, &["belief=sbb".into()]).unwrap_err().to_string();
+        assert!(e.contains("use sb"), "{e}");
+        assert!(matches!(RunConfig::load(None, &["nokey".into()]), Err(ConfigError::Override(_))));
+    }
+
+    #[test]
+    fn missing_file_is_a_clear_error() {
+        let e = RunConfig::load(Some(Path::new("/nonexistent/run.toml")), &[]).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/run.toml"), "{e}");
+    }
+}

@@ -1,0 +1,11 @@
+//! Process plumbing shared by the `actor` and `learner` binaries: the run configuration, Zenoh
+//! session set-up, the Prometheus endpoint, logging and shutdown signals. No learning math lives
+//! here (that is `models`) and no message layout (that is `proto`).
+
+pub mod config;
+pub mod logging;
+pub mod metrics;
+pub mod net;
+pub mod shutdown;
+
+pub use config::RunConfig;

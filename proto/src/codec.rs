@@ -1,0 +1,200 @@
+//! The bounded codec: the one module that touches `wincode`.
+//!
+//! **Wire format.** bincode's legacy layout (bincode 1.x, and 2.x's `legacy()` config), which is
+//! wincode's default configuration: integers and floats fixed-width little-endian, `String` and
+//! `Vec` as a `u64` little-endian length then the elements, structs as their fields in order, enums
+//! as a `u32` little-endian variant index then the variant's fields. Python's or anyone's bincode
+//! reader can parse it from the struct definitions alone.
+//!
+//! **Bounded decoding.** Every `decode_*` runs the same steps, each one a distinct [`Reject`]:
+//!
+//! 1. input longer than the applicable [`Limits`] byte cap → `TooLarge`, before looking inside;
+//! 2. the leading schema version peeked and compared first → `WrongSchema`, so a message of another
+//!    version is reported as such even if the rest no longer parses under this layout;
+//! 3. the decode itself → `Malformed`. No allocation is sized by an untrusted length beyond the
+//!    input: wincode reads from a slice and, for fixed-size elements (all of ours), checks that
+//!    `len × element size` bytes remain *before* it allocates the vector; strings are borrowed and
+//!    UTF-8-checked before they are copied. On top of that the decode configuration caps any single
+//!    sequence at [`MAX_SEQUENCE_BYTES`] (wincode's compile-time preallocation limit);
+//! 4. leftover bytes → `TrailingBytes`;
+//! 5. the message's contract ([`crate::validate`]) → `Invalid` / `NonFinite`.
+
+use wincode::config::{Configuration, PREALLOCATION_SIZE_LIMIT_DISABLED};
+use wincode::{SchemaRead, SchemaWrite};
+
+use crate::messages::{ActorReport, Control, ExperienceBatch, WeightsMessage};
+pub use crate::reject::{REASON_UNKNOWN_ACTOR, REASON_WRONG_RUN, REJECT_REASONS, Reject};
+use crate::validate;
+
+/// Largest single sequence (vector or string, in decoded bytes) any decode will allocate, whatever
+/// [`Limits`] says: wincode's preallocation limit is a compile-time constant, so it is the ceiling
+/// above the run-time byte caps, which are the limits that normally bind.
+pub const MAX_SEQUENCE_BYTES: usize = 256 << 20;
+
+/// Decoding configuration: bincode legacy layout, sequences capped at [`MAX_SEQUENCE_BYTES`].
+type DecodeConfig = Configuration<true, MAX_SEQUENCE_BYTES>;
+/// Encoding configuration: the same layout, no cap (we trust what we send; the receiver bounds it).
+type EncodeConfig = Configuration<true, PREALLOCATION_SIZE_LIMIT_DISABLED>;
+
+/// Bounds a receiver applies to untrusted messages. The defaults leave ample room for real runs
+/// (a 16 × 16-step batch with 5 × 5 views is about 52 KB) while refusing anything absurd.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Largest encoded experience batch, actor report or control message, in bytes.
+    pub max_message_bytes: usize,
+    /// Largest encoded weights message, in bytes (values above [`MAX_SEQUENCE_BYTES`] do not help:
+    /// the safetensors vector itself is capped there).
+    pub max_weights_bytes: usize,
+    /// Most environment streams one actor may run (E).
+    pub max_envs: u16,
+    /// Most steps in one experience batch (T).
+    pub max_steps: u16,
+    /// Longest local plan (H).
+    pub max_horizon: u8,
+    /// Largest view side (vs).
+    pub max_view: u8,
+    /// Largest grid coordinate a pose may hold.
+    pub max_grid: i32,
+    /// Largest |reward| of one step.
+    pub max_abs_reward: f32,
+    /// Longest free-form label (model name, architecture hash, belief name), in bytes.
+    pub max_string: usize,
+    /// Most finished-episode summaries in one stats report.
+    pub max_finished: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Limits {
+        Limits {
+            max_message_bytes: 16 << 20,
+            max_weights_bytes: 64 << 20,
+            max_envs: 1024,
+            max_steps: 1024,
+            max_horizon: 32,
+            max_view: 15,
+            max_grid: 64,
+            max_abs_reward: 1e4,
+            max_string: 128,
+            max_finished: 4096,
+        }
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+/// A top-level message of the system: something [`encode`] can put on the wire.
+pub trait Message: sealed::Sealed {
+    /// The type's name, for error text.
+    const NAME: &'static str;
+
+    /// Appends the encoding of `self` to `buf` (use [`encode`] / [`encode_into`]).
+    #[doc(hidden)]
+    fn append_to(&self, buf: &mut Vec<u8>);
+
+    /// Length of the encoding of `self`, in bytes.
+    #[doc(hidden)]
+    fn wire_len(&self) -> usize;
+}
+
+macro_rules! message {
+    ($ty:ty) => {
+        impl sealed::Sealed for $ty {}
+
+        impl Message for $ty {
+            const NAME: &'static str = stringify!($ty);
+
+            fn append_to(&self, buf: &mut Vec<u8>) {
+                buf.reserve(self.wire_len());
+                <$ty as SchemaWrite<EncodeConfig>>::write(&mut *buf, self)
+                    .expect("writing a message into a Vec cannot fail (no size cap on encode)");
+            }
+
+            fn wire_len(&self) -> usize {
+                <$ty as SchemaWrite<EncodeConfig>>::size_of(self)
+                    .expect("sizing a message cannot fail (no size cap on encode)")
+            }
+        }
+    };
+}
+
+message!(ExperienceBatch);
+message!(WeightsMessage);
+message!(ActorReport);
+message!(Control);
+
+/// Encodes a message into a new buffer of exactly its length.
+pub fn encode<T: Message>(msg: &T) -> Vec<u8> {
+    let mut buf = Vec::new();
+    msg.append_to(&mut buf);
+    buf
+}
+
+/// Encodes a message into `buf`, replacing its contents and reusing its capacity.
+pub fn encode_into<T: Message>(msg: &T, buf: &mut Vec<u8>) {
+    buf.clear();
+    msg.append_to(buf);
+}
+
+/// Length of a message's encoding, in bytes (without encoding it).
+pub fn encoded_len<T: Message>(msg: &T) -> usize {
+    msg.wire_len()
+}
+
+/// Decodes and validates an experience batch (cap: `limits.max_message_bytes`).
+pub fn decode_experience(bytes: &[u8], limits: &Limits) -> Result<ExperienceBatch, Reject> {
+    let b: ExperienceBatch = decode_bounded(bytes, limits.max_message_bytes, 0)?;
+    validate::experience(&b, limits)?;
+    Ok(b)
+}
+
+/// Decodes and validates a weights message (cap: `limits.max_weights_bytes`).
+pub fn decode_weights(bytes: &[u8], limits: &Limits) -> Result<WeightsMessage, Reject> {
+    let w: WeightsMessage = decode_bounded(bytes, limits.max_weights_bytes, 0)?;
+    validate::weights(&w, limits)?;
+    Ok(w)
+}
+
+/// Decodes and validates an actor report (cap: `limits.max_message_bytes`). Its schema version
+/// follows the 4-byte variant tag.
+pub fn decode_report(bytes: &[u8], limits: &Limits) -> Result<ActorReport, Reject> {
+    let r: ActorReport = decode_bounded(bytes, limits.max_message_bytes, 4)?;
+    validate::report(&r, limits)?;
+    Ok(r)
+}
+
+/// Decodes and validates a control message (cap: `limits.max_message_bytes`).
+pub fn decode_control(bytes: &[u8], limits: &Limits) -> Result<Control, Reject> {
+    let c: Control = decode_bounded(bytes, limits.max_message_bytes, 0)?;
+    validate::control(&c, limits)?;
+    Ok(c)
+}
+
+/// Steps 1–4 of the module doc; `schema_at` is the byte offset of the `u16` schema version.
+fn decode_bounded<T>(bytes: &[u8], max: usize, schema_at: usize) -> Result<T, Reject>
+where
+    T: Message + for<'de> SchemaRead<'de, DecodeConfig, Dst = T>,
+{
+    if bytes.len() > max {
+        return Err(Reject::TooLarge { len: bytes.len(), max });
+    }
+    let Some(&[lo, hi]) = bytes.get(schema_at..schema_at + 2) else {
+        return Err(Reject::Malformed(format!(
+            "{}: {} bytes is too short to hold the schema version at offset {schema_at}",
+            T::NAME,
+            bytes.len()
+        )));
+    };
+    validate::schema(u16::from_le_bytes([lo, hi]))?;
+    let mut rest = bytes;
+    let value = <T as SchemaRead<'_, DecodeConfig>>::get(&mut rest)
+        .map_err(|e| Reject::Malformed(format!("{}: {e}", T::NAME)))?;
+    if !rest.is_empty() {
+        return Err(Reject::TrailingBytes(rest.len()));
+    }
+    Ok(value)
+}
+
+#[cfg(test)]
+mod tests;

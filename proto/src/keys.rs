@@ -1,0 +1,196 @@
+//! Every Zenoh key expression of SPEC §6, in one place. All live under `mindbridge/<run>/`:
+//!
+//! | key | direction | what |
+//! |---|---|---|
+//! | `transitions/<actor>` | actor → learner | [`crate::ExperienceBatch`], congestion control Block |
+//! | `weights/<model>` | learner → actors | [`crate::WeightsMessage`] broadcasts (actors keep the latest) |
+//! | `weights/<model>/latest` | queryable on the learner | the current weights, for a new or restarted actor |
+//! | `actors/<actor>` | liveliness token | membership |
+//! | `stats/<actor>` | actor → learner | [`crate::ActorReport`] |
+//! | `ctl/<target>` | learner / operator → actors | [`crate::Control`]; target `all` or an actor id |
+//!
+//! The run id is validated once, in [`Keys::new`], so every key built from it is a valid key
+//! expression (no `*`, `$`, `#`, `?` or `/` can sneak in).
+
+use crate::reject::Reject;
+
+/// The first chunk of every key.
+pub const KEY_ROOT: &str = "mindbridge";
+
+/// The models whose weights travel, in the order the learner trains them.
+pub const MODELS: [&str; 3] = ["world_model", "bridge", "dqn"];
+
+/// The `ctl/<target>` target that addresses every actor.
+pub const CTL_ALL: &str = "all";
+
+/// Key expressions of one run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Keys {
+    run: String,
+}
+
+impl Keys {
+    /// Keys of run `run`, which must be a valid run id (1..=64 chars of `[A-Za-z0-9_-]`).
+    pub fn new(run: &str) -> Result<Keys, Reject> {
+        crate::validate::run_id(run)?;
+        Ok(Keys { run: run.to_owned() })
+    }
+
+    /// The run id.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
+    /// `mindbridge/<run>/<rest>`.
+    fn key(&self, rest: std::fmt::Arguments<'_>) -> String {
+        format!("{KEY_ROOT}/{}/{rest}", self.run)
+    }
+
+    /// `…/transitions/<actor>`: where actor `actor` puts its experience batches.
+    pub fn transitions(&self, actor: u32) -> String {
+        self.key(format_args!("transitions/{actor}"))
+    }
+
+    /// `…/transitions/*`: the learner's subscription to every actor's batches.
+    pub fn transitions_all(&self) -> String {
+        self.key(format_args!("transitions/*"))
+    }
+
+    /// `…/weights/<model>`: where the learner broadcasts `model`'s weights.
+    pub fn weights(&self, model: &str) -> String {
+        self.key(format_args!("weights/{model}"))
+    }
+
+    /// `…/weights/*`: an actor's subscription to every model's broadcasts.
+    pub fn weights_all(&self) -> String {
+        self.key(format_args!("weights/*"))
+    }
+
+    /// `…/weights/<model>/latest`: the learner's queryable for `model`'s current weights.
+    pub fn weights_latest(&self, model: &str) -> String {
+        self.key(format_args!("weights/{model}/latest"))
+    }
+
+    /// `…/weights/*/latest`: a query for every model's current weights.
+    pub fn weights_latest_all(&self) -> String {
+        self.key(format_args!("weights/*/latest"))
+    }
+
+    /// `…/actors/<actor>`: actor `actor`'s liveliness token.
+    pub fn actor_token(&self, actor: u32) -> String {
+        self.key(format_args!("actors/{actor}"))
+    }
+
+    /// `…/actors/*`: every actor's liveliness token (membership).
+    pub fn actors_all(&self) -> String {
+        self.key(format_args!("actors/*"))
+    }
+
+    /// `…/stats/<actor>`: where actor `actor` puts its reports.
+    pub fn stats(&self, actor: u32) -> String {
+        self.key(format_args!("stats/{actor}"))
+    }
+
+    /// `…/stats/*`: the learner's subscription to every actor's reports.
+    pub fn stats_all(&self) -> String {
+        self.key(format_args!("stats/*"))
+    }
+
+    /// `…/ctl/<target>`: control for `target`, [`CTL_ALL`] or an actor id in decimal.
+    pub fn ctl(&self, target: &str) -> String {
+        self.key(format_args!("ctl/{target}"))
+    }
+
+    /// `…/ctl/**`: an actor's subscription to all control (it then keeps `all` and its own id).
+    pub fn ctl_all(&self) -> String {
+        self.key(format_args!("ctl/**"))
+    }
+}
+
+/// The actor id that ends a `transitions/<actor>`, `stats/<actor>`, `actors/<actor>` (or
+/// `ctl/<actor>`) key: its last chunk as a canonical decimal `u32` (no sign, no leading zeros).
+pub fn actor_from_key(key: &str) -> Option<u32> {
+    let last = key.rsplit('/').next()?;
+    let canonical = !last.is_empty()
+        && last.bytes().all(|c| c.is_ascii_digit())
+        && (last == "0" || !last.starts_with('0'));
+    if canonical { last.parse().ok() } else { None }
+}
+
+/// The model chunk of a `mindbridge/<run>/weights/<model>[/latest]` key (not checked against
+/// [`MODELS`]; the receiver decides what an unknown model means).
+pub fn model_from_key(key: &str) -> Option<&str> {
+    let mut chunks = key.split('/');
+    let (root, _run, kind, model) = (chunks.next()?, chunks.next()?, chunks.next()?, chunks.next()?);
+    (root == KEY_ROOT && kind == "weights" && !model.is_empty()).then_some(model)
+}
+
+/// The target chunk of a `mindbridge/<run>/ctl/<target>` key: [`CTL_ALL`] or an actor id.
+pub fn ctl_target_from_key(key: &str) -> Option<&str> {
+    let mut chunks = key.split('/');
+    let (root, _run, kind, target) = (chunks.next()?, chunks.next()?, chunks.next()?, chunks.next()?);
+    (root == KEY_ROOT && kind == "ctl" && !target.is_empty() && chunks.next().is_none()).then_some(target)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_key_of_spec_6() {
+        let k = Keys::new("run-1").unwrap();
+        assert_eq!(k.run(), "run-1");
+        assert_eq!(k.transitions(7), "mindbridge/run-1/transitions/7");
+        assert_eq!(k.transitions_all(), "mindbridge/run-1/transitions/*");
+        assert_eq!(k.weights("dqn"), "mindbridge/run-1/weights/dqn");
+        assert_eq!(k.weights_all(), "mindbridge/run-1/weights/*");
+        assert_eq!(k.weights_latest("bridge"), "mindbridge/run-1/weights/bridge/latest");
+        assert_eq!(k.weights_latest_all(), "mindbridge/run-1/weights/*/latest");
+        assert_eq!(k.actor_token(3), "mindbridge/run-1/actors/3");
+        assert_eq!(k.actors_all(), "mindbridge/run-1/actors/*");
+        assert_eq!(k.stats(0), "mindbridge/run-1/stats/0");
+        assert_eq!(k.stats_all(), "mindbridge/run-1/stats/*");
+        assert_eq!(k.ctl(CTL_ALL), "mindbridge/run-1/ctl/all");
+        assert_eq!(k.ctl("12"), "mindbridge/run-1/ctl/12");
+        assert_eq!(k.ctl_all(), "mindbridge/run-1/ctl/**");
+    }
+
+    #[test]
+    fn bad_run_ids_are_refused() {
+        for bad in ["", "a/b", "a*", "$x", "a b", "é", &"x".repeat(65)] {
+            let err = Keys::new(bad).unwrap_err();
+            assert!(matches!(err, Reject::Invalid { field: "run_id", .. }), "{bad:?}: {err}");
+        }
+        assert!(Keys::new(&"x".repeat(64)).is_ok());
+        assert!(Keys::new("A_z-09").is_ok());
+    }
+
+    #[test]
+    fn actors_come_back_from_their_keys() {
+        let k = Keys::new("r").unwrap();
+        for a in [0, 1, 42, u32::MAX] {
+            assert_eq!(actor_from_key(&k.transitions(a)), Some(a));
+            assert_eq!(actor_from_key(&k.stats(a)), Some(a));
+            assert_eq!(actor_from_key(&k.actor_token(a)), Some(a));
+        }
+        for bad in ["", "x/", "x/+3", "x/03", "x/-1", "x/4294967296", "x/all", "x/1a"] {
+            assert_eq!(actor_from_key(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn models_come_back_from_their_keys() {
+        // A run may be called "weights": the chunk position, not the word, decides.
+        let k = Keys::new("weights").unwrap();
+        for m in MODELS {
+            assert_eq!(model_from_key(&k.weights(m)), Some(m));
+            assert_eq!(model_from_key(&k.weights_latest(m)), Some(m));
+        }
+        assert_eq!(model_from_key("mindbridge/weights/stats/3"), None);
+        assert_eq!(model_from_key("mindbridge/r/weights/"), None);
+        assert_eq!(model_from_key("other/r/weights/dqn"), None);
+        assert_eq!(ctl_target_from_key(&k.ctl(CTL_ALL)), Some(CTL_ALL));
+        assert_eq!(ctl_target_from_key(&k.ctl("5")), Some("5"));
+        assert_eq!(ctl_target_from_key(&k.stats(5)), None);
+    }
+}

@@ -1,0 +1,320 @@
+//! Every message the actor–learner system sends (SPEC §6), as plain structs.
+//!
+//! The types carry data only; their layout on the wire is whatever field order says (bincode legacy
+//! format, see [`crate::codec`]), so **reordering, adding or retyping a field is a wire change** and
+//! must bump [`crate::SCHEMA_VERSION`]. Every message starts with its `schema` field (for
+//! [`ActorReport`], right after the variant tag) so a receiver can tell a version mismatch from
+//! corruption before decoding the rest.
+//!
+//! Experience travels struct-of-arrays: one flat vector per quantity, laid out env-major
+//! (`[env][t]…`), so an actor fills it straight from `BatchObs` rows and the learner slices it
+//! without per-step allocations.
+
+use wincode::{SchemaRead, SchemaWrite};
+
+/// Versions of the three models an actor acted with (0 = no weights yet).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
+pub struct WeightVersions {
+    /// Version of the world model's weights.
+    pub world_model: u64,
+    /// Version of the bridge's weights.
+    pub bridge: u64,
+    /// Version of the DQN's weights.
+    pub dqn: u64,
+}
+
+/// Flag bits of `ExperienceBatch::flags`, one byte per observation.
+pub mod flags {
+    /// Arriving at this observation ended the episode by termination (a real end: no bootstrap).
+    pub const TERMINATED: u8 = 1;
+    /// Arriving at this observation ended the episode by truncation (time or loss limit: bootstrap).
+    pub const TRUNCATED: u8 = 2;
+    /// This observation starts a new episode; the transition into it is not a real one.
+    pub const IS_FIRST: u8 = 4;
+    /// The leader is visible in the follower's view at this observation.
+    pub const VISIBLE: u8 = 8;
+    /// The leader has been seen at least once this episode (the leader estimate means something).
+    pub const KNOWN: u8 = 16;
+    /// Every defined bit; any other bit set makes a batch invalid.
+    pub const ALL: u8 = 31;
+}
+
+/// k steps of E environment streams of one actor, struct-of-arrays. Each stream carries T+1 consecutive
+/// observations (T = `steps`) and the T actions taken between them, so every batch is self-contained:
+/// the last observation of batch s is the first of batch s+1. Per-observation arrays are laid out
+/// `[env][t]` (env-major), images `[env][t][vs][vs][3]` (MiniGrid (object, colour, state) triples).
+/// reward/flags at observation t are what arriving at t reported (BatchEnv semantics: next-step auto-reset;
+/// an observation with IS_FIRST starts a new episode, the transition into it is not a real one).
+///
+/// Observation (env e, t) sits at flat index `e * (T + 1) + t`; action (e, t), taken at observation
+/// t and leading to t + 1, at `e * T + t`.
+#[derive(Clone, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub struct ExperienceBatch {
+    /// Wire schema version, [`crate::SCHEMA_VERSION`].
+    pub schema: u16,
+    /// Run id (1..=64 chars of `[A-Za-z0-9_-]`), equal to the run in the key expression.
+    pub run_id: String,
+    /// Sending actor's index.
+    pub actor_id: u32,
+    /// Per-actor batch sequence number, starts at 0, +1 per batch (gaps = lost batches).
+    pub seq: u64,
+    /// Weight versions the actor acted with for this whole batch.
+    pub behaviour: WeightVersions,
+    /// E, number of environment streams (1..=limits.max_envs).
+    pub num_envs: u16,
+    /// T, number of steps (1..=limits.max_steps); each stream carries T+1 observations.
+    pub steps: u16,
+    /// vs, side of the egocentric view (odd, 3..=limits.max_view).
+    pub view_size: u8,
+    /// H, length of the local planner's plan (1..=limits.max_horizon).
+    pub horizon: u8,
+    /// `[E, T+1]` episode id of each observation (actor-unique); changes exactly at `IS_FIRST`.
+    pub episode: Vec<u64>,
+    /// `[E, T+1, vs, vs, 3]` follower's view, leader removed.
+    pub ego_image: Vec<u8>,
+    /// `[E, T+1]` follower's global direction, 0..4.
+    pub direction: Vec<u8>,
+    /// `[E, T+1]` reward of arriving at the observation; finite, |r| <= limits.max_abs_reward.
+    pub reward: Vec<f32>,
+    /// `[E, T+1]` bits of [`flags`].
+    pub flags: Vec<u8>,
+    /// `[E, T+1]` leader's estimated view column (odometry-carried when not visible; may leave the view).
+    pub leader_vx: Vec<i16>,
+    /// `[E, T+1]` leader's estimated view row (odometry-carried when not visible; may leave the view).
+    pub leader_vy: Vec<i16>,
+    /// `[E, T+1]` leader's heading relative to the follower's, 0..4.
+    pub leader_heading: Vec<u8>,
+    /// `[E, T+1]` steps since the leader was last seen (0 while visible, `u16::MAX` = never seen).
+    pub leader_age: Vec<u16>,
+    /// `[E, T+1, H]` local planner's follower actions, 0..4 (padded with stay).
+    pub plan: Vec<u8>,
+    /// `[E, T+1, vs, vs, 3]` privileged: the leader's view, follower removed.
+    pub leader_image: Vec<u8>,
+    /// `[E, T+1, 3]` privileged: leader pose (x, y, dir); x, y in 0..=limits.max_grid, dir 0..4.
+    pub leader_pose: Vec<i32>,
+    /// `[E, T]` action taken at observation t (leading to t+1), 0..4.
+    pub action: Vec<u8>,
+}
+
+/// The four numbers that fix every array length of an [`ExperienceBatch`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchShape {
+    /// E, environment streams.
+    pub num_envs: u16,
+    /// T, steps per stream (T+1 observations).
+    pub steps: u16,
+    /// vs, view side.
+    pub view_size: u8,
+    /// H, plan length.
+    pub horizon: u8,
+}
+
+impl ExperienceBatch {
+    /// A batch of the given shape with every array allocated and zero-filled (a valid batch: one
+    /// episode 0 per stream, no flags), for an actor to fill in place.
+    pub fn zeroed(run_id: &str, actor_id: u32, shape: BatchShape) -> ExperienceBatch {
+        let mut b = ExperienceBatch {
+            schema: crate::SCHEMA_VERSION,
+            run_id: run_id.to_owned(),
+            actor_id,
+            seq: 0,
+            behaviour: WeightVersions::default(),
+            num_envs: shape.num_envs,
+            steps: shape.steps,
+            view_size: shape.view_size,
+            horizon: shape.horizon,
+            episode: Vec::new(),
+            ego_image: Vec::new(),
+            direction: Vec::new(),
+            reward: Vec::new(),
+            flags: Vec::new(),
+            leader_vx: Vec::new(),
+            leader_vy: Vec::new(),
+            leader_heading: Vec::new(),
+            leader_age: Vec::new(),
+            plan: Vec::new(),
+            leader_image: Vec::new(),
+            leader_pose: Vec::new(),
+            action: Vec::new(),
+        };
+        let (obs, img) = (b.obs_len(), b.obs_len() * b.image_len());
+        b.episode = vec![0; obs];
+        b.ego_image = vec![0; img];
+        b.direction = vec![0; obs];
+        b.reward = vec![0.0; obs];
+        b.flags = vec![0; obs];
+        b.leader_vx = vec![0; obs];
+        b.leader_vy = vec![0; obs];
+        b.leader_heading = vec![0; obs];
+        b.leader_age = vec![0; obs];
+        b.plan = vec![0; obs * b.horizon as usize];
+        b.leader_image = vec![0; img];
+        b.leader_pose = vec![0; obs * 3];
+        b.action = vec![0; b.action_len()];
+        b
+    }
+
+    /// The batch's declared shape (E, T, vs, H).
+    pub fn shape(&self) -> BatchShape {
+        BatchShape {
+            num_envs: self.num_envs,
+            steps: self.steps,
+            view_size: self.view_size,
+            horizon: self.horizon,
+        }
+    }
+
+    /// Number of observations, E·(T+1): the length of every per-observation array.
+    pub fn obs_len(&self) -> usize {
+        self.num_envs as usize * (self.steps as usize + 1)
+    }
+
+    /// Bytes in one view image, vs·vs·3.
+    pub fn image_len(&self) -> usize {
+        let vs = self.view_size as usize;
+        vs * vs * 3
+    }
+
+    /// Number of actions, E·T: the length of `action`.
+    pub fn action_len(&self) -> usize {
+        self.num_envs as usize * self.steps as usize
+    }
+
+    /// Flat index of observation `t` (0..=T) of stream `env` in the per-observation arrays.
+    pub fn obs_index(&self, env: usize, t: usize) -> usize {
+        env * (self.steps as usize + 1) + t
+    }
+}
+
+/// Learner → actors: one model's weights. `safetensors` is a complete safetensors file (its own metadata
+/// carries format/model/version/step/arch hash; Python can read it); the header fields repeat what
+/// routing and validation need without parsing it.
+#[derive(Clone, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub struct WeightsMessage {
+    /// Wire schema version, [`crate::SCHEMA_VERSION`].
+    pub schema: u16,
+    /// Run id, equal to the run in the key expression.
+    pub run_id: String,
+    /// Which model: one of [`crate::keys::MODELS`].
+    pub model: String,
+    /// Weight version, >= 1, increasing per model.
+    pub version: u64,
+    /// Learner update step these weights come from.
+    pub step: u64,
+    /// Architecture hash; an actor loads the weights only into a model with the same hash.
+    pub arch_hash: String,
+    /// A complete safetensors file: 8-byte little-endian header length n, n bytes of JSON, tensors.
+    pub safetensors: Vec<u8>,
+}
+
+/// Why an episode ended, as the `end` code of [`EpisodeSummary`]: `END_REASONS[end]`.
+///
+/// The codes follow `gridworld`'s `EndReason` order without `Running`: 0 escorted, 1 lost,
+/// 2 unescorted, 3 follower_goal, 4 follower_lava, 5 max_steps.
+pub const END_REASONS: [&str; 6] =
+    ["escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"];
+
+/// One finished episode, as an actor saw it.
+#[derive(Clone, Copy, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub struct EpisodeSummary {
+    /// Stream index within the actor (< the actor's num_envs).
+    pub env: u16,
+    /// Episode id (as in `ExperienceBatch::episode`).
+    pub episode: u64,
+    /// Undiscounted return; finite.
+    pub episode_return: f32,
+    /// Number of steps, >= 1.
+    pub length: u32,
+    /// End reason code 0..=5, see [`END_REASONS`].
+    pub end: u8,
+    /// Weight versions in use when the episode ended.
+    pub behaviour: WeightVersions,
+}
+
+/// Actor → learner on `stats/<actor>`.
+#[derive(Clone, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub enum ActorReport {
+    /// Sent once when an actor starts (and again after it reconnects).
+    Hello {
+        /// Wire schema version, [`crate::SCHEMA_VERSION`].
+        schema: u16,
+        /// Run id.
+        run_id: String,
+        /// Actor index.
+        actor_id: u32,
+        /// OS process id (for logs).
+        pid: u32,
+        /// Number of environment streams it steps, 1..=limits.max_envs.
+        num_envs: u16,
+        /// Name of the belief provider it acts with (a short label).
+        belief: String,
+        /// Its environment seed (base seed + index).
+        seed: u64,
+    },
+    /// Periodic counters and the episodes finished since the last report.
+    Stats {
+        /// Wire schema version, [`crate::SCHEMA_VERSION`].
+        schema: u16,
+        /// Run id.
+        run_id: String,
+        /// Actor index.
+        actor_id: u32,
+        /// Per-actor report sequence number (its own counter, separate from batch `seq`).
+        seq: u64,
+        /// Environment steps since the actor started (all streams).
+        env_steps: u64,
+        /// Episodes finished since the actor started.
+        episodes: u64,
+        /// Weight versions in use now.
+        weights: WeightVersions,
+        /// Recent throughput, environment steps per second (finite, >= 0).
+        steps_per_second: f32,
+        /// Episodes finished since the previous report (at most limits.max_finished).
+        finished: Vec<EpisodeSummary>,
+    },
+}
+
+impl ActorReport {
+    /// The report's schema version.
+    pub fn schema(&self) -> u16 {
+        match self {
+            ActorReport::Hello { schema, .. } | ActorReport::Stats { schema, .. } => *schema,
+        }
+    }
+
+    /// The report's run id.
+    pub fn run_id(&self) -> &str {
+        match self {
+            ActorReport::Hello { run_id, .. } | ActorReport::Stats { run_id, .. } => run_id,
+        }
+    }
+
+    /// The sending actor's index.
+    pub fn actor_id(&self) -> u32 {
+        match self {
+            ActorReport::Hello { actor_id, .. } | ActorReport::Stats { actor_id, .. } => *actor_id,
+        }
+    }
+}
+
+/// What a [`Control`] message asks of its targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead)]
+pub enum ControlCommand {
+    /// Finish the current batch, send it, and exit.
+    Stop,
+    /// Stop stepping (keep the session and weights) until `Resume`.
+    Pause,
+    /// Continue after `Pause`.
+    Resume,
+}
+
+/// On `ctl/<target>`; target "all" or an actor id.
+#[derive(Clone, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub struct Control {
+    /// Wire schema version, [`crate::SCHEMA_VERSION`].
+    pub schema: u16,
+    /// Run id.
+    pub run_id: String,
+    /// What to do.
+    pub command: ControlCommand,
+}

@@ -1,0 +1,316 @@
+//! The contract of every message, checked after decoding (and usable by a sender before it sends).
+//!
+//! A decoded message is only well-formed bytes; these checks make it safe to use: every array
+//! length agrees with the declared shape (so the learner can slice without bounds panics), every
+//! categorical value is in its table (so one-hot encodings cannot index out of range), every float
+//! is finite and bounded (so one bad actor cannot poison training with a NaN), and the per-stream
+//! bookkeeping (episode ids, auto-reset flags) obeys `BatchEnv`'s next-step auto-reset, which the
+//! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
+//! the field.
+
+use crate::SCHEMA_VERSION;
+use crate::codec::Limits;
+use crate::keys::MODELS;
+use crate::messages::{ActorReport, Control, EpisodeSummary, ExperienceBatch, WeightsMessage, flags};
+use crate::reject::Reject;
+
+/// Longest run id, in characters.
+pub const MAX_RUN_ID_LEN: usize = 64;
+/// MiniGrid object types (`OBJECT_TO_IDX`): an image's object channel is below this.
+pub const NUM_OBJECTS: u8 = 11;
+/// MiniGrid colours (`COLOR_TO_IDX`): an image's colour channel is below this.
+pub const NUM_COLOURS: u8 = 6;
+/// MiniGrid door states (open, closed, locked): an image's state channel is below this.
+pub const NUM_STATES: u8 = 3;
+/// Directions (and relative headings): below this.
+pub const NUM_DIRECTIONS: u8 = 4;
+/// Follower actions (left, right, forward, stay): below this.
+pub const NUM_ACTIONS: u8 = 4;
+
+/// Checks a schema version against [`SCHEMA_VERSION`].
+pub fn schema(got: u16) -> Result<(), Reject> {
+    if got == SCHEMA_VERSION { Ok(()) } else { Err(Reject::WrongSchema { got, want: SCHEMA_VERSION }) }
+}
+
+/// Checks a run id: 1..=64 characters of `[A-Za-z0-9_-]` (safe inside a Zenoh key expression and a
+/// file name).
+pub fn run_id(id: &str) -> Result<(), Reject> {
+    if id.is_empty() || id.len() > MAX_RUN_ID_LEN {
+        return Err(Reject::invalid("run_id", format!("{} bytes, want 1..={MAX_RUN_ID_LEN}", id.len())));
+    }
+    if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-')) {
+        return Err(Reject::invalid("run_id", format!("{c:?} is not one of [A-Za-z0-9_-]")));
+    }
+    Ok(())
+}
+
+/// Checks a free-form label: 1..=`limits.max_string` bytes of printable ASCII without spaces.
+fn label(field: &'static str, s: &str, limits: &Limits) -> Result<(), Reject> {
+    if s.is_empty() || s.len() > limits.max_string {
+        return Err(Reject::invalid(field, format!("{} bytes, want 1..={}", s.len(), limits.max_string)));
+    }
+    if let Some(c) = s.chars().find(|c| !c.is_ascii_graphic()) {
+        return Err(Reject::invalid(field, format!("{c:?} is not printable ASCII")));
+    }
+    Ok(())
+}
+
+fn in_range<T: PartialOrd + std::fmt::Display>(
+    field: &'static str,
+    v: T,
+    lo: T,
+    hi: T,
+) -> Result<(), Reject> {
+    if v < lo || v > hi { Err(Reject::invalid(field, format!("{v}, want {lo}..={hi}"))) } else { Ok(()) }
+}
+
+fn length(field: &'static str, got: usize, want: usize, shape: &str) -> Result<(), Reject> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(Reject::invalid(field, format!("{got} elements, want {want} ({shape})")))
+    }
+}
+
+/// Every element below `n`.
+fn below(field: &'static str, values: &[u8], n: u8) -> Result<(), Reject> {
+    match values.iter().position(|&v| v >= n) {
+        Some(i) => Err(Reject::invalid(field, format!("[{i}] = {}, want < {n}", values[i]))),
+        None => Ok(()),
+    }
+}
+
+/// Every (object, colour, state) triple of a flat image array inside MiniGrid's tables.
+fn image(field: &'static str, pixels: &[u8]) -> Result<(), Reject> {
+    let bad = |c: &[u8]| c[0] >= NUM_OBJECTS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
+    match pixels.chunks_exact(3).position(bad) {
+        Some(i) => Err(Reject::invalid(
+            field,
+            format!(
+                "cell {i} = {:?}, want object < {NUM_OBJECTS}, colour < {NUM_COLOURS}, state < {NUM_STATES}",
+                &pixels[3 * i..3 * i + 3]
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+fn finite(field: &'static str, values: &[f32]) -> Result<(), Reject> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Reject::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+/// Checks an experience batch: header ranges, every array length against (E, T, vs, H), value
+/// tables, finite bounded rewards, pose ranges, and the per-stream episode bookkeeping.
+pub fn experience(b: &ExperienceBatch, limits: &Limits) -> Result<(), Reject> {
+    schema(b.schema)?;
+    run_id(&b.run_id)?;
+    in_range("num_envs", b.num_envs, 1, limits.max_envs)?;
+    in_range("steps", b.steps, 1, limits.max_steps)?;
+    in_range("view_size", b.view_size, 3, limits.max_view)?;
+    if b.view_size.is_multiple_of(2) {
+        return Err(Reject::invalid("view_size", format!("{} is even, views are odd", b.view_size)));
+    }
+    in_range("horizon", b.horizon, 1, limits.max_horizon)?;
+
+    // Lengths first: everything below indexes by them. With the default limits the products stay
+    // below 2^32; with any u16/u8 header they fit a 64-bit usize.
+    let obs = b.obs_len();
+    let img = obs * b.image_len();
+    length("episode", b.episode.len(), obs, "E*(T+1)")?;
+    length("ego_image", b.ego_image.len(), img, "E*(T+1)*vs*vs*3")?;
+    length("direction", b.direction.len(), obs, "E*(T+1)")?;
+    length("reward", b.reward.len(), obs, "E*(T+1)")?;
+    length("flags", b.flags.len(), obs, "E*(T+1)")?;
+    length("leader_vx", b.leader_vx.len(), obs, "E*(T+1)")?;
+    length("leader_vy", b.leader_vy.len(), obs, "E*(T+1)")?;
+    length("leader_heading", b.leader_heading.len(), obs, "E*(T+1)")?;
+    length("leader_age", b.leader_age.len(), obs, "E*(T+1)")?;
+    length("plan", b.plan.len(), obs * b.horizon as usize, "E*(T+1)*H")?;
+    length("leader_image", b.leader_image.len(), img, "E*(T+1)*vs*vs*3")?;
+    length("leader_pose", b.leader_pose.len(), obs * 3, "E*(T+1)*3")?;
+    length("action", b.action.len(), b.action_len(), "E*T")?;
+
+    image("ego_image", &b.ego_image)?;
+    image("leader_image", &b.leader_image)?;
+    below("direction", &b.direction, NUM_DIRECTIONS)?;
+    below("leader_heading", &b.leader_heading, NUM_DIRECTIONS)?;
+    below("plan", &b.plan, NUM_ACTIONS)?;
+    below("action", &b.action, NUM_ACTIONS)?;
+    if let Some(i) = b.flags.iter().position(|&f| f & !flags::ALL != 0) {
+        return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", b.flags[i])));
+    }
+    finite("reward", &b.reward)?;
+    if let Some(i) = b.reward.iter().position(|r| r.abs() > limits.max_abs_reward) {
+        return Err(Reject::invalid(
+            "reward",
+            format!("[{i}] = {}, want |r| <= {}", b.reward[i], limits.max_abs_reward),
+        ));
+    }
+    for (i, p) in b.leader_pose.chunks_exact(3).enumerate() {
+        let ok = (0..=limits.max_grid).contains(&p[0])
+            && (0..=limits.max_grid).contains(&p[1])
+            && (0..NUM_DIRECTIONS as i32).contains(&p[2]);
+        if !ok {
+            return Err(Reject::invalid(
+                "leader_pose",
+                format!("observation {i} = {p:?}, want x, y in 0..={} and dir < 4", limits.max_grid),
+            ));
+        }
+    }
+    // The estimate is relative to the follower, whose view may sit anywhere on the grid.
+    let reach = limits.max_grid.saturating_mul(2).saturating_add(limits.max_view as i32);
+    for (field, v) in [("leader_vx", &b.leader_vx), ("leader_vy", &b.leader_vy)] {
+        if let Some(i) = v.iter().position(|&x| (x as i32).abs() > reach) {
+            return Err(Reject::invalid(field, format!("[{i}] = {}, want |v| <= {reach}", v[i])));
+        }
+    }
+    streams(b)
+}
+
+/// The next-step auto-reset bookkeeping of each stream (see `gridworld::task::batch`).
+fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
+    let t1 = b.steps as usize + 1;
+    let ended = flags::TERMINATED | flags::TRUNCATED;
+    for env in 0..b.num_envs as usize {
+        for t in 0..t1 {
+            let i = env * t1 + t;
+            let f = b.flags[i];
+            let first = f & flags::IS_FIRST != 0;
+            if first && f & ended != 0 {
+                return Err(Reject::invalid(
+                    "flags",
+                    format!("env {env}, t {t}: IS_FIRST together with TERMINATED/TRUNCATED"),
+                ));
+            }
+            if f & flags::VISIBLE != 0 && f & flags::KNOWN == 0 {
+                return Err(Reject::invalid("flags", format!("env {env}, t {t}: VISIBLE without KNOWN")));
+            }
+            if t == 0 {
+                continue;
+            }
+            if b.flags[i - 1] & ended != 0 && !first {
+                return Err(Reject::invalid(
+                    "flags",
+                    format!("env {env}, t {t}: the episode ended at t-1, so t must be IS_FIRST"),
+                ));
+            }
+            if first != (b.episode[i] != b.episode[i - 1]) {
+                return Err(Reject::invalid(
+                    "episode",
+                    format!(
+                        "env {env}, t {t}: id {} after {}, but it must change exactly at IS_FIRST (is {})",
+                        b.episode[i],
+                        b.episode[i - 1],
+                        if first { "set" } else { "clear" }
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks a weights message: known model, version >= 1, a label-like architecture hash, and a
+/// safetensors payload whose header length fits inside it.
+pub fn weights(w: &WeightsMessage, limits: &Limits) -> Result<(), Reject> {
+    schema(w.schema)?;
+    run_id(&w.run_id)?;
+    if !MODELS.contains(&w.model.as_str()) {
+        let shown: String = w.model.chars().take(limits.max_string).collect();
+        return Err(Reject::invalid("model", format!("{shown:?} is not one of {MODELS:?}")));
+    }
+    if w.version == 0 {
+        return Err(Reject::invalid("version", "0, weights versions start at 1"));
+    }
+    label("arch_hash", &w.arch_hash, limits)?;
+    safetensors(&w.safetensors, limits)
+}
+
+/// A safetensors file starts with an 8-byte little-endian header length n, then n bytes of JSON
+/// (an object), then the tensor data.
+fn safetensors(bytes: &[u8], limits: &Limits) -> Result<(), Reject> {
+    let field = "safetensors";
+    if bytes.len() > limits.max_weights_bytes {
+        return Err(Reject::invalid(
+            field,
+            format!("{} bytes, over {}", bytes.len(), limits.max_weights_bytes),
+        ));
+    }
+    let Some((head, rest)) = bytes.split_first_chunk::<8>() else {
+        return Err(Reject::invalid(
+            field,
+            format!("{} bytes, too short for the 8-byte header length", bytes.len()),
+        ));
+    };
+    let n = u64::from_le_bytes(*head);
+    if n == 0 || n > rest.len() as u64 {
+        return Err(Reject::invalid(
+            field,
+            format!("header length {n}, want 1..={} (the bytes after it)", rest.len()),
+        ));
+    }
+    if rest[0] != b'{' {
+        return Err(Reject::invalid(field, format!("header starts with {:#04x}, not '{{'", rest[0])));
+    }
+    Ok(())
+}
+
+/// Checks an actor report (either variant).
+pub fn report(r: &ActorReport, limits: &Limits) -> Result<(), Reject> {
+    schema(r.schema())?;
+    run_id(r.run_id())?;
+    match r {
+        ActorReport::Hello { num_envs, belief, .. } => {
+            in_range("num_envs", *num_envs, 1, limits.max_envs)?;
+            label("belief", belief, limits)
+        }
+        ActorReport::Stats { steps_per_second, finished, .. } => {
+            finite("steps_per_second", std::slice::from_ref(steps_per_second))?;
+            if *steps_per_second < 0.0 {
+                return Err(Reject::invalid("steps_per_second", format!("{steps_per_second} < 0")));
+            }
+            if finished.len() > limits.max_finished {
+                return Err(Reject::invalid(
+                    "finished",
+                    format!("{} summaries, want at most {}", finished.len(), limits.max_finished),
+                ));
+            }
+            finished.iter().enumerate().try_for_each(|(i, s)| summary(i, s, limits))
+        }
+    }
+}
+
+fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> {
+    if s.env >= limits.max_envs {
+        return Err(Reject::invalid(
+            "finished.env",
+            format!("[{i}] = {}, want < {}", s.env, limits.max_envs),
+        ));
+    }
+    if !s.episode_return.is_finite() {
+        return Err(Reject::NonFinite { field: "finished.episode_return", index: i });
+    }
+    if s.length == 0 {
+        return Err(Reject::invalid(
+            "finished.length",
+            format!("[{i}] = 0, episodes last at least one step"),
+        ));
+    }
+    let codes = crate::messages::END_REASONS.len();
+    if s.end as usize >= codes {
+        return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want < {codes}", s.end)));
+    }
+    Ok(())
+}
+
+/// Checks a control message.
+pub fn control(c: &Control, _limits: &Limits) -> Result<(), Reject> {
+    schema(c.schema)?;
+    run_id(&c.run_id)
+}
+
+#[cfg(test)]
+mod tests;

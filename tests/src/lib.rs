@@ -1,0 +1,177 @@
+//! Helpers for the multi-process tests: locating the built binaries, free loopback ports, child
+//! processes that die with the test, Prometheus scrapes, and bounded waiting.
+//!
+//! The binaries are the ones `cargo build --bins` put beside this test executable's `deps/`
+//! folder (`scripts/test` builds them first).
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The built binary `name` (`learner`, `actor`, …).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/..");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} not built: run `cargo build --workspace --bins` first (scripts/test does)",
+        path.display()
+    );
+    path
+}
+
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A fresh scratch directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mb-systest-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A child process killed (SIGKILL) when dropped, its output in `log`.
+pub struct Proc {
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(program: &Path, args: &[String], log: &Path) -> Proc {
+        let f = std::fs::File::create(log).unwrap();
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
+        Proc { child, log: log.into() }
+    }
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+    /// SIGTERM, then wait up to `timeout` for the exit status.
+    pub fn terminate(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        signal(self.pid(), libc_sigterm());
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+    pub fn alive(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn libc_sigterm() -> i32 {
+    15
+}
+
+/// Sends signal `sig` to `pid` (through `kill(1)`: the tests need no libc binding).
+pub fn signal(pid: u32, sig: i32) {
+    let _ = Command::new("kill").arg(format!("-{sig}")).arg(pid.to_string()).status();
+}
+
+/// Whether process `pid` exists.
+pub fn pid_alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default().contains(") Z ")
+}
+
+/// `GET path` on `addr`; the body on 200.
+pub fn http_get(addr: &str, path: &str) -> Option<String> {
+    let mut s = TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    let (head, body) = text.split_once("\r\n\r\n")?;
+    head.starts_with("HTTP/1.1 200").then(|| body.to_string())
+}
+
+/// Value of the sample `name{labels}` in exposition text (`labels` as written, e.g. `model="dqn"`,
+/// empty for none). Histograms: pass `name_count` / `name_sum`.
+pub fn metric(text: &str, name: &str, labels: &str) -> Option<f64> {
+    let want = if labels.is_empty() { name.to_string() } else { format!("{name}{{{labels}}}") };
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| l.rsplit_once(' ').filter(|(k, _)| *k == want).and_then(|(_, v)| v.parse().ok()))
+}
+
+/// Scrapes `addr` and reads one metric.
+pub fn scrape(addr: &str, name: &str, labels: &str) -> Option<f64> {
+    metric(&http_get(addr, "/metrics")?, name, labels)
+}
+
+/// Polls `f` every 100 ms until it returns Some or `timeout` passes.
+pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if t0.elapsed() >= timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The address a process wrote to `file` (metrics endpoints), once it exists.
+pub fn read_endpoint(file: &Path, timeout: Duration) -> Option<String> {
+    wait_for(timeout, || {
+        std::fs::read_to_string(file).ok().filter(|s| !s.trim().is_empty()).map(|s| s.trim().into())
+    })
+}
+
+/// Config overrides that make a run small and quick (tests only; the defaults are for real runs).
+pub fn small_run(run_id: &str) -> Vec<String> {
+    [
+        format!("run_id=\"{run_id}\""),
+        "actor.num_envs=4".into(),
+        "actor.send_every=4".into(),
+        "actor.steps_per_second=20".into(),
+        "actor.stats_every_s=1".into(),
+        "learner.min_replay=64".into(),
+        "learner.batch_size=32".into(),
+        "learner.wm_warmup=20".into(),
+        "learner.broadcast_every=10".into(),
+        "learner.checkpoint_every_s=2".into(),
+        "learner.eval_every=0".into(),
+        "learner.max_seconds=0".into(),
+        "learner.max_env_steps=0".into(),
+        "learner.progress_every_s=2".into(),
+        "learner.plot_every_s=3".into(),
+        "world_model.hidden=64".into(),
+        "bridge.hidden=32".into(),
+        "dqn.hidden=[64, 64]".into(),
+    ]
+    .into_iter()
+    .flat_map(|s| ["--set".to_string(), s])
+    .collect()
+}

@@ -1,0 +1,383 @@
+//! The system under real conditions: real `learner` and `actor` processes, real Zenoh sessions
+//! over loopback TCP, real signals. Each test is bounded in time and stops what it started.
+//! They run one at a time (a lock): on two cores, parallel multi-process tests would only measure
+//! each other.
+
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::Duration;
+
+use system_tests::*;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+const STARTUP: Duration = Duration::from_secs(60);
+
+struct Learner {
+    proc: Proc,
+    metrics: String,
+}
+
+fn start_learner(dir: &Path, port: u16, actors: usize, run_id: &str, fresh: bool) -> Learner {
+    let _ = std::fs::remove_file(dir.join("endpoints/learner"));
+    let mut args: Vec<String> = vec![
+        "--run-dir".into(),
+        dir.display().to_string(),
+        "--listen".into(),
+        format!("tcp/127.0.0.1:{port}"),
+        "--actors".into(),
+        actors.to_string(),
+    ];
+    if fresh {
+        args.push("--fresh".into());
+    }
+    args.extend(small_run(run_id));
+    let log =
+        dir.with_extension(format!("learner-{}.log", std::time::UNIX_EPOCH.elapsed().unwrap().as_millis()));
+    let proc = Proc::spawn(&bin("learner"), &args, &log);
+    let metrics = read_endpoint(&dir.join("endpoints/learner"), STARTUP)
+        .unwrap_or_else(|| panic!("learner never wrote its metrics endpoint:\n{}", proc.output()));
+    Learner { proc, metrics }
+}
+
+fn actor_endpoint(dir: &Path, id: u32) -> String {
+    read_endpoint(&dir.join(format!("endpoints/actor-{id}")), STARTUP).expect("actor metrics endpoint")
+}
+
+fn actor_pid(dir: &Path, id: u32) -> u32 {
+    read_endpoint(&dir.join(format!("endpoints/actor-{id}.pid")), STARTUP).unwrap().parse().unwrap()
+}
+
+fn wait_metric(addr: &str, name: &str, labels: &str, at_least: f64, timeout: Duration, log: &Proc) -> f64 {
+    wait_for(timeout, || scrape(addr, name, labels).filter(|&v| v >= at_least)).unwrap_or_else(|| {
+        panic!(
+            "{name}{{{labels}}} at {addr} never reached {at_least} (last {:?}); log:\n{}",
+            scrape(addr, name, labels),
+            tail(&log.output(), 40)
+        )
+    })
+}
+
+fn tail(s: &str, n: usize) -> String {
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+#[test]
+fn learner_and_two_actors_train_over_zenoh() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("train");
+    let port = free_port();
+    let mut l = start_learner(&dir, port, 2, "systest-train", true);
+    let a0 = actor_endpoint(&dir, 0);
+    let a1 = actor_endpoint(&dir, 1);
+
+    // experience arrives and trains all three models
+    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", 200.0, STARTUP, &l.proc);
+    wait_metric(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"", 20.0, STARTUP, &l.proc);
+    // the weights version advances on the actors (version 1 is the initial broadcast)
+    for a in [&a0, &a1] {
+        wait_metric(a, "mindbridge_weights_version", "model=\"dqn\"", 3.0, STARTUP, &l.proc);
+    }
+    let text = http_get(&l.metrics, "/metrics").unwrap();
+    for name in [
+        "mindbridge_transitions_received_total",
+        "mindbridge_transitions_rejected_total",
+        "mindbridge_replay_size",
+        "mindbridge_updates_total",
+        "mindbridge_update_duration_seconds_count",
+        "mindbridge_loss",
+        "mindbridge_weights_version",
+        "mindbridge_policy_lag_count",
+        "mindbridge_broadcast_bytes_total",
+        "mindbridge_actors_alive",
+        "mindbridge_env_steps_total",
+        "mindbridge_batch_bytes_count",
+    ] {
+        assert!(text.contains(name), "learner metrics lack {name}:\n{text}");
+    }
+    assert_eq!(metric(&text, "mindbridge_actors_alive", ""), Some(2.0));
+    assert!(metric(&text, "mindbridge_replay_size", "").unwrap() > 0.0);
+    assert!(metric(&text, "mindbridge_broadcast_bytes_total", "").unwrap() > 10_000.0);
+    assert_eq!(metric(&text, "mindbridge_transitions_rejected_total", "reason=\"malformed\""), Some(0.0));
+    assert_eq!(metric(&text, "mindbridge_batches_lost_total", ""), Some(0.0));
+    let loss = metric(&text, "mindbridge_loss", "model=\"world_model\"").unwrap();
+    assert!(loss.is_finite() && loss > 0.0, "world-model loss {loss}");
+    let at = http_get(&a0, "/metrics").unwrap();
+    for name in [
+        "mindbridge_env_steps_total",
+        "mindbridge_transitions_sent_total",
+        "mindbridge_inference_latency_seconds_count",
+        "mindbridge_perspective_shift_latency_seconds_count",
+        "mindbridge_batch_bytes_count",
+        "mindbridge_episodes_total",
+    ] {
+        assert!(at.contains(name), "actor metrics lack {name}");
+    }
+    let inf = metric(&at, "mindbridge_inference_latency_seconds_sum", "").unwrap()
+        / metric(&at, "mindbridge_inference_latency_seconds_count", "").unwrap();
+    assert!(inf > 0.0 && inf < 1.0, "mean inference latency {inf} s");
+    assert_eq!(http_get(&l.metrics, "/healthz").as_deref(), Some("ok\n"));
+    // returns are recorded
+    let rows = wait_for(STARTUP, || {
+        let n = std::fs::read_to_string(dir.join("returns.csv")).ok()?.lines().count();
+        (n > 5).then_some(n)
+    });
+    assert!(rows.is_some(), "returns.csv stayed empty");
+    // graceful stop: the learner stops its actors and exits 0 with a final checkpoint
+    let status = l.proc.terminate(Duration::from_secs(30)).expect("learner did not stop on SIGTERM");
+    assert!(status.success(), "learner exit {status:?}:\n{}", tail(&l.proc.output(), 30));
+    assert!(dir.join("checkpoints/LATEST").exists());
+    assert!(dir.join("returns.png").exists());
+    let pid0 = actor_pid(&dir, 0);
+    assert!(
+        wait_for(Duration::from_secs(10), || (!pid_alive(pid0)).then_some(())).is_some(),
+        "actor 0 survived the stop"
+    );
+}
+
+fn state(dir: &Path) -> serde_json::Value {
+    let latest = std::fs::read_to_string(dir.join("checkpoints/LATEST")).unwrap();
+    let text =
+        std::fs::read_to_string(dir.join("checkpoints").join(latest.trim()).join("state.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn killed_actors_restart_and_a_killed_learner_resumes() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("faults");
+    let port = free_port();
+    let mut l = start_learner(&dir, port, 2, "systest-faults", true);
+    wait_metric(&l.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l.proc);
+    wait_metric(&l.metrics, "mindbridge_weights_version", "model=\"dqn\"", 3.0, STARTUP, &l.proc);
+
+    // kill -9 an actor: membership drops, training goes on, the restarted actor has the latest weights
+    let old_pid = actor_pid(&dir, 0);
+    let _ = std::fs::remove_file(dir.join("endpoints/actor-0"));
+    signal(old_pid, 9);
+    let dropped = wait_for(Duration::from_secs(20), || {
+        scrape(&l.metrics, "mindbridge_actors_alive", "").filter(|&v| v < 2.0)
+    });
+    assert!(dropped.is_some(), "actors_alive never dropped after kill -9");
+    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"world_model\"").unwrap();
+    wait_metric(&l.metrics, "mindbridge_actor_restarts_total", "", 1.0, Duration::from_secs(20), &l.proc);
+    wait_metric(&l.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l.proc);
+    let a0 = actor_endpoint(&dir, 0);
+    let learner_version = scrape(&l.metrics, "mindbridge_weights_version", "model=\"dqn\"").unwrap();
+    wait_metric(
+        &a0,
+        "mindbridge_weights_version",
+        "model=\"dqn\"",
+        learner_version,
+        Duration::from_secs(10),
+        &l.proc,
+    );
+    wait_metric(
+        &l.metrics,
+        "mindbridge_updates_total",
+        "model=\"world_model\"",
+        updates + 5.0,
+        STARTUP,
+        &l.proc,
+    );
+    assert_ne!(actor_pid(&dir, 0), old_pid);
+
+    // kill -9 the learner: its actors (now orphans) keep stepping on their last weights
+    wait_for(Duration::from_secs(20), || dir.join("checkpoints/LATEST").exists().then_some(()));
+    let pids = [actor_pid(&dir, 0), actor_pid(&dir, 1)];
+    let a1 = actor_endpoint(&dir, 1);
+    l.proc.kill9();
+    let saved = state(&dir);
+    let steps_before = scrape(&a1, "mindbridge_env_steps_total", "").unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let steps_after = scrape(&a1, "mindbridge_env_steps_total", "").unwrap();
+    assert!(
+        steps_after > steps_before,
+        "actor stopped stepping without its learner ({steps_before} → {steps_after})"
+    );
+
+    // the restarted learner resumes from its checkpoint; the orphaned actors reconnect to it
+    let mut l2 = start_learner(&dir, port, 0, "systest-faults", false);
+    let saved_version = saved["counters"]["version"].as_f64().unwrap();
+    let saved_steps = saved["counters"]["env_steps"].as_f64().unwrap();
+    let saved_wm = saved["counters"]["wm_updates"].as_f64().unwrap();
+    assert!(l2.proc.alive());
+    let v = wait_metric(
+        &l2.metrics,
+        "mindbridge_weights_version",
+        "model=\"dqn\"",
+        saved_version + 1.0,
+        STARTUP,
+        &l2.proc,
+    );
+    assert!(v >= saved_version + 1.0);
+    // counters continue, and new experience from the reconnected actors adds to them
+    wait_metric(&l2.metrics, "mindbridge_env_steps_total", "", saved_steps + 100.0, STARTUP, &l2.proc);
+    wait_metric(
+        &l2.metrics,
+        "mindbridge_updates_total",
+        "model=\"world_model\"",
+        saved_wm + 1.0,
+        STARTUP,
+        &l2.proc,
+    );
+    wait_metric(&l2.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l2.proc);
+    assert!(l2.proc.output().contains("resumed"), "no resume line:\n{}", tail(&l2.proc.output(), 20));
+    let status = l2.proc.terminate(Duration::from_secs(30)).expect("restarted learner did not stop");
+    assert!(status.success());
+    assert!(state(&dir)["counters"]["version"].as_f64().unwrap() > saved_version);
+    for pid in pids {
+        signal(pid, 15);
+    }
+    for pid in pids {
+        if wait_for(Duration::from_secs(10), || (!pid_alive(pid)).then_some(())).is_none() {
+            signal(pid, 9);
+            panic!("orphaned actor {pid} ignored SIGTERM");
+        }
+    }
+}
+
+/// A raw Zenoh client (not our node crate) connected to the learner.
+fn raw_client(port: u16) -> zenoh::Session {
+    use zenoh::Wait;
+    let mut cfg = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("scouting/multicast/enabled", "false".into()),
+    ] {
+        cfg.insert_json5(k, &v).unwrap();
+    }
+    zenoh::open(cfg).wait().unwrap()
+}
+
+fn task_batch(run: &str, actor: u32, seed: u64) -> proto::ExperienceBatch {
+    let shape = proto::BatchShape { num_envs: 4, steps: 4, view_size: 5, horizon: 8 };
+    let mut b = proto::sample::experience(shape, seed);
+    b.run_id = run.into();
+    b.actor_id = actor;
+    b
+}
+
+#[test]
+fn bad_input_is_rejected_counted_and_survived() {
+    use zenoh::Wait;
+    use zenoh::qos::CongestionControl;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("badinput");
+    let port = free_port();
+    let run = "systest-bad";
+    let mut l = start_learner(&dir, port, 0, run, true);
+    let session = raw_client(port);
+    let put = |actor: u32, bytes: Vec<u8>| {
+        session
+            .put(format!("mindbridge/{run}/transitions/{actor}"), bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+    };
+    // enough valid batches for training to start
+    for seq in 0..40 {
+        let mut b = task_batch(run, 5, seq);
+        b.seq = seq;
+        put(5, proto::encode(&b));
+    }
+    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", 64.0, STARTUP, &l.proc);
+    let good = proto::encode(&task_batch(run, 6, 1));
+    put(6, b"garbage, not a batch".to_vec()); // its first two bytes read as schema 24935
+    let mut schema_then_garbage = vec![1u8, 0];
+    schema_then_garbage.extend_from_slice(b"then garbage");
+    put(6, schema_then_garbage);
+    put(6, good[..good.len() / 2].to_vec());
+    let mut trailing = good.clone();
+    trailing.extend_from_slice(&[0, 1, 2]);
+    put(6, trailing);
+    let mut wrong_schema = good.clone();
+    wrong_schema[0] = 9; // the schema is the first field, u16 little-endian
+    put(6, wrong_schema);
+    let mut nan = task_batch(run, 6, 2);
+    nan.reward[3] = f32::NAN;
+    put(6, proto::encode(&nan));
+    let mut bad_action = task_batch(run, 6, 3);
+    bad_action.action[0] = 9;
+    put(6, proto::encode(&bad_action));
+    put(6, vec![0u8; 17 << 20]); // over the 16 MiB experience limit
+    put(6, proto::encode(&task_batch("another-run", 6, 4)));
+    put(7, proto::encode(&task_batch(run, 8, 5))); // actor id does not match its key
+    for (reason, n) in [
+        ("malformed", 2.0),
+        ("trailing_bytes", 1.0),
+        ("wrong_schema", 2.0),
+        ("non_finite", 1.0),
+        ("invalid", 1.0),
+        ("too_large", 1.0),
+        ("wrong_run", 1.0),
+        ("unknown_actor", 1.0),
+    ] {
+        wait_metric(
+            &l.metrics,
+            "mindbridge_transitions_rejected_total",
+            &format!("reason=\"{reason}\""),
+            n,
+            Duration::from_secs(30),
+            &l.proc,
+        );
+    }
+    // nothing bad entered: received counts only the 40 valid batches; training goes on
+    let received = scrape(&l.metrics, "mindbridge_transitions_received_total", "").unwrap();
+    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"world_model\"").unwrap();
+    for seq in 40..60 {
+        let mut b = task_batch(run, 5, seq);
+        b.seq = seq;
+        put(5, proto::encode(&b));
+    }
+    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", received + 1.0, STARTUP, &l.proc);
+    wait_metric(
+        &l.metrics,
+        "mindbridge_updates_total",
+        "model=\"world_model\"",
+        updates + 5.0,
+        STARTUP,
+        &l.proc,
+    );
+    assert!(l.proc.alive(), "the learner died on bad input");
+    let log = l.proc.output();
+    assert!(log.contains("rejected experience"), "rejections are not logged");
+    // logged once per reason and peer, not once per message
+    assert!(log.matches("wrong_schema").count() <= 2, "{log}");
+    drop(session);
+    assert!(l.proc.terminate(Duration::from_secs(30)).is_some_and(|s| s.success()));
+}
+
+fn serial_run(dir: &Path) -> (String, String) {
+    let mut args: Vec<String> = vec!["--serial".into(), "--actors".into(), "2".into(), "--run-dir".into()];
+    args.push(dir.display().to_string());
+    args.extend(small_run("systest-serial"));
+    args.extend(["--set".into(), "learner.max_env_steps=1200".into()]);
+    args.extend([
+        "--set".into(),
+        "learner.eval_every=50".into(),
+        "--set".into(),
+        "learner.eval_episodes=4".into(),
+    ]);
+    let out = std::process::Command::new(bin("learner")).args(&args).output().unwrap();
+    assert!(out.status.success(), "serial run failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let summary = stdout.lines().find(|l| l.starts_with("SUMMARY ")).expect("summary line").to_string();
+    (summary, std::fs::read_to_string(dir.join("returns.csv")).unwrap())
+}
+
+#[test]
+fn serial_mode_is_deterministic() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (a, b) = (scratch("serial-a"), scratch("serial-b"));
+    let (sa, ra) = serial_run(&a);
+    let (sb, rb) = serial_run(&b);
+    assert_eq!(sa, sb, "two serial runs with one seed differ");
+    assert_eq!(ra, rb);
+    let s: serde_json::Value = serde_json::from_str(sa.trim_start_matches("SUMMARY ")).unwrap();
+    assert!(s["dqn_updates"].as_u64().unwrap() > 0, "{sa}");
+    assert!(s["episodes"].as_u64().unwrap() > 0, "{sa}");
+    assert!(ra.lines().count() > 1);
+}

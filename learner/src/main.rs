@@ -48,6 +48,45 @@ struct Args {
     /// Print the effective config as TOML and exit.
     #[arg(long)]
     print_config: bool,
+    /// Instead of training: publish a control command (stop, pause, resume) to the run's actors
+    /// through --connect (or --zenoh-config), then exit.
+    #[arg(long, value_name = "COMMAND")]
+    send_ctl: Option<String>,
+    /// Target of --send-ctl: `all` or an actor id.
+    #[arg(long, default_value = "all")]
+    ctl_target: String,
+    /// Endpoint for --send-ctl, e.g. tcp/127.0.0.1:7447 (default: net.listen).
+    #[arg(long)]
+    connect: Option<String>,
+}
+
+/// Publishes one control message and exits.
+fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
+    use zenoh::Wait;
+    let command = match command {
+        "stop" => proto::ControlCommand::Stop,
+        "pause" => proto::ControlCommand::Pause,
+        "resume" => proto::ControlCommand::Resume,
+        other => anyhow::bail!("unknown control command {other:?}: use stop, pause or resume"),
+    };
+    let join = match (&args.zenoh_config, &args.connect) {
+        (Some(path), _) => Join::File(path.clone()),
+        (None, Some(ep)) => Join::Connect(vec![ep.clone()]),
+        (None, None) => Join::Connect(vec![cfg.net.listen.clone()]),
+    };
+    let session = node::net::open(&join)?;
+    let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
+    // give the session a moment to learn the actors' subscriptions
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let msg = proto::Control { schema: proto::SCHEMA_VERSION, run_id: cfg.run_id.clone(), command };
+    session
+        .put(keys.ctl(&args.ctl_target), proto::encode(&msg))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publishing the control message: {e}"))?;
+    let _ = session.close().wait();
+    println!("sent {command:?} to {} of run {}", args.ctl_target, cfg.run_id);
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -64,6 +103,9 @@ fn main() -> anyhow::Result<()> {
     if args.print_config {
         print!("{}", cfg.to_toml());
         return Ok(());
+    }
+    if let Some(command) = &args.send_ctl {
+        return send_ctl(&cfg, &args, command);
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
     if args.serial {

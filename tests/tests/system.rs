@@ -224,18 +224,21 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     );
     wait_metric(&l2.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l2.proc);
     assert!(l2.proc.output().contains("resumed"), "no resume line:\n{}", tail(&l2.proc.output(), 20));
+    // a `ctl` stop through the learner ends the orphaned actors cleanly
+    let mut ctl: Vec<String> =
+        vec!["--send-ctl".into(), "stop".into(), "--connect".into(), format!("tcp/127.0.0.1:{port}")];
+    ctl.extend(small_run("systest-faults"));
+    let out = std::process::Command::new(bin("learner")).args(&ctl).output().unwrap();
+    assert!(out.status.success(), "--send-ctl failed: {}", String::from_utf8_lossy(&out.stderr));
+    for pid in pids {
+        if wait_for(Duration::from_secs(15), || (!pid_alive(pid)).then_some(())).is_none() {
+            signal(pid, 9);
+            panic!("orphaned actor {pid} ignored the ctl stop");
+        }
+    }
     let status = l2.proc.terminate(Duration::from_secs(30)).expect("restarted learner did not stop");
     assert!(status.success());
     assert!(state(&dir)["counters"]["version"].as_f64().unwrap() > saved_version);
-    for pid in pids {
-        signal(pid, 15);
-    }
-    for pid in pids {
-        if wait_for(Duration::from_secs(10), || (!pid_alive(pid)).then_some(())).is_none() {
-            signal(pid, 9);
-            panic!("orphaned actor {pid} ignored SIGTERM");
-        }
-    }
 }
 
 /// A raw Zenoh client (not our node crate) connected to the learner.

@@ -73,5 +73,4 @@ mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python
     mb_setup_cargo
-    mb_setup_zenohd
 }

@@ -204,7 +204,6 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     let (mut last_stats, mut last_query) = (Instant::now(), None::<Instant>);
     let (mut stats_seq, mut steps, mut steps_at_stats) = (0u64, 0u64, 0u64);
     let mut next_tick = Instant::now();
-    let mut buf = Vec::new();
     while !stop.is_set() && (opts.max_steps == 0 || steps < opts.max_steps) {
         // weights: ask while some model has none; apply whatever arrived
         if !core.models.ready(&cfg.belief) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
@@ -238,10 +237,10 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             metrics.shift.observe(shift.as_secs_f64());
         }
         if let Some(batch) = out.batch {
-            buf.clear();
-            proto::encode_into(&batch, &mut buf);
-            metrics.batch_bytes.observe(buf.len() as f64);
-            match publisher.put(buf.clone()).wait() {
+            // the encoded buffer moves into the put (no copy); Block: never drop experience
+            let bytes = proto::encode(&batch);
+            metrics.batch_bytes.observe(bytes.len() as f64);
+            match publisher.put(bytes).wait() {
                 Ok(()) => {
                     metrics.batches.inc();
                     metrics.sent.inc_by((batch.num_envs as u64) * batch.steps as u64);

@@ -105,3 +105,64 @@ pub fn restore(learner: &mut Learner, dir: &Path) -> anyhow::Result<f64> {
     learner.restore(state.counters);
     Ok(state.wall_seconds)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> node::RunConfig {
+        node::RunConfig::load(
+            None,
+            &["world_model.hidden=32".into(), "bridge.hidden=16".into(), "dqn.hidden=[16]".into()],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn save_then_restore_gives_the_same_weights_and_counters() {
+        let cfg = small();
+        let dir = std::env::temp_dir().join(format!("mb-ckpt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut a = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        a.counters.version = 7;
+        a.counters.env_steps = 1234;
+        a.counters.rejected.insert("malformed".into(), 2);
+        for k in 0..5 {
+            a.counters.iterations = k;
+            save(&a, &dir, 1.5, 3).unwrap();
+        }
+        // only the newest 3 are kept, and LATEST names the newest
+        let kept = std::fs::read_dir(dir.join("checkpoints"))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('v'));
+        assert_eq!(kept.count(), 3);
+        let latest = latest(&dir).unwrap();
+        assert!(latest.ends_with("v00000007-i0000000004"), "{}", latest.display());
+
+        tch::manual_seed(99); // a different initialisation
+        let mut b = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        assert_eq!(restore(&mut b, &latest).unwrap(), 1.5);
+        assert_eq!(b.counters, a.counters);
+        for model in proto::MODELS {
+            let (x, _) = a.trainers.export(model, 7).unwrap();
+            let (y, _) = b.trainers.export(model, 7).unwrap();
+            let (px, py) = (
+                safetensors::SafeTensors::deserialize(&x).unwrap(),
+                safetensors::SafeTensors::deserialize(&y).unwrap(),
+            );
+            for (name, t) in px.tensors() {
+                assert_eq!(
+                    t.data(),
+                    py.tensor(&name).unwrap().data(),
+                    "{model}/{name} differs after restore"
+                );
+            }
+        }
+        // another run's checkpoint is refused
+        let mut other = small();
+        other.run_id = "other".into();
+        let mut c = Learner::new(&other, tch::Device::Cpu).unwrap();
+        assert!(restore(&mut c, &latest).unwrap_err().to_string().contains("belongs to run"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -37,6 +37,21 @@ impl Side {
         }
     }
 
+    /// `a` followed by `b` (one batched feature computation for s and s').
+    pub fn concat(a: &Side, b: &Side) -> Side {
+        let cat = |x: &[u8], y: &[u8]| [x, y].concat();
+        Side {
+            ego: cat(&a.ego, &b.ego),
+            leader: cat(&a.leader, &b.leader),
+            plan: cat(&a.plan, &b.plan),
+            vx: [&a.vx[..], &b.vx[..]].concat(),
+            vy: [&a.vy[..], &b.vy[..]].concat(),
+            heading: cat(&a.heading, &b.heading),
+            visible: [&a.visible[..], &b.visible[..]].concat(),
+            age: [&a.age[..], &b.age[..]].concat(),
+        }
+    }
+
     /// The arrays as policy input for `batch` entries.
     pub fn slices(&self, batch: usize, view_size: usize, horizon: usize) -> ObsSlices<'_> {
         ObsSlices {
@@ -79,6 +94,8 @@ pub struct Replay {
     terminated: Vec<bool>,
     /// Tuples inserted since the start (the rate limiter's clock).
     pub inserted: u64,
+    /// Object ids of one batch's observations (reused).
+    scratch: Vec<u8>,
 }
 
 impl Replay {
@@ -97,6 +114,7 @@ impl Replay {
             reward: vec![0.0; cap],
             terminated: vec![false; cap],
             inserted: 0,
+            scratch: Vec::new(),
         }
     }
 
@@ -115,6 +133,12 @@ impl Replay {
             "validated against the run config"
         );
         let (tp1, t) = (b.steps as usize + 1, b.steps as usize);
+        // object ids of every observation once (each is the s of one tuple and the s' of another)
+        let mut ids = std::mem::take(&mut self.scratch);
+        ids.clear();
+        ids.extend(b.ego_image.chunks_exact(3).map(|c| c[0]));
+        ids.extend(b.leader_image.chunks_exact(3).map(|c| c[0]));
+        let leader_off = b.obs_len() * self.cells;
         let mut n = 0;
         for e in 0..b.num_envs as usize {
             for k in 0..t {
@@ -123,8 +147,8 @@ impl Replay {
                     continue;
                 }
                 let slot = self.head;
-                put_side(&mut self.s, slot, b, i, self.cells, self.horizon);
-                put_side(&mut self.next, slot, b, j, self.cells, self.horizon);
+                put_side(&mut self.s, slot, b, i, &ids, leader_off, self.cells, self.horizon);
+                put_side(&mut self.next, slot, b, j, &ids, leader_off, self.cells, self.horizon);
                 self.action[slot] = b.action[e * t + k];
                 self.reward[slot] = b.reward[j];
                 self.terminated[slot] = b.flags[j] & flags::TERMINATED != 0;
@@ -134,6 +158,7 @@ impl Replay {
             }
         }
         self.inserted += n as u64;
+        self.scratch = ids;
         n
     }
 
@@ -154,14 +179,20 @@ impl Replay {
     }
 }
 
-fn put_side(side: &mut Side, slot: usize, b: &ExperienceBatch, i: usize, cells: usize, h: usize) {
-    let img = cells * 3;
-    for (c, px) in b.ego_image[i * img..(i + 1) * img].chunks_exact(3).enumerate() {
-        side.ego[slot * cells + c] = px[0];
-    }
-    for (c, px) in b.leader_image[i * img..(i + 1) * img].chunks_exact(3).enumerate() {
-        side.leader[slot * cells + c] = px[0];
-    }
+#[allow(clippy::too_many_arguments)]
+fn put_side(
+    side: &mut Side,
+    slot: usize,
+    b: &ExperienceBatch,
+    i: usize,
+    ids: &[u8],
+    leader_off: usize,
+    cells: usize,
+    h: usize,
+) {
+    side.ego[slot * cells..(slot + 1) * cells].copy_from_slice(&ids[i * cells..(i + 1) * cells]);
+    side.leader[slot * cells..(slot + 1) * cells]
+        .copy_from_slice(&ids[leader_off + i * cells..leader_off + (i + 1) * cells]);
     side.plan[slot * h..(slot + 1) * h].copy_from_slice(&b.plan[i * h..(i + 1) * h]);
     side.vx[slot] = b.leader_vx[i];
     side.vy[slot] = b.leader_vy[i];

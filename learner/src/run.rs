@@ -301,6 +301,26 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         }
     }
     tracing::info!(reason, "learner stopping");
+    if l.eval_every > 0
+        && learner.counters.wm_updates >= l.wm_warmup
+        && learner.counters.iterations > last_eval_iteration
+    {
+        let r = evaluate(&learner.trainers, &*provider, &cfg, l.eval_episodes)?;
+        learner.metrics.eval_return.set(r.mean_return);
+        records.eval(
+            wall(t0),
+            learner.counters.env_steps,
+            learner.counters.iterations,
+            learner.counters.version,
+            &r,
+        )?;
+        tracing::info!(
+            mean = r.mean_return,
+            median = r.median_return,
+            escort = r.escort_rate,
+            "final greedy evaluation"
+        );
+    }
     let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
     records.refresh()?;
     if let Some(mut launcher) = launcher {

@@ -89,11 +89,12 @@ impl Trainers {
     /// One DQN update.
     pub fn dqn_step(&mut self, s: &Sample) -> anyhow::Result<DqnStats> {
         let b = s.action.len();
+        let both = self.features(&Side::concat(&s.s, &s.next), 2 * b)?; // [2B, D]: s then s'
         let batch = DqnBatch {
-            obs: self.features(&s.s, b)?,
+            obs: both.narrow(0, 0, b as i64),
             action: Tensor::from_slice(&s.action).to_kind(Kind::Int64),
             reward: Tensor::from_slice(&s.reward),
-            next_obs: self.features(&s.next, b)?,
+            next_obs: both.narrow(0, b as i64, b as i64),
             terminated: Tensor::from_slice(
                 &s.terminated.iter().map(|&t| t as u8 as f32).collect::<Vec<f32>>(),
             ),

@@ -116,7 +116,8 @@ pub struct LearnerConfig {
     pub broadcast_every: u64,
     /// Seconds between checkpoints (60; one more is written at the end).
     pub checkpoint_every_s: f64,
-    /// Learner iterations between greedy evaluations on held-out seeds (1 500; 0 = never).
+    /// Learner iterations between greedy evaluations on held-out seeds (500; 0 = never); one more
+    /// runs when the learner stops.
     pub eval_every: u64,
     /// Greedy evaluation episodes (32), on seeds `eval_seed + i`.
     pub eval_episodes: usize,
@@ -154,7 +155,7 @@ impl Default for LearnerConfig {
             dqn_every: 1,
             broadcast_every: 100,
             checkpoint_every_s: 60.0,
-            eval_every: 1_500,
+            eval_every: 500,
             eval_episodes: 32,
             eval_seed: 1_000_000,
             max_env_steps: 300_000,

@@ -1,6 +1,6 @@
 //! Opening a Zenoh session the way this system needs it: explicit endpoints, multicast scouting off
 //! (a test on loopback must never find a stranger's session on the LAN), connect retries that never
-//! give up (an actor outlives its learner and reconnects when it comes back).
+//! give up (an actor may start before its learner, outlives it, and reconnects when it comes back).
 //!
 //! Three shapes:
 //! * the embedded learner: a peer listening on `net.listen` (loopback by default);
@@ -49,15 +49,18 @@ pub fn zenoh_config(join: &Join) -> anyhow::Result<Config> {
     }
     if !matches!(join, Join::File(_)) {
         set(&mut cfg, "scouting/multicast/enabled", "false")?;
+        // never give up on the other side: a client's open waits (retrying with back-off up to 1 s)
+        // until the learner answers, so an actor may start before its learner; once connected,
+        // Zenoh reconnects by itself. (Zenoh 1.10 ignores exit_on_failure for clients: a timeout of
+        // 0 would try once and fail.) A config file keeps its own connect policy.
+        set(&mut cfg, "connect/timeout_ms", "-1")?;
+        set(&mut cfg, "connect/exit_on_failure", "false")?;
+        set(
+            &mut cfg,
+            "connect/retry",
+            "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }",
+        )?;
     }
-    // never exit because the other side is not up yet: retry with back-off up to 1 s
-    set(&mut cfg, "connect/exit_on_failure", "false")?;
-    set(&mut cfg, "connect/timeout_ms", "0")?;
-    set(
-        &mut cfg,
-        "connect/retry",
-        "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }",
-    )?;
     Ok(cfg)
 }
 

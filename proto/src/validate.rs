@@ -74,14 +74,39 @@ fn length(field: &'static str, got: usize, want: usize, shape: &str) -> Result<(
 
 /// Every element below `n`.
 fn below(field: &'static str, values: &[u8], n: u8) -> Result<(), Reject> {
+    if values.iter().fold(0u8, |m, &v| m.max(v)) < n {
+        return Ok(()); // the common case, branch-free
+    }
     match values.iter().position(|&v| v >= n) {
         Some(i) => Err(Reject::invalid(field, format!("[{i}] = {}, want < {n}", values[i]))),
         None => Ok(()),
     }
 }
 
+/// Per-byte upper bounds of (object, colour, state) triples, 16 cells at a time.
+const CELL_BOUNDS: [u8; 48] = {
+    let mut t = [0u8; 48];
+    let mut i = 0;
+    while i < 48 {
+        t[i] = [NUM_OBJECTS, NUM_COLOURS, NUM_STATES][i % 3];
+        i += 1;
+    }
+    t
+};
+
 /// Every (object, colour, state) triple of a flat image array inside MiniGrid's tables.
 fn image(field: &'static str, pixels: &[u8]) -> Result<(), Reject> {
+    // The common case, a valid image, in a branch-free pass the compiler vectorises (48 bytes =
+    // 16 cells against a repeating bound pattern); the slow search only runs to name the bad cell.
+    let mut chunks = pixels.chunks_exact(48);
+    let mut any_bad = false;
+    for c in &mut chunks {
+        any_bad |= c.iter().zip(&CELL_BOUNDS).fold(false, |acc, (&x, &bound)| acc | (x >= bound));
+    }
+    any_bad |= chunks.remainder().iter().zip(&CELL_BOUNDS).any(|(&x, &bound)| x >= bound);
+    if !any_bad {
+        return Ok(());
+    }
     let bad = |c: &[u8]| c[0] >= NUM_OBJECTS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
     match pixels.chunks_exact(3).position(bad) {
         Some(i) => Err(Reject::invalid(

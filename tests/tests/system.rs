@@ -384,3 +384,63 @@ fn serial_mode_is_deterministic() {
     assert!(s["episodes"].as_u64().unwrap() > 0, "{sa}");
     assert!(ra.lines().count() > 1);
 }
+
+/// The real router: `zenohd` 1.10.2 built by `scripts/setup` into the cache.
+fn zenohd() -> std::path::PathBuf {
+    let path = std::env::var("MINDBRIDGE_ZENOHD").map(std::path::PathBuf::from).unwrap_or_else(|_| {
+        std::path::PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/mindbridge/zenohd/bin/zenohd")
+    });
+    assert!(
+        path.exists(),
+        "zenohd not found at {}: run scripts/setup (it builds zenohd 1.10.2)",
+        path.display()
+    );
+    path
+}
+
+/// A copy of `broker-config/NAME` for a router on 127.0.0.1:`port` (tests stay on loopback).
+fn broker_config(dir: &Path, name: &str, port: u16) -> std::path::PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../broker-config").join(name);
+    let text = std::fs::read_to_string(&src).unwrap();
+    let text = text
+        .replace("tcp/0.0.0.0:7447", &format!("tcp/127.0.0.1:{port}"))
+        .replace("tcp/ROUTER_HOST:7447", &format!("tcp/127.0.0.1:{port}"));
+    let out = dir.join(name);
+    std::fs::write(&out, text).unwrap();
+    out
+}
+
+#[test]
+fn cluster_through_the_real_zenohd_router() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("cluster");
+    let port = free_port();
+    let router_cfg = broker_config(&dir, "router.json5", port);
+    let learner_cfg = broker_config(&dir, "learner-client.json5", port);
+    broker_config(&dir, "actor-client.json5", port);
+    let mut router =
+        Proc::spawn(&zenohd(), &["-c".into(), router_cfg.display().to_string()], &dir.join("zenohd.log"));
+    let up = wait_for(Duration::from_secs(20), || std::net::TcpStream::connect(("127.0.0.1", port)).ok());
+    assert!(up.is_some(), "zenohd did not listen:\n{}", router.output());
+    // learner and its two actors are all clients of the router (no peer listens anywhere)
+    let run_dir = dir.join("run");
+    let mut args: Vec<String> = vec![
+        "--run-dir".into(),
+        run_dir.display().to_string(),
+        "--zenoh-config".into(),
+        learner_cfg.display().to_string(),
+        "--actors".into(),
+        "2".into(),
+        "--fresh".into(),
+    ];
+    args.extend(small_run("systest-cluster"));
+    let mut l = Proc::spawn(&bin("learner"), &args, &dir.join("learner.log"));
+    let metrics = read_endpoint(&run_dir.join("endpoints/learner"), STARTUP).expect("learner endpoint");
+    wait_metric(&metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l);
+    wait_metric(&metrics, "mindbridge_transitions_received_total", "", 200.0, STARTUP, &l);
+    let a1 = actor_endpoint(&run_dir, 1);
+    wait_metric(&a1, "mindbridge_weights_version", "model=\"dqn\"", 3.0, STARTUP, &l);
+    assert!(router.alive(), "zenohd died:\n{}", router.output());
+    assert!(l.terminate(Duration::from_secs(30)).is_some_and(|s| s.success()), "{}", tail(&l.output(), 30));
+    assert!(router.terminate(Duration::from_secs(10)).is_some());
+}

@@ -23,6 +23,8 @@ pub struct Launcher {
     num: usize,
     logs: PathBuf,
     endpoints: PathBuf,
+    /// Actor i serves metrics on 127.0.0.1:(base + i); 0 = any free port.
+    pub metrics_port_base: u16,
     slots: Vec<Slot>,
     max_restarts: u32,
     last_check: Instant,
@@ -46,6 +48,7 @@ impl Launcher {
         connect: &str,
         run_dir: &Path,
         max_restarts: u32,
+        metrics_port_base: u16,
         extra: &[String],
     ) -> anyhow::Result<Launcher> {
         let exe = actor_exe()?;
@@ -68,6 +71,7 @@ impl Launcher {
             num,
             logs,
             endpoints,
+            metrics_port_base,
             slots: Vec::new(),
             max_restarts,
             last_check: Instant::now(),
@@ -90,6 +94,11 @@ impl Launcher {
             .args(["--id", &id.to_string()])
             .arg("--metrics-file")
             .arg(self.endpoints.join(format!("actor-{id}")))
+            .arg("--metrics-addr")
+            .arg(match self.metrics_port_base {
+                0 => "127.0.0.1:0".to_string(),
+                base => format!("127.0.0.1:{}", base as u32 + id),
+            })
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)

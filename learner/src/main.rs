@@ -42,6 +42,10 @@ struct Args {
     /// Prometheus endpoint address; port 0 picks a free port (printed).
     #[arg(long, default_value = "127.0.0.1:0")]
     metrics_addr: String,
+    /// Local actor i serves its metrics on 127.0.0.1:(BASE + i) (0 = any free port; all addresses
+    /// are written to RUN/endpoints/).
+    #[arg(long, default_value_t = 0)]
+    actor_metrics_port_base: u16,
     /// Log JSON lines instead of text (local actors too).
     #[arg(long)]
     log_json: bool,
@@ -135,6 +139,7 @@ fn main() -> anyhow::Result<()> {
             metrics_addr: args.metrics_addr,
             fresh: args.fresh,
             actor_args,
+            actor_metrics_port_base: args.actor_metrics_port_base,
         },
     )
 }

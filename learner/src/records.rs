@@ -16,6 +16,21 @@ use crate::plot::{Series, line_chart, running_median};
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
 const EVAL_HEADER: &str = "wall_s,env_steps,iteration,version,episodes,mean_return,median_return,escort_rate";
 
+/// Mean of `ys` over a trailing window of `window` points.
+pub fn running_mean(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let w = window.max(1);
+    let mut sum = 0.0;
+    let mut out = Vec::with_capacity(points.len());
+    for (i, &(x, y)) in points.iter().enumerate() {
+        sum += y;
+        if i >= w {
+            sum -= points[i - w].1;
+        }
+        out.push((x, sum / (i + 1).min(w) as f64));
+    }
+    out
+}
+
 /// Open result files and the points of the curve.
 pub struct Records {
     dir: PathBuf,
@@ -116,9 +131,11 @@ impl Records {
         self.returns.flush()?;
         self.eval.flush()?;
         let smooth = running_median(&self.points, 100);
+        let mean = running_mean(&self.points, 1000);
         let series = [
             Series { label: "episode return", points: &self.points, rgb: [200, 200, 215], dashed: false },
             Series { label: "running median (100)", points: &smooth, rgb: [30, 90, 200], dashed: false },
+            Series { label: "running mean (1000)", points: &mean, rgb: [20, 150, 60], dashed: false },
             Series {
                 label: "greedy eval (mean)",
                 points: &self.eval_points,

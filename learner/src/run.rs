@@ -40,6 +40,8 @@ pub struct LearnerOptions {
     pub fresh: bool,
     /// Extra arguments for local actors (e.g. `--log-json`).
     pub actor_args: Vec<String>,
+    /// Local actor i serves metrics on 127.0.0.1:(base + i); 0 = any free port.
+    pub actor_metrics_port_base: u16,
 }
 
 /// Writes the config (with the git revision) into the run directory; returns its path.
@@ -54,6 +56,22 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+/// One greedy evaluation: into `eval.csv`, the `eval_return` gauge and the log.
+fn evaluate_and_record(
+    learner: &mut Learner,
+    provider: &dyn models::belief::BeliefProvider,
+    records: &mut Records,
+    wall_s: f64,
+    what: &str,
+) -> anyhow::Result<()> {
+    let r = evaluate(&learner.trainers, provider, &learner.cfg, learner.cfg.learner.eval_episodes)?;
+    learner.metrics.eval_return.set(r.mean_return);
+    let c = &learner.counters;
+    records.eval(wall_s, c.env_steps, c.iterations, c.version, &r)?;
+    tracing::info!(mean = r.mean_return, median = r.median_return, escort = r.escort_rate, "{what}");
+    Ok(())
 }
 
 /// Runs the learner until the budget is spent or a signal arrives.
@@ -162,6 +180,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             &connect,
             &run_dir,
             cfg.learner.max_actor_restarts,
+            opts.actor_metrics_port_base,
             &opts.actor_args,
         )?)
     } else {
@@ -246,21 +265,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         let warm = learner.counters.wm_updates >= l.wm_warmup;
         if l.eval_every > 0 && warm && learner.counters.iterations >= last_eval_iteration + l.eval_every {
             last_eval_iteration = learner.counters.iterations;
-            let r = evaluate(&learner.trainers, &*provider, &cfg, l.eval_episodes)?;
-            learner.metrics.eval_return.set(r.mean_return);
-            records.eval(
-                wall(t0),
-                learner.counters.env_steps,
-                learner.counters.iterations,
-                learner.counters.version,
-                &r,
-            )?;
-            tracing::info!(
-                mean = r.mean_return,
-                median = r.median_return,
-                escort = r.escort_rate,
-                "greedy evaluation"
-            );
+            evaluate_and_record(&mut learner, &*provider, &mut records, wall(t0), "greedy evaluation")?;
         }
         if !it.worked {
             std::thread::sleep(Duration::from_millis(5));
@@ -305,21 +310,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         && learner.counters.wm_updates >= l.wm_warmup
         && learner.counters.iterations > last_eval_iteration
     {
-        let r = evaluate(&learner.trainers, &*provider, &cfg, l.eval_episodes)?;
-        learner.metrics.eval_return.set(r.mean_return);
-        records.eval(
-            wall(t0),
-            learner.counters.env_steps,
-            learner.counters.iterations,
-            learner.counters.version,
-            &r,
-        )?;
-        tracing::info!(
-            mean = r.mean_return,
-            median = r.median_return,
-            escort = r.escort_rate,
-            "final greedy evaluation"
-        );
+        evaluate_and_record(&mut learner, &*provider, &mut records, wall(t0), "final greedy evaluation")?;
     }
     let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
     records.refresh()?;

@@ -49,6 +49,11 @@ pub struct WorldModelConfig {
     pub next_recon_weight: f64,
     /// Adam learning rate (1e-3).
     pub lr: f64,
+    /// Cosine decay of the learning rate from `lr` to `lr_final` over the first `lr_decay_steps`
+    /// updates, constant after (0 = no decay: the online learner's default; `models pretrain`
+    /// decays over its whole run).
+    pub lr_decay_steps: u64,
+    pub lr_final: f64,
     /// Power of the inverse class frequency weighting the reconstruction losses (0: unweighted;
     /// 0.5 weighted by 1/√frequency learned less and collapsed more often, docs/DECISIONS.md).
     pub class_weight_power: f64,
@@ -79,6 +84,8 @@ impl Default for WorldModelConfig {
             trans_weight: 1.0,
             next_recon_weight: 1.0,
             lr: 1e-3,
+            lr_decay_steps: 0,
+            lr_final: 1e-4,
             class_weight_power: 0.0,
             hard: false,
             noise: false,
@@ -420,6 +427,11 @@ impl WorldModelTrainer {
             + cfg.beta * &prior_kl
             + cfg.trans_weight * &trans_kl
             + cfg.next_recon_weight * &next_recon;
+        if cfg.lr_decay_steps > 0 {
+            let p = (self.step as f64 / cfg.lr_decay_steps as f64).min(1.0);
+            let lr = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1.0 + (std::f64::consts::PI * p).cos());
+            self.opt.set_lr(lr);
+        }
         self.opt.backward_step_clip_norm(&loss, 10.0);
         self.step += 1;
         WorldModelStats {

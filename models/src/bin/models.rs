@@ -42,6 +42,10 @@ enum Cmd {
         /// Print progress every this many updates.
         #[arg(long, default_value_t = 500)]
         log_every: usize,
+        /// Keep the world model's learning rate constant (default: cosine decay 1e-3 → 1e-4 over
+        /// the run).
+        #[arg(long)]
+        constant_lr: bool,
     },
     /// Decision-time latency of the belief providers and the exact bridge; updates/s.
     Bench {
@@ -72,6 +76,7 @@ fn main() -> Result<()> {
             out,
             threads,
             log_every,
+            constant_lr,
         } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -85,6 +90,10 @@ fn main() -> Result<()> {
                 seed,
                 device,
                 log_every,
+                world_model: models::world_model::WorldModelConfig {
+                    lr_decay_steps: if constant_lr { 0 } else { wm_steps as u64 },
+                    ..Default::default()
+                },
                 ..PretrainConfig::default()
             };
             let report = run(&cfg).context("pre-training")?;

@@ -155,6 +155,22 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         3,
     )?;
     let seconds_wm = t0.elapsed().as_secs_f64();
+    if cfg.log_every > 0 {
+        // the same measures on (up to 8 000) training transitions: the gap to the held-out ones
+        // below is what the model did not generalise
+        let seen: Vec<usize> = (0..train.len().min(8_000)).collect();
+        let mut e = WorldModelEval::default();
+        for c in seen.chunks(512) {
+            let x = wm.evaluate(&train.batch(c, cfg.device));
+            e.recon_acc += x.recon_acc * c.len() as f64 / seen.len() as f64;
+            e.next_acc += x.next_acc * c.len() as f64 / seen.len() as f64;
+        }
+        eprintln!(
+            "world model on training data: reconstruction {:.2} %, next step {:.2} %",
+            100.0 * e.recon_acc,
+            100.0 * e.next_acc
+        );
+    }
     let mut sample = |n: usize| -> Vec<usize> { (0..cfg.batch).map(|_| rng.random_range(0..n)).collect() };
 
     let t1 = std::time::Instant::now();

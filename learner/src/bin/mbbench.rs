@@ -5,12 +5,13 @@
 //!    real run is (the subscriber a listening peer like the embedded learner, the publisher a client
 //!    like an actor, `CongestionControl::Block`, a `FifoChannel` of 256 drained by one thread).
 //!    RAW publishes random payloads of exactly an experience batch's encoded size (a new buffer per
-//!    message, as any producer of new data) and its subscriber takes each payload contiguous; OURS
-//!    does what the two processes do: the publisher encodes each batch with `proto::encode` and
-//!    moves the buffer into the put (as the actor does), the subscriber calls `Learner::accept`
-//!    (decode, validate, insert into replay).
-//!    The ratio OURS/RAW is the share of the raw transport that our codec and replay leave; the goal
-//!    is ≥ 80 %. The clock stops when the subscriber has taken every message the publisher sent
+//!    message, as any producer of new data) and its subscriber takes each payload contiguous. In
+//!    WIRE and OURS the publisher encodes each batch with `proto::encode` and moves the buffer into
+//!    the put (as the actor does); WIRE's subscriber decodes and validates it (`proto`, our layer
+//!    alone), OURS's calls `Learner::accept` (decode, validate, the run/actor/sequence checks,
+//!    replay insert, metrics: what the learner does with each message).
+//!    The ratio WIRE/RAW is the share of the raw transport that our layer leaves (the goal is
+//!    ≥ 80 %); OURS/RAW adds the learner's storage. The clock stops when the subscriber has taken every message the publisher sent
 //!    (Block loses none), so rates are end to end. RAW and OURS alternate in short rounds so that
 //!    other load on the machine falls on both alike, and the process's CPU time per message is
 //!    reported beside the rate: on a machine with fewer cores than busy threads the ratio of CPU
@@ -211,6 +212,13 @@ fn free_port() -> anyhow::Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
+/// One path's transfers over the alternating rounds, and its rate relative to RAW per round.
+#[derive(Clone, Debug, Default)]
+struct PathRun {
+    total: Transfer,
+    ratios: Vec<f64>,
+}
+
 /// What one transfer moved.
 #[derive(Clone, Copy, Debug, Default)]
 struct Transfer {
@@ -337,14 +345,31 @@ fn transport(secs: f64) -> anyhow::Result<()> {
             anyhow::Ok(())
         };
         let before = learner.counters.clone();
-        let mut ours = |batches: Vec<ExperienceBatch>, max: u64, secs: f64, seq: &mut u64| {
-            let base = *seq;
+        // the publisher side of both OURS paths: as the actor, the encoded buffer moves into the put
+        let encoder = |batches: Vec<ExperienceBatch>, base: u64| {
             let mut batches = batches;
-            let make = move |i: u64| {
+            move |i: u64| {
                 let b = &mut batches[i as usize % DISTINCT_BATCHES];
                 b.seq = base + i;
-                ZBytes::from(proto::encode(b)) // as the actor: the encoded buffer moves into the put
+                ZBytes::from(proto::encode(b))
+            }
+        };
+        // WIRE: our layer alone — decode with the bounded decoder, validate (what every received
+        // message costs before the learner stores it)
+        let wire = |batches: Vec<ExperienceBatch>, max: u64, secs: f64, seq: u64| {
+            let limits = proto::Limits::default();
+            let take = |s: &Sample| {
+                let b = proto::decode_experience(&s.payload().to_bytes(), &limits)
+                    .map_err(|e| anyhow!("rejected: {e}"))?;
+                std::hint::black_box(&b);
+                anyhow::Ok(())
             };
+            // the learner never sees these, so they take no sequence numbers from it
+            pump(&link, max, secs, encoder(batches, seq), take)
+        };
+        // OURS: what the learner does with each message — `Learner::accept` (decode, validate,
+        // run/actor/sequence checks, replay insert, metrics)
+        let mut ours = |batches: Vec<ExperienceBatch>, max: u64, secs: f64, seq: &mut u64| {
             let accept = |s: &Sample| {
                 let key_actor = proto::actor_from_key(s.key_expr().as_str());
                 learner
@@ -352,50 +377,55 @@ fn transport(secs: f64) -> anyhow::Result<()> {
                     .map(|_| ())
                     .map_err(|why| anyhow!("rejected: {why}"))
             };
-            let x = pump(&link, max, secs, make, accept)?;
+            let x = pump(&link, max, secs, encoder(batches, *seq), accept)?;
             *seq += x.messages;
             anyhow::Ok(x)
         };
         pump(&link, WARMUP_MESSAGES, 10.0, raw_make, raw_take)?;
+        wire(batches.clone(), WARMUP_MESSAGES, 10.0, seq)?;
         ours(batches.clone(), WARMUP_MESSAGES, 10.0, &mut seq)?;
-        // RAW and OURS alternate in short rounds, so that load from other work on the machine
-        // falls on both alike
-        let (mut r, mut o) = (Transfer::default(), Transfer::default());
-        let mut ratios = Vec::with_capacity(ROUNDS);
+        // RAW, WIRE and OURS alternate in short rounds, so that load from other work on the
+        // machine falls on all alike
+        let mut paths = [PathRun::default(), PathRun::default(), PathRun::default()];
+        let round = (MAX_MESSAGES / ROUNDS as u64, secs / ROUNDS as f64);
         for _ in 0..ROUNDS {
-            let x = pump(&link, MAX_MESSAGES / ROUNDS as u64, secs / ROUNDS as f64, raw_make, raw_take)?;
-            let y = ours(batches.clone(), MAX_MESSAGES / ROUNDS as u64, secs / ROUNDS as f64, &mut seq)?;
-            ratios.push(y.rate() / x.rate());
-            r.add(x);
-            o.add(y);
+            let x = pump(&link, round.0, round.1, raw_make, raw_take)?;
+            let w = wire(batches.clone(), round.0, round.1, seq)?;
+            let y = ours(batches.clone(), round.0, round.1, &mut seq)?;
+            for (p, z) in paths.iter_mut().zip([x, w, y]) {
+                p.ratios.push(z.rate() / x.rate());
+                p.total.add(z);
+            }
         }
         let accepted = learner.counters.batches - before.batches;
-        let want = o.messages + WARMUP_MESSAGES;
+        let want = paths[2].total.messages + WARMUP_MESSAGES;
         if learner.counters.batches_lost != before.batches_lost || accepted != want {
             bail!("the learner accepted {accepted} of {want} batches");
         }
-        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = ratios.iter().copied().fold(0.0, f64::max);
-        rows.push((e, t, len, r, o, lo, hi));
+        rows.push((e, t, len, paths));
         costs.push((e, t, len, codec_cost(&mut learner, batches, secs / 2.0, &mut seq)?));
     }
     link.close();
 
     println!("## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process)\n");
     println!(
-        "| batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | OURS/RAW \
-        (range over {ROUNDS} rounds) | CPU per message (µs, whole process) | OURS/RAW by CPU |"
+        "| batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | of RAW \
+        (range over {ROUNDS} rounds) | CPU per message (µs, whole process) | of RAW by CPU |"
     );
     println!("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
-    for (e, t, len, r, o, lo, hi) in &rows {
-        for (name, x) in [("RAW", r), ("OURS", o)] {
-            let (ratio, by_cpu) = if name == "OURS" {
-                (
-                    format!("{:.0} % ({:.0}–{:.0} %)", 100.0 * o.rate() / r.rate(), 100.0 * lo, 100.0 * hi),
-                    format!("{:.0} %", 100.0 * r.cpu_per_message() / o.cpu_per_message()),
-                )
-            } else {
+    for (e, t, len, paths) in &rows {
+        let raw = &paths[0].total;
+        for (name, p) in ["RAW", "WIRE", "OURS"].into_iter().zip(paths) {
+            let x = &p.total;
+            let (ratio, by_cpu) = if name == "RAW" {
                 ("—".into(), "—".into())
+            } else {
+                let lo = p.ratios.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = p.ratios.iter().copied().fold(0.0, f64::max);
+                (
+                    format!("{:.0} % ({:.0}–{:.0} %)", 100.0 * x.rate() / raw.rate(), 100.0 * lo, 100.0 * hi),
+                    format!("{:.0} %", 100.0 * raw.cpu_per_message() / x.cpu_per_message()),
+                )
             };
             println!(
                 "| {e}×{t} | {len} | {name} | {} | {:.0} | {:.0} | {:.1} | {ratio} | {:.1} | {by_cpu} |",

@@ -22,7 +22,7 @@ enum Cmd {
         transitions: usize,
         #[arg(long, default_value_t = 8_000)]
         held_out: usize,
-        #[arg(long, default_value_t = 10_000)]
+        #[arg(long, default_value_t = 20_000)]
         wm_steps: usize,
         #[arg(long, default_value_t = 2_000)]
         bridge_steps: usize,
@@ -46,6 +46,11 @@ enum Cmd {
         /// the run).
         #[arg(long)]
         constant_lr: bool,
+        /// Override a world-model setting, KEY=VALUE (repeatable; keys as in
+        /// `WorldModelConfig`, e.g. `--wm trans_hidden=128`; the value is read as JSON, else as
+        /// a string).
+        #[arg(long = "wm", value_name = "KEY=VALUE")]
+        wm_overrides: Vec<String>,
     },
     /// Decision-time latency of the belief providers and the exact bridge; updates/s.
     Bench {
@@ -77,6 +82,7 @@ fn main() -> Result<()> {
             threads,
             log_every,
             constant_lr,
+            wm_overrides,
         } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -93,7 +99,9 @@ fn main() -> Result<()> {
                 world_model: models::world_model::WorldModelConfig {
                     lr_decay_steps: if constant_lr { 0 } else { wm_steps as u64 },
                     ..Default::default()
-                },
+                }
+                .with_overrides(&wm_overrides)
+                .map_err(|e| anyhow::anyhow!("--wm: {e}"))?,
                 ..PretrainConfig::default()
             };
             let report = run(&cfg).context("pre-training")?;

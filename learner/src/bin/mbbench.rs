@@ -68,6 +68,9 @@ struct Args {
     /// Smoke run: 0.2 s per measurement; checks that every part works, the numbers mean little.
     #[arg(long)]
     quick: bool,
+    /// Run only these parts (transport, actor, learner, memory; repeatable; default all).
+    #[arg(long, value_parser = ["transport", "actor", "learner", "memory"])]
+    only: Vec<String>,
 }
 
 /// Experience batch shapes (E streams × T steps) of the transport table; views and plans are the
@@ -94,10 +97,18 @@ fn main() -> anyhow::Result<()> {
     }
     tch::set_num_threads(1);
     machine_facts(secs, args.quick);
-    transport(secs)?;
-    actor_inference(secs)?;
-    let learner_rss = learner_updates(secs)?;
-    memory(learner_rss, args.quick)?;
+    let part = |name: &str| args.only.is_empty() || args.only.iter().any(|p| p == name);
+    if part("transport") {
+        transport(secs)?;
+    }
+    if part("actor") {
+        actor_inference(secs)?;
+    }
+    // the learner-like RSS row of part 4 is this process after part 3
+    let learner_rss = if part("learner") { Some(learner_updates(secs)?) } else { None };
+    if part("memory") {
+        memory(learner_rss, args.quick)?;
+    }
     Ok(())
 }
 
@@ -806,7 +817,7 @@ fn run_actor(exe: &std::path::Path, steps: u64, weights: bool) -> anyhow::Result
     Ok(ActorRun { peak, samples, seconds })
 }
 
-fn memory(learner_rss: u64, quick: bool) -> anyhow::Result<()> {
+fn memory(learner_rss: Option<u64>, quick: bool) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("locating the mbbench executable")?.with_file_name("actor");
     if !exe.is_file() {
         bail!(
@@ -845,15 +856,17 @@ fn memory(learner_rss: u64, quick: bool) -> anyhow::Result<()> {
             r.seconds
         );
     }
-    println!(
-        "| learner-like (this process after part 3: three trainers, replay of {} tuples, plus parts 1–2) | \
-        {} | {} | {} | {} | /proc/self/status (RSS right after part 3; the rest now) |",
-        base_config().learner.replay_capacity,
-        mib(learner_rss),
-        mib(me.hwm),
-        mib(me.anon),
-        mib(me.file)
-    );
+    if let Some(learner_rss) = learner_rss {
+        println!(
+            "| learner-like (this process after part 3: three trainers, replay of {} tuples, plus parts 1–2) | \
+            {} | {} | {} | {} | /proc/self/status (RSS right after part 3; the rest now) |",
+            base_config().learner.replay_capacity,
+            mib(learner_rss),
+            mib(me.hwm),
+            mib(me.anon),
+            mib(me.file)
+        );
+    }
     println!();
     Ok(())
 }

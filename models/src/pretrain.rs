@@ -136,6 +136,24 @@ pub fn train_world_model(
     }
 }
 
+/// The world model's accuracies over `chunks` of `data`, weighted by chunk size.
+fn evaluate_world_model(
+    wm: &WorldModelTrainer,
+    data: &Rollouts,
+    chunks: &[&[usize]],
+    device: Device,
+) -> WorldModelEval {
+    let total: usize = chunks.iter().map(|c| c.len()).sum();
+    let mut eval = WorldModelEval::default();
+    for c in chunks {
+        let e = wm.evaluate(&data.batch(c, device));
+        let w = c.len() as f64 / total as f64;
+        eval.recon_acc += w * e.recon_acc;
+        eval.next_acc += w * e.next_acc;
+    }
+    eval
+}
+
 /// Collects, trains and measures.
 pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     tch::manual_seed(cfg.seed as i64);
@@ -159,12 +177,8 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         // the same measures on (up to 8 000) training transitions: the gap to the held-out ones
         // below is what the model did not generalise
         let seen: Vec<usize> = (0..train.len().min(8_000)).collect();
-        let mut e = WorldModelEval::default();
-        for c in seen.chunks(512) {
-            let x = wm.evaluate(&train.batch(c, cfg.device));
-            e.recon_acc += x.recon_acc * c.len() as f64 / seen.len() as f64;
-            e.next_acc += x.next_acc * c.len() as f64 / seen.len() as f64;
-        }
+        let chunks: Vec<&[usize]> = seen.chunks(512).collect();
+        let e = evaluate_world_model(&wm, &train, &chunks, cfg.device);
         eprintln!(
             "world model on training data: reconstruction {:.2} %, next step {:.2} %",
             100.0 * e.recon_acc,
@@ -191,12 +205,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     idx.shuffle(&mut rng);
     let chunks: Vec<&[usize]> = idx.chunks(512).collect();
     let weight = |c: &[usize]| c.len() as f64 / test.len() as f64;
-    let mut eval = WorldModelEval::default();
-    for c in &chunks {
-        let e = wm.evaluate(&test.batch(c, cfg.device));
-        eval.recon_acc += weight(c) * e.recon_acc;
-        eval.next_acc += weight(c) * e.next_acc;
-    }
+    let eval = evaluate_world_model(&wm, &test, &chunks, cfg.device);
     let providers: [&dyn BeliefProvider; 4] = [&Sb, &Reference, &NoBelief, &Perfect];
     let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
     let mut quality = Vec::new();

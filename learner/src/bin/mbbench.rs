@@ -11,9 +11,10 @@
 //!    alone), OURS's calls `Learner::accept` (decode, validate, the run/actor/sequence checks,
 //!    replay insert, metrics: what the learner does with each message).
 //!    The ratio WIRE/RAW is the share of the raw transport that our layer leaves (the goal is
-//!    ≥ 80 %); OURS/RAW adds the learner's storage. The clock stops when the subscriber has taken every message the publisher sent
-//!    (Block loses none), so rates are end to end. RAW and OURS alternate in short rounds so that
-//!    other load on the machine falls on both alike, and the process's CPU time per message is
+//!    ≥ 80 %); OURS/RAW adds the learner's storage. The clock stops when the subscriber has taken
+//!    every message the publisher sent (Block loses none), so rates are end to end. RAW, WIRE and
+//!    OURS alternate in short rounds so that other load on the machine falls on all alike, and
+//!    the process's CPU time per message is
 //!    reported beside the rate: on a machine with fewer cores than busy threads the ratio of CPU
 //!    per message is the ratio that rates converge to. A second table splits the CPU cost of one
 //!    message without transport into encode, decode, validate and replay insert.

@@ -64,7 +64,7 @@ impl ActorMetrics {
             env_steps: set.counter("env_steps_total", "Environment steps taken"),
             episodes: set.counter("episodes_total", "Episodes finished"),
             episode_return: set.histogram("episode_return", "Return of finished episodes", return_buckets()),
-            sent: set.counter("transitions_sent_total", "Experience tuples sent to the learner"),
+            sent: set.counter("experience_sent_total", "Experience tuples sent to the learner"),
             batches: set.counter("batches_sent_total", "Experience batches sent"),
             batch_bytes: set.histogram(
                 "batch_bytes",
@@ -130,7 +130,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
     let publisher = session
-        .declare_publisher(keys.transitions(opts.id))
+        .declare_publisher(keys.experience(opts.id))
         .congestion_control(CongestionControl::Block)
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the experience publisher: {e}"))?;

@@ -31,10 +31,10 @@ impl LearnerMetrics {
     pub fn new() -> LearnerMetrics {
         let set = MetricSet::new("learner");
         let m = LearnerMetrics {
-            received: set.counter("transitions_received_total", "Experience tuples received and accepted"),
+            received: set.counter("experience_received_total", "Experience tuples received and accepted"),
             batches: set.counter("batches_received_total", "Experience batches accepted"),
             rejected: set.counter_vec(
-                "transitions_rejected_total",
+                "experience_rejected_total",
                 "Experience messages rejected, by reason",
                 &["reason"],
             ),

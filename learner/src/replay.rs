@@ -2,7 +2,7 @@
 //!
 //! Tuples are cut out of experience batches: within one stream, consecutive observations t and t+1
 //! form a tuple unless t+1 starts a new episode (next-step auto-reset: that pair is no real
-//! transition). Each side keeps what any of the three learners reads: the object ids of the ego and
+//! tuple). Each side keeps what any of the three learners reads: the object ids of the ego and
 //! leader views, the planned actions and the leader's relative pose. A ring overwrites the oldest.
 
 use proto::{ExperienceBatch, flags};
@@ -125,7 +125,7 @@ impl Replay {
         self.len == 0
     }
 
-    /// Inserts every real transition of a validated batch; returns how many.
+    /// Inserts every real tuple of a validated batch; returns how many.
     pub fn insert_batch(&mut self, b: &ExperienceBatch) -> usize {
         assert_eq!(
             b.view_size as usize * b.view_size as usize,

@@ -104,7 +104,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let session = node::net::open(&opts.join)?;
     let limits = Limits::default();
     let experience = session
-        .declare_subscriber(keys.transitions_all())
+        .declare_subscriber(keys.experience_all())
         .with(FifoChannel::new(cfg.learner.queue))
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to experience: {e}"))?;

@@ -6,7 +6,7 @@
 //! be guessed from how often each content occurs behind such a view. The Bayes-optimal per-cell
 //! predictor is the per-cell mode of p(o_{t+1} | o_t, a_t). We estimate that distribution by counting
 //! over a large independent sample (seeds other than the held-out one) and score its modes on the
-//! same held-out set `models pretrain` reports (seed 1 000 003, 8 000 transitions, half expert).
+//! same held-out set `models pretrain` reports (seed 1 000 003, 8 000 tuples, half expert).
 //! Keys the large sample never saw fall back to "the cell does not change" and are counted apart.
 //!
 //!     cargo run --release -p models --example next_step_ceiling [-- SAMPLE_TRANSITIONS]
@@ -62,10 +62,10 @@ fn main() {
     let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
     println!("| estimate of the next-step ceiling | value |");
     println!("|---|---:|");
-    println!("| independent sample (transitions) | {sample} |");
+    println!("| independent sample (tuples) | {sample} |");
     println!("| distinct (o_t, a_t) keys in it | {} |", table.len());
     println!(
-        "| held-out transitions whose key it saw | {} of {} ({:.1} %) |",
+        "| held-out tuples whose key it saw | {} of {} ({:.1} %) |",
         hit,
         held.len(),
         pct(hit, held.len())

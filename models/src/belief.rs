@@ -135,7 +135,7 @@ mod tests {
         BridgeConfig { hidden: 32, attn_dim: 16, ..Default::default() }
     }
 
-    /// Ego views, plans, poses and leader views of `b` transitions of the default task.
+    /// Ego views, plans, poses and leader views of `b` experience tuples of the default task.
     struct Data {
         ego: Tensor,
         plan: Tensor,

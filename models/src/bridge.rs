@@ -340,7 +340,7 @@ mod tests {
         BridgeConfig { hidden: 32, attn_dim: 16, ..Default::default() }
     }
 
-    /// `m` transitions of the default person-following task.
+    /// `m` experience tuples of the default person-following task.
     fn data(m: usize, seed: u64) -> Rollouts {
         Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), m, seed, 0.5)
     }
@@ -465,7 +465,7 @@ mod tests {
             let (b0, bn) = (unit(&rollout.beliefs[0]), unit(&bn));
             let sol = sinkhorn::solve(&kernels, &b0, &bn, tol, 10_000).unwrap();
             assert!(sol.converged.all().int64_value(&[]) == 1, "{kind:?}: residual {}", sol.residual);
-            let exact = Rollout { beliefs: sinkhorn::reference_rollout(&kernels, &b0), kernels };
+            let exact = Rollout { beliefs: sinkhorn::push_forward(&kernels, &b0), kernels };
             let gap = max_abs(exact.beliefs.last().unwrap(), &bn);
             assert!(gap > 0.1, "the reference rollout already ends near b_n ({gap}): the test is vacuous");
             let gate = Tensor::ones([idx.len() as i64, 8], (kind, CPU));

@@ -125,7 +125,7 @@ pub struct DqnBatch {
     pub reward: Tensor,
     /// Features of s' (s_{t+n} under n-step replay): [B, D] f32.
     pub next_obs: Tensor,
-    /// 1 where the episode *terminated* within the transition (no bootstrap), else 0: [B] f32 or bool.
+    /// 1 where the episode *terminated* within the step (no bootstrap), else 0: [B] f32 or bool.
     /// Truncation (the step limit) is not termination: pass 0 there so the target bootstraps.
     pub terminated: Tensor,
     /// Per-sample discount of the bootstrap term, γ^n for n-step returns: [B] f32; `None` = `config.gamma`.
@@ -422,8 +422,8 @@ mod tests {
         }
     }
 
-    /// A deterministic random MDP (S states, A actions, some terminal transitions) learned from uniformly
-    /// sampled transitions with one-hot states converges to Q* from value iteration.
+    /// A deterministic random MDP (S states, A actions, some terminal steps) learned from uniformly
+    /// sampled tuples with one-hot states converges to Q* from value iteration.
     #[test]
     fn learns_q_star_of_a_small_mdp() {
         let _rng = crate::pyref::torch_rng();
@@ -486,7 +486,7 @@ mod tests {
     }
 
     #[test]
-    fn terminal_transitions_are_not_bootstrapped_truncated_ones_are() {
+    fn terminal_steps_are_not_bootstrapped_truncated_ones_are() {
         let _rng = crate::pyref::torch_rng();
         let dqn = Dqn::new(small_config(3, 2), Device::Cpu).unwrap();
         set_constant_output(dqn.online_vs(), &[1000.0, 1000.0]);

@@ -23,8 +23,8 @@ pub struct PretrainConfig {
     pub task: PersonFollowingConfig,
     pub world_model: WorldModelConfig,
     pub bridge: BridgeConfig,
-    /// Training transitions (40,000) and held-out transitions (8,000).
-    pub transitions: usize,
+    /// Training experience tuples (40,000) and held-out tuples (8,000).
+    pub tuples: usize,
     pub held_out: usize,
     /// Fraction of expert (scripted-follower) moves (0.5).
     pub expert_frac: f64,
@@ -44,7 +44,7 @@ impl Default for PretrainConfig {
             task: PersonFollowingConfig::default(),
             world_model: WorldModelConfig::default(),
             bridge: BridgeConfig::default(),
-            transitions: 40_000,
+            tuples: 40_000,
             held_out: 8_000,
             expert_frac: 0.5,
             wm_steps: 10_000,
@@ -88,7 +88,7 @@ fn bridge_batch(r: &Rollouts, idx: &[usize], device: Device) -> BridgeBatch {
     }
 }
 
-/// Trains a world model on `data` for `steps` updates of `batch` random transitions. A fraction of
+/// Trains a world model on `data` for `steps` updates of `batch` random tuples. A fraction of
 /// initialisations collapses to a constant code on this data (docs/DECISIONS.md): after
 /// `steps / 4` updates the model is probed, and if it reconstructs no better than predicting each
 /// cell's most frequent class (+ 2 points) it restarts from a fresh initialisation, at most
@@ -157,7 +157,7 @@ fn evaluate_world_model(
 /// Collects, trains and measures.
 pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     tch::manual_seed(cfg.seed as i64);
-    let train = Rollouts::collect(cfg.task, cfg.transitions, cfg.seed, cfg.expert_frac);
+    let train = Rollouts::collect(cfg.task, cfg.tuples, cfg.seed, cfg.expert_frac);
     let test = Rollouts::collect(cfg.task, cfg.held_out, cfg.seed + 1_000_003, cfg.expert_frac);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xb47c);
 
@@ -174,7 +174,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     )?;
     let seconds_wm = t0.elapsed().as_secs_f64();
     if cfg.log_every > 0 {
-        // the same measures on (up to 8 000) training transitions: the gap to the held-out ones
+        // the same measures on (up to 8 000) training tuples: the gap to the held-out ones
         // below is what the model did not generalise
         let seen: Vec<usize> = (0..train.len().min(8_000)).collect();
         let chunks: Vec<&[usize]> = seen.chunks(512).collect();
@@ -269,7 +269,7 @@ mod tests {
     fn small_pretrain_orders_the_providers() {
         let _rng = crate::pyref::torch_rng();
         let cfg = PretrainConfig {
-            transitions: 4000,
+            tuples: 4000,
             held_out: 600,
             wm_steps: 1200,
             bridge_steps: 150,

@@ -224,8 +224,10 @@ pub fn gauge_fixed(log_psi: &[Tensor]) -> Vec<Tensor> {
         .collect()
 }
 
-/// Reference rollout (SPEC §4): b_{t+1} = b_t · K_t. Returns the n+1 beliefs b_0..b_n, `[..., K]`.
-pub fn reference_rollout(kernels: &[Tensor], b0: &Tensor) -> Vec<Tensor> {
+/// The marginals of `b0` pushed through fixed kernels: b_{t+1} = b_t · K_t (SPEC §4). Returns the
+/// n+1 beliefs b_0..b_n, `[..., K]`. (The bridge's [`crate::bridge::reference_rollout`] also
+/// recomputes each K_t from Ṫ at b_t; this one keeps the kernels.)
+pub fn push_forward(kernels: &[Tensor], b0: &Tensor) -> Vec<Tensor> {
     let mut beliefs = vec![b0.shallow_clone()];
     for kt in kernels {
         let next = beliefs.last().unwrap().unsqueeze(-2).matmul(kt).squeeze_dim(-2); // [..., K]
@@ -775,7 +777,7 @@ mod tests {
             let on = sol.marginals[t].gt(0.0);
             worst_row = worst_row.max(rows.abs().where_self(&on, &rows.zeros_like()).max().double_value(&[]));
         }
-        let rolled = reference_rollout(&sol.kernels, &sol.marginals[0]);
+        let rolled = push_forward(&sol.kernels, &sol.marginals[0]);
         let worst_roll = (0..=n).map(|t| max_abs(&rolled[t], &sol.marginals[t])).fold(0.0, f64::max);
         eprintln!("Doob: max |row sum − 1| = {worst_row:.3e}, max |P_t T̄_t − P_t+1| = {worst_roll:.3e}");
         assert!(worst_row < 1e-12 && worst_roll < 1e-12);

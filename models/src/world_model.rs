@@ -202,7 +202,7 @@ impl TransitionModel {
     /// `belief`: [B, N, K]; `a`: [B]. Returns [B, N, K, K], rows summing to one.
     ///
     /// Only query j's output is needed for factor j, and replacing input factor j changes only key
-    /// and value j, so this evaluates B·N·K query outputs instead of B·N·K full transitions.
+    /// and value j, so this evaluates B·N·K query outputs instead of B·N·K full Ṫ outputs.
     pub fn kernels(&self, belief: &Tensor, a: &Tensor) -> Tensor {
         let (b, n, k, d) = (belief.size()[0], self.n, self.k, self.d);
         let opts = (belief.kind(), belief.device());

@@ -2,7 +2,7 @@
 //!
 //! | key | direction | what |
 //! |---|---|---|
-//! | `transitions/<actor>` | actor → learner | [`crate::ExperienceBatch`], congestion control Block |
+//! | `experience/<actor>` | actor → learner | [`crate::ExperienceBatch`], congestion control Block |
 //! | `weights/<model>` | learner → actors | [`crate::WeightsMessage`] broadcasts (actors keep the latest) |
 //! | `weights/<model>/latest` | queryable on the learner | the current weights, for a new or restarted actor |
 //! | `actors/<actor>` | liveliness token | membership |
@@ -46,14 +46,14 @@ impl Keys {
         format!("{KEY_ROOT}/{}/{rest}", self.run)
     }
 
-    /// `…/transitions/<actor>`: where actor `actor` puts its experience batches.
-    pub fn transitions(&self, actor: u32) -> String {
-        self.key(format_args!("transitions/{actor}"))
+    /// `…/experience/<actor>`: where actor `actor` puts its experience batches.
+    pub fn experience(&self, actor: u32) -> String {
+        self.key(format_args!("experience/{actor}"))
     }
 
-    /// `…/transitions/*`: the learner's subscription to every actor's batches.
-    pub fn transitions_all(&self) -> String {
-        self.key(format_args!("transitions/*"))
+    /// `…/experience/*`: the learner's subscription to every actor's batches.
+    pub fn experience_all(&self) -> String {
+        self.key(format_args!("experience/*"))
     }
 
     /// `…/weights/<model>`: where the learner broadcasts `model`'s weights.
@@ -107,7 +107,7 @@ impl Keys {
     }
 }
 
-/// The actor id that ends a `transitions/<actor>`, `stats/<actor>`, `actors/<actor>` (or
+/// The actor id that ends a `experience/<actor>`, `stats/<actor>`, `actors/<actor>` (or
 /// `ctl/<actor>`) key: its last chunk as a canonical decimal `u32` (no sign, no leading zeros).
 pub fn actor_from_key(key: &str) -> Option<u32> {
     let last = key.rsplit('/').next()?;
@@ -140,8 +140,8 @@ mod tests {
     fn every_key_of_spec_6() {
         let k = Keys::new("run-1").unwrap();
         assert_eq!(k.run(), "run-1");
-        assert_eq!(k.transitions(7), "mindbridge/run-1/transitions/7");
-        assert_eq!(k.transitions_all(), "mindbridge/run-1/transitions/*");
+        assert_eq!(k.experience(7), "mindbridge/run-1/experience/7");
+        assert_eq!(k.experience_all(), "mindbridge/run-1/experience/*");
         assert_eq!(k.weights("dqn"), "mindbridge/run-1/weights/dqn");
         assert_eq!(k.weights_all(), "mindbridge/run-1/weights/*");
         assert_eq!(k.weights_latest("bridge"), "mindbridge/run-1/weights/bridge/latest");
@@ -169,7 +169,7 @@ mod tests {
     fn actors_come_back_from_their_keys() {
         let k = Keys::new("r").unwrap();
         for a in [0, 1, 42, u32::MAX] {
-            assert_eq!(actor_from_key(&k.transitions(a)), Some(a));
+            assert_eq!(actor_from_key(&k.experience(a)), Some(a));
             assert_eq!(actor_from_key(&k.stats(a)), Some(a));
             assert_eq!(actor_from_key(&k.actor_token(a)), Some(a));
         }

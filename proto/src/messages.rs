@@ -29,7 +29,7 @@ pub mod flags {
     pub const TERMINATED: u8 = 1;
     /// Arriving at this observation ended the episode by truncation (time or loss limit: bootstrap).
     pub const TRUNCATED: u8 = 2;
-    /// This observation starts a new episode; the transition into it is not a real one.
+    /// This observation starts a new episode; the tuple into it is not a real one.
     pub const IS_FIRST: u8 = 4;
     /// The leader is visible in the follower's view at this observation.
     pub const VISIBLE: u8 = 8;
@@ -44,7 +44,7 @@ pub mod flags {
 /// the last observation of batch s is the first of batch s+1. Per-observation arrays are laid out
 /// `[env][t]` (env-major), images `[env][t][vs][vs][3]` (MiniGrid (object, colour, state) triples).
 /// reward/flags at observation t are what arriving at t reported (BatchEnv semantics: next-step auto-reset;
-/// an observation with IS_FIRST starts a new episode, the transition into it is not a real one).
+/// an observation with IS_FIRST starts a new episode, the tuple into it is not a real one).
 ///
 /// Observation (env e, t) sits at flat index `e * (T + 1) + t`; action (e, t), taken at observation
 /// t and leading to t + 1, at `e * T + t`.

@@ -73,7 +73,7 @@ fn learner_and_two_actors_train_over_zenoh() {
     let a1 = actor_endpoint(&dir, 1);
 
     // experience arrives and trains all three models
-    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", 200.0, STARTUP, &l.proc);
+    wait_metric(&l.metrics, "mindbridge_experience_received_total", "", 200.0, STARTUP, &l.proc);
     wait_metric(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"", 20.0, STARTUP, &l.proc);
     // the weights version advances on the actors (version 1 is the initial broadcast)
     for a in [&a0, &a1] {
@@ -81,8 +81,8 @@ fn learner_and_two_actors_train_over_zenoh() {
     }
     let text = http_get(&l.metrics, "/metrics").unwrap();
     for name in [
-        "mindbridge_transitions_received_total",
-        "mindbridge_transitions_rejected_total",
+        "mindbridge_experience_received_total",
+        "mindbridge_experience_rejected_total",
         "mindbridge_replay_size",
         "mindbridge_updates_total",
         "mindbridge_update_duration_seconds_count",
@@ -99,14 +99,14 @@ fn learner_and_two_actors_train_over_zenoh() {
     assert_eq!(metric(&text, "mindbridge_actors_alive", ""), Some(2.0));
     assert!(metric(&text, "mindbridge_replay_size", "").unwrap() > 0.0);
     assert!(metric(&text, "mindbridge_broadcast_bytes_total", "").unwrap() > 10_000.0);
-    assert_eq!(metric(&text, "mindbridge_transitions_rejected_total", "reason=\"malformed\""), Some(0.0));
+    assert_eq!(metric(&text, "mindbridge_experience_rejected_total", "reason=\"malformed\""), Some(0.0));
     assert_eq!(metric(&text, "mindbridge_batches_lost_total", ""), Some(0.0));
     let loss = metric(&text, "mindbridge_loss", "model=\"world_model\"").unwrap();
     assert!(loss.is_finite() && loss > 0.0, "world-model loss {loss}");
     let at = http_get(&a0, "/metrics").unwrap();
     for name in [
         "mindbridge_env_steps_total",
-        "mindbridge_transitions_sent_total",
+        "mindbridge_experience_sent_total",
         "mindbridge_inference_latency_seconds_count",
         "mindbridge_perspective_shift_latency_seconds_count",
         "mindbridge_batch_bytes_count",
@@ -275,7 +275,7 @@ fn bad_input_is_rejected_counted_and_survived() {
     let session = raw_client(port);
     let put = |actor: u32, bytes: Vec<u8>| {
         session
-            .put(format!("mindbridge/{run}/transitions/{actor}"), bytes)
+            .put(format!("mindbridge/{run}/experience/{actor}"), bytes)
             .congestion_control(CongestionControl::Block)
             .wait()
             .unwrap();
@@ -286,7 +286,7 @@ fn bad_input_is_rejected_counted_and_survived() {
         b.seq = seq;
         put(5, proto::encode(&b));
     }
-    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", 64.0, STARTUP, &l.proc);
+    wait_metric(&l.metrics, "mindbridge_experience_received_total", "", 64.0, STARTUP, &l.proc);
     let good = proto::encode(&task_batch(run, 6, 1));
     put(6, b"garbage, not a batch".to_vec()); // its first two bytes read as schema 24935
     let mut schema_then_garbage = vec![1u8, 0];
@@ -320,7 +320,7 @@ fn bad_input_is_rejected_counted_and_survived() {
     ] {
         wait_metric(
             &l.metrics,
-            "mindbridge_transitions_rejected_total",
+            "mindbridge_experience_rejected_total",
             &format!("reason=\"{reason}\""),
             n,
             Duration::from_secs(30),
@@ -328,14 +328,14 @@ fn bad_input_is_rejected_counted_and_survived() {
         );
     }
     // nothing bad entered: received counts only the 40 valid batches; training goes on
-    let received = scrape(&l.metrics, "mindbridge_transitions_received_total", "").unwrap();
+    let received = scrape(&l.metrics, "mindbridge_experience_received_total", "").unwrap();
     let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"world_model\"").unwrap();
     for seq in 40..60 {
         let mut b = task_batch(run, 5, seq);
         b.seq = seq;
         put(5, proto::encode(&b));
     }
-    wait_metric(&l.metrics, "mindbridge_transitions_received_total", "", received + 1.0, STARTUP, &l.proc);
+    wait_metric(&l.metrics, "mindbridge_experience_received_total", "", received + 1.0, STARTUP, &l.proc);
     wait_metric(
         &l.metrics,
         "mindbridge_updates_total",
@@ -437,7 +437,7 @@ fn cluster_through_the_real_zenohd_router() {
     let mut l = Proc::spawn(&bin("learner"), &args, &dir.join("learner.log"));
     let metrics = read_endpoint(&run_dir.join("endpoints/learner"), STARTUP).expect("learner endpoint");
     wait_metric(&metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l);
-    wait_metric(&metrics, "mindbridge_transitions_received_total", "", 200.0, STARTUP, &l);
+    wait_metric(&metrics, "mindbridge_experience_received_total", "", 200.0, STARTUP, &l);
     let a1 = actor_endpoint(&run_dir, 1);
     wait_metric(&a1, "mindbridge_weights_version", "model=\"dqn\"", 3.0, STARTUP, &l);
     assert!(router.alive(), "zenohd died:\n{}", router.output());

@@ -3,7 +3,7 @@
 //! Auto-reset is "next step": a stream that ended on step t reports its terminal reward and flags
 //! at t; at t + 1 its action is ignored and it reports the first observation of its next episode
 //! with `is_first` set and reward 0. Every (o_t, a_t, r_t, o_{t+1}) pair the caller forms from
-//! consecutive outputs is therefore a real transition unless `is_first` is set at t + 1.
+//! consecutive outputs is therefore a real experience tuple unless `is_first` is set at t + 1.
 //! Stream i is seeded with (seed, i), so the same seed gives the same episodes on every machine.
 
 use super::config::PersonFollowingConfig;

@@ -177,13 +177,13 @@ impl Link {
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let sub_session = node::net::open(&Join::Listen(vec![endpoint.clone()]))?;
         let subscriber = sub_session
-            .declare_subscriber(keys.transitions_all())
+            .declare_subscriber(keys.experience_all())
             .with(FifoChannel::new(256))
             .wait()
             .map_err(|e| anyhow!("declaring the benchmark subscriber: {e}"))?;
         let pub_session = node::net::open(&Join::Connect(vec![endpoint]))?;
         let publisher = pub_session
-            .declare_publisher(keys.transitions(ACTOR_ID))
+            .declare_publisher(keys.experience(ACTOR_ID))
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| anyhow!("declaring the benchmark publisher: {e}"))?;

@@ -19,7 +19,7 @@ enum Cmd {
     /// Collect rollouts, train the world model then the bridge, print held-out quality.
     Pretrain {
         #[arg(long, default_value_t = 40_000)]
-        transitions: usize,
+        tuples: usize,
         #[arg(long, default_value_t = 8_000)]
         held_out: usize,
         #[arg(long, default_value_t = 20_000)]
@@ -71,7 +71,7 @@ enum Cmd {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Cmd::Pretrain {
-            transitions,
+            tuples,
             held_out,
             wm_steps,
             bridge_steps,
@@ -88,7 +88,7 @@ fn main() -> Result<()> {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             tch::set_num_threads(if threads == 0 { cores } else { threads } as i32);
             let cfg = PretrainConfig {
-                transitions,
+                tuples,
                 held_out,
                 wm_steps,
                 bridge_steps,

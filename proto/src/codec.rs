@@ -23,7 +23,8 @@ use wincode::config::{Configuration, PREALLOCATION_SIZE_LIMIT_DISABLED};
 use wincode::{SchemaRead, SchemaWrite};
 
 use crate::messages::{ActorReport, Control, ExperienceBatch, WeightsMessage};
-pub use crate::reject::{REASON_UNKNOWN_ACTOR, REASON_WRONG_RUN, REJECT_REASONS, Reject};
+pub use crate::limits::Limits;
+pub use crate::reject::Reject;
 use crate::validate;
 
 /// Largest single sequence (vector or string, in decoded bytes) any decode will allocate, whatever
@@ -35,50 +36,6 @@ pub const MAX_SEQUENCE_BYTES: usize = 256 << 20;
 type DecodeConfig = Configuration<true, MAX_SEQUENCE_BYTES>;
 /// Encoding configuration: the same layout, no cap (we trust what we send; the receiver bounds it).
 type EncodeConfig = Configuration<true, PREALLOCATION_SIZE_LIMIT_DISABLED>;
-
-/// Bounds a receiver applies to untrusted messages. The defaults leave ample room for real runs
-/// (a 16 × 16-step batch with 5 × 5 views is about 52 KB) while refusing anything absurd.
-#[derive(Clone, Copy, Debug)]
-pub struct Limits {
-    /// Largest encoded experience batch, actor report or control message, in bytes.
-    pub max_message_bytes: usize,
-    /// Largest encoded weights message, in bytes (values above [`MAX_SEQUENCE_BYTES`] do not help:
-    /// the safetensors vector itself is capped there).
-    pub max_weights_bytes: usize,
-    /// Most environment streams one actor may run (E).
-    pub max_envs: u16,
-    /// Most steps in one experience batch (T).
-    pub max_steps: u16,
-    /// Longest local plan (H).
-    pub max_horizon: u8,
-    /// Largest view side (vs).
-    pub max_view: u8,
-    /// Largest grid coordinate a pose may hold.
-    pub max_grid: i32,
-    /// Largest |reward| of one step.
-    pub max_abs_reward: f32,
-    /// Longest free-form label (model name, architecture hash, belief name), in bytes.
-    pub max_string: usize,
-    /// Most finished-episode summaries in one stats report.
-    pub max_finished: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Limits {
-        Limits {
-            max_message_bytes: 16 << 20,
-            max_weights_bytes: 64 << 20,
-            max_envs: 1024,
-            max_steps: 1024,
-            max_horizon: 32,
-            max_view: 15,
-            max_grid: 64,
-            max_abs_reward: 1e4,
-            max_string: 128,
-            max_finished: 4096,
-        }
-    }
-}
 
 mod sealed {
     pub trait Sealed {}

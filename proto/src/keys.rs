@@ -12,16 +12,62 @@
 //! The run id is validated once, in [`Keys::new`], so every key built from it is a valid key
 //! expression (no `*`, `$`, `#`, `?` or `/` can sneak in).
 
+use crate::model::ModelId;
 use crate::reject::Reject;
 
 /// The first chunk of every key.
 pub const KEY_ROOT: &str = "mindbridge";
 
-/// The models whose weights travel, in the order the learner trains them.
-pub const MODELS: [&str; 3] = ["world_model", "bridge", "dqn"];
-
 /// The `ctl/<target>` target that addresses every actor.
 pub const CTL_ALL: &str = "all";
+
+/// Longest run id, in characters.
+pub const MAX_RUN_ID_LEN: usize = 64;
+
+/// Checks a run id: 1..=64 characters of `[A-Za-z0-9_-]` (safe inside a Zenoh key expression and a
+/// file name).
+pub fn run_id(id: &str) -> Result<(), Reject> {
+    if id.is_empty() || id.len() > MAX_RUN_ID_LEN {
+        return Err(Reject::invalid("run_id", format!("{} bytes, want 1..={MAX_RUN_ID_LEN}", id.len())));
+    }
+    if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-')) {
+        return Err(Reject::invalid("run_id", format!("{c:?} is not one of [A-Za-z0-9_-]")));
+    }
+    Ok(())
+}
+
+/// Whom a control message addresses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CtlTarget {
+    /// Every actor ([`CTL_ALL`]).
+    All,
+    /// One actor.
+    Actor(u32),
+}
+
+impl CtlTarget {
+    /// `all` or a canonical decimal actor id.
+    pub fn parse(s: &str) -> Option<CtlTarget> {
+        if s == CTL_ALL { Some(CtlTarget::All) } else { canonical_id(s).map(CtlTarget::Actor) }
+    }
+
+    /// Whether actor `id` is addressed.
+    pub fn includes(self, id: u32) -> bool {
+        match self {
+            CtlTarget::All => true,
+            CtlTarget::Actor(a) => a == id,
+        }
+    }
+}
+
+impl std::fmt::Display for CtlTarget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CtlTarget::All => f.write_str(CTL_ALL),
+            CtlTarget::Actor(a) => write!(f, "{a}"),
+        }
+    }
+}
 
 /// Key expressions of one run.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -32,7 +78,7 @@ pub struct Keys {
 impl Keys {
     /// Keys of run `run`, which must be a valid run id (1..=64 chars of `[A-Za-z0-9_-]`).
     pub fn new(run: &str) -> Result<Keys, Reject> {
-        crate::validate::run_id(run)?;
+        run_id(run)?;
         Ok(Keys { run: run.to_owned() })
     }
 
@@ -57,7 +103,7 @@ impl Keys {
     }
 
     /// `…/weights/<model>`: where the learner broadcasts `model`'s weights.
-    pub fn weights(&self, model: &str) -> String {
+    pub fn weights(&self, model: ModelId) -> String {
         self.key(format_args!("weights/{model}"))
     }
 
@@ -67,7 +113,7 @@ impl Keys {
     }
 
     /// `…/weights/<model>/latest`: the learner's queryable for `model`'s current weights.
-    pub fn weights_latest(&self, model: &str) -> String {
+    pub fn weights_latest(&self, model: ModelId) -> String {
         self.key(format_args!("weights/{model}/latest"))
     }
 
@@ -96,8 +142,8 @@ impl Keys {
         self.key(format_args!("stats/*"))
     }
 
-    /// `…/ctl/<target>`: control for `target`, [`CTL_ALL`] or an actor id in decimal.
-    pub fn ctl(&self, target: &str) -> String {
+    /// `…/ctl/<target>`: control for `target` (`all` or an actor id in decimal).
+    pub fn ctl(&self, target: CtlTarget) -> String {
         self.key(format_args!("ctl/{target}"))
     }
 
@@ -107,29 +153,38 @@ impl Keys {
     }
 }
 
-/// The actor id that ends a `experience/<actor>`, `stats/<actor>`, `actors/<actor>` (or
-/// `ctl/<actor>`) key: its last chunk as a canonical decimal `u32` (no sign, no leading zeros).
+/// A canonical decimal `u32`: no sign, no leading zeros.
+fn canonical_id(s: &str) -> Option<u32> {
+    let canonical =
+        !s.is_empty() && s.bytes().all(|c| c.is_ascii_digit()) && (s == "0" || !s.starts_with('0'));
+    if canonical { s.parse().ok() } else { None }
+}
+
+/// The chunks of `mindbridge/<run>/<kind>/<rest…>`: (kind, rest).
+fn kind_and_rest(key: &str) -> Option<(&str, &str)> {
+    let mut chunks = key.splitn(4, '/');
+    let (root, _run, kind, rest) = (chunks.next()?, chunks.next()?, chunks.next()?, chunks.next()?);
+    (root == KEY_ROOT).then_some((kind, rest))
+}
+
+/// The actor id of a `…/experience/<actor>`, `…/stats/<actor>` or `…/actors/<actor>` key.
 pub fn actor_from_key(key: &str) -> Option<u32> {
-    let last = key.rsplit('/').next()?;
-    let canonical = !last.is_empty()
-        && last.bytes().all(|c| c.is_ascii_digit())
-        && (last == "0" || !last.starts_with('0'));
-    if canonical { last.parse().ok() } else { None }
+    let (kind, rest) = kind_and_rest(key)?;
+    if matches!(kind, "experience" | "stats" | "actors") { canonical_id(rest) } else { None }
 }
 
-/// The model chunk of a `mindbridge/<run>/weights/<model>[/latest]` key (not checked against
-/// [`MODELS`]; the receiver decides what an unknown model means).
-pub fn model_from_key(key: &str) -> Option<&str> {
-    let mut chunks = key.split('/');
-    let (root, _run, kind, model) = (chunks.next()?, chunks.next()?, chunks.next()?, chunks.next()?);
-    (root == KEY_ROOT && kind == "weights" && !model.is_empty()).then_some(model)
+/// The model of a `mindbridge/<run>/weights/<model>[/latest]` key (None for a model this build
+/// does not know).
+pub fn model_from_key(key: &str) -> Option<ModelId> {
+    let (kind, rest) = kind_and_rest(key)?;
+    let model = rest.strip_suffix("/latest").unwrap_or(rest);
+    if kind == "weights" { ModelId::parse(model) } else { None }
 }
 
-/// The target chunk of a `mindbridge/<run>/ctl/<target>` key: [`CTL_ALL`] or an actor id.
-pub fn ctl_target_from_key(key: &str) -> Option<&str> {
-    let mut chunks = key.split('/');
-    let (root, _run, kind, target) = (chunks.next()?, chunks.next()?, chunks.next()?, chunks.next()?);
-    (root == KEY_ROOT && kind == "ctl" && !target.is_empty() && chunks.next().is_none()).then_some(target)
+/// The target of a `mindbridge/<run>/ctl/<target>` key.
+pub fn ctl_target_from_key(key: &str) -> Option<CtlTarget> {
+    let (kind, rest) = kind_and_rest(key)?;
+    if kind == "ctl" { CtlTarget::parse(rest) } else { None }
 }
 
 #[cfg(test)]
@@ -142,16 +197,16 @@ mod tests {
         assert_eq!(k.run(), "run-1");
         assert_eq!(k.experience(7), "mindbridge/run-1/experience/7");
         assert_eq!(k.experience_all(), "mindbridge/run-1/experience/*");
-        assert_eq!(k.weights("dqn"), "mindbridge/run-1/weights/dqn");
+        assert_eq!(k.weights(ModelId::Dqn), "mindbridge/run-1/weights/dqn");
         assert_eq!(k.weights_all(), "mindbridge/run-1/weights/*");
-        assert_eq!(k.weights_latest("bridge"), "mindbridge/run-1/weights/bridge/latest");
+        assert_eq!(k.weights_latest(ModelId::Bridge), "mindbridge/run-1/weights/bridge/latest");
         assert_eq!(k.weights_latest_all(), "mindbridge/run-1/weights/*/latest");
         assert_eq!(k.actor_token(3), "mindbridge/run-1/actors/3");
         assert_eq!(k.actors_all(), "mindbridge/run-1/actors/*");
         assert_eq!(k.stats(0), "mindbridge/run-1/stats/0");
         assert_eq!(k.stats_all(), "mindbridge/run-1/stats/*");
-        assert_eq!(k.ctl(CTL_ALL), "mindbridge/run-1/ctl/all");
-        assert_eq!(k.ctl("12"), "mindbridge/run-1/ctl/12");
+        assert_eq!(k.ctl(CtlTarget::All), "mindbridge/run-1/ctl/all");
+        assert_eq!(k.ctl(CtlTarget::Actor(12)), "mindbridge/run-1/ctl/12");
         assert_eq!(k.ctl_all(), "mindbridge/run-1/ctl/**");
     }
 
@@ -174,23 +229,32 @@ mod tests {
             assert_eq!(actor_from_key(&k.actor_token(a)), Some(a));
         }
         for bad in ["", "x/", "x/+3", "x/03", "x/-1", "x/4294967296", "x/all", "x/1a"] {
-            assert_eq!(actor_from_key(bad), None, "{bad:?}");
+            assert_eq!(actor_from_key(&format!("mindbridge/r/stats/{bad}")), None, "{bad:?}");
         }
+        assert_eq!(actor_from_key("mindbridge/r/weights/3"), None);
+        assert_eq!(actor_from_key("other/r/stats/3"), None);
     }
 
     #[test]
     fn models_come_back_from_their_keys() {
         // A run may be called "weights": the chunk position, not the word, decides.
         let k = Keys::new("weights").unwrap();
-        for m in MODELS {
+        for m in ModelId::ALL {
             assert_eq!(model_from_key(&k.weights(m)), Some(m));
             assert_eq!(model_from_key(&k.weights_latest(m)), Some(m));
         }
+        assert_eq!(model_from_key("mindbridge/r/weights/dqn2"), None);
+        assert_eq!(model_from_key("mindbridge/r/weights/dqn/latest/x"), None);
         assert_eq!(model_from_key("mindbridge/weights/stats/3"), None);
         assert_eq!(model_from_key("mindbridge/r/weights/"), None);
         assert_eq!(model_from_key("other/r/weights/dqn"), None);
-        assert_eq!(ctl_target_from_key(&k.ctl(CTL_ALL)), Some(CTL_ALL));
-        assert_eq!(ctl_target_from_key(&k.ctl("5")), Some("5"));
+        for t in [CtlTarget::All, CtlTarget::Actor(5)] {
+            assert_eq!(ctl_target_from_key(&k.ctl(t)), Some(t));
+            assert_eq!(CtlTarget::parse(&t.to_string()), Some(t));
+        }
         assert_eq!(ctl_target_from_key(&k.stats(5)), None);
+        assert_eq!(ctl_target_from_key("mindbridge/r/ctl/05"), None);
+        assert_eq!(ctl_target_from_key("mindbridge/r/ctl/5/x"), None);
+        assert!(CtlTarget::All.includes(9) && CtlTarget::Actor(9).includes(9) && !CtlTarget::Actor(8).includes(9));
     }
 }

@@ -10,23 +10,33 @@
 //! * [`keys`]: the Zenoh key expressions under `mindbridge/<run>/`.
 //! * [`sample`]: valid example messages for tests and benchmarks.
 
+//! * [`model`]: [`ModelId`], the identity of each model whose weights travel.
+//! * [`limits`]: [`Limits`], the bounds a receiver applies.
+//!
+//! Module dependencies run one way: `reject`, `limits`, `model` → `keys` → `messages` →
+//! `validate` → `codec`.
+
 pub mod codec;
 pub mod keys;
+pub mod limits;
 pub mod messages;
+pub mod model;
 mod reject;
 pub mod sample;
 pub mod validate;
 
-pub use codec::{
-    Limits, Message, REASON_UNKNOWN_ACTOR, REASON_WRONG_RUN, REJECT_REASONS, Reject, decode_control,
-    decode_experience, decode_report, decode_weights, encode, encode_into, encoded_len,
-};
-pub use keys::{CTL_ALL, Keys, MODELS, actor_from_key, ctl_target_from_key, model_from_key};
+pub use codec::{Message, decode_control, decode_experience, decode_report, decode_weights, encode, encode_into, encoded_len};
+pub use keys::{CTL_ALL, CtlTarget, Keys, actor_from_key, ctl_target_from_key, model_from_key};
+pub use limits::Limits;
 pub use messages::{
     ActorReport, BatchShape, Control, ControlCommand, END_REASONS, EpisodeSummary, ExperienceBatch,
-    WeightVersions, WeightsMessage, flags,
+    WeightVersions, WeightsMessage,
 };
+pub use model::{ModelId, PerModel};
+pub use obs::{Observations, RelativePose, flags};
+pub use reject::{Reject, RejectReason};
 
 /// Version of the wire schema. Bump it on any change to a message's fields, their order or types;
-/// receivers reject every other version ([`Reject::WrongSchema`]).
-pub const SCHEMA_VERSION: u16 = 1;
+/// receivers reject every other version ([`Reject::WrongSchema`]). 2: `WeightsMessage::model` is a
+/// [`ModelId`] variant index instead of a string.
+pub const SCHEMA_VERSION: u16 = 2;

@@ -6,11 +6,14 @@
 //! [`ActorReport`], right after the variant tag) so a receiver can tell a version mismatch from
 //! corruption before decoding the rest.
 //!
-//! Experience travels struct-of-arrays: one flat vector per quantity, laid out env-major
-//! (`[env][t]…`), so an actor fills it straight from `BatchObs` rows and the learner slices it
-//! without per-step allocations.
+//! Experience travels struct-of-arrays: the observation record [`obs::Observations`] (one flat
+//! vector per column, rows laid out env-major `[env][t]`), so an actor copies rows straight from
+//! the batched environment and the learner's replay copies them out, with the one row routine.
 
+use obs::Observations;
 use wincode::{SchemaRead, SchemaWrite};
+
+use crate::model::ModelId;
 
 /// Versions of the three models an actor acted with (0 = no weights yet).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
@@ -21,22 +24,6 @@ pub struct WeightVersions {
     pub bridge: u64,
     /// Version of the DQN's weights.
     pub dqn: u64,
-}
-
-/// Flag bits of `ExperienceBatch::flags`, one byte per observation.
-pub mod flags {
-    /// Arriving at this observation ended the episode by termination (a real end: no bootstrap).
-    pub const TERMINATED: u8 = 1;
-    /// Arriving at this observation ended the episode by truncation (time or loss limit: bootstrap).
-    pub const TRUNCATED: u8 = 2;
-    /// This observation starts a new episode; the tuple into it is not a real one.
-    pub const IS_FIRST: u8 = 4;
-    /// The leader is visible in the follower's view at this observation.
-    pub const VISIBLE: u8 = 8;
-    /// The leader has been seen at least once this episode (the leader estimate means something).
-    pub const KNOWN: u8 = 16;
-    /// Every defined bit; any other bit set makes a batch invalid.
-    pub const ALL: u8 = 31;
 }
 
 /// k steps of E environment streams of one actor, struct-of-arrays. Each stream carries T+1 consecutive
@@ -64,34 +51,11 @@ pub struct ExperienceBatch {
     pub num_envs: u16,
     /// T, number of steps (1..=limits.max_steps); each stream carries T+1 observations.
     pub steps: u16,
-    /// vs, side of the egocentric view (odd, 3..=limits.max_view).
-    pub view_size: u8,
-    /// H, length of the local planner's plan (1..=limits.max_horizon).
-    pub horizon: u8,
-    /// `[E, T+1]` episode id of each observation (actor-unique); changes exactly at `IS_FIRST`.
-    pub episode: Vec<u64>,
-    /// `[E, T+1, vs, vs, 3]` follower's view, leader removed.
-    pub ego_image: Vec<u8>,
-    /// `[E, T+1]` follower's global direction, 0..4.
-    pub direction: Vec<u8>,
-    /// `[E, T+1]` reward of arriving at the observation; finite, |r| <= limits.max_abs_reward.
-    pub reward: Vec<f32>,
-    /// `[E, T+1]` bits of [`flags`].
-    pub flags: Vec<u8>,
-    /// `[E, T+1]` leader's estimated view column (odometry-carried when not visible; may leave the view).
-    pub leader_vx: Vec<i16>,
-    /// `[E, T+1]` leader's estimated view row (odometry-carried when not visible; may leave the view).
-    pub leader_vy: Vec<i16>,
-    /// `[E, T+1]` leader's heading relative to the follower's, 0..4.
-    pub leader_heading: Vec<u8>,
-    /// `[E, T+1]` steps since the leader was last seen (0 while visible, `u16::MAX` = never seen).
-    pub leader_age: Vec<u16>,
-    /// `[E, T+1, H]` local planner's follower actions, 0..4 (padded with stay).
-    pub plan: Vec<u8>,
-    /// `[E, T+1, vs, vs, 3]` privileged: the leader's view, follower removed.
-    pub leader_image: Vec<u8>,
-    /// `[E, T+1, 3]` privileged: leader pose (x, y, dir); x, y in 0..=limits.max_grid, dir 0..4.
-    pub leader_pose: Vec<i32>,
+    /// `[E, T+1]` observations (rows `e * (T + 1) + t`), with the view side vs (odd,
+    /// 3..=limits.max_view) and the plan length H (1..=limits.max_horizon). Episode ids are
+    /// actor-unique and change exactly at `IS_FIRST`; x, y of `leader_pose` lie in
+    /// 0..=limits.max_grid.
+    pub obs: Observations,
     /// `[E, T]` action taken at observation t (leading to t+1), 0..4.
     pub action: Vec<u8>,
 }
@@ -113,7 +77,8 @@ impl ExperienceBatch {
     /// A batch of the given shape with every array allocated and zero-filled (a valid batch: one
     /// episode 0 per stream, no flags), for an actor to fill in place.
     pub fn zeroed(run_id: &str, actor_id: u32, shape: BatchShape) -> ExperienceBatch {
-        let mut b = ExperienceBatch {
+        let rows = shape.num_envs as usize * (shape.steps as usize + 1);
+        ExperienceBatch {
             schema: crate::SCHEMA_VERSION,
             run_id: run_id.to_owned(),
             actor_id,
@@ -121,37 +86,9 @@ impl ExperienceBatch {
             behaviour: WeightVersions::default(),
             num_envs: shape.num_envs,
             steps: shape.steps,
-            view_size: shape.view_size,
-            horizon: shape.horizon,
-            episode: Vec::new(),
-            ego_image: Vec::new(),
-            direction: Vec::new(),
-            reward: Vec::new(),
-            flags: Vec::new(),
-            leader_vx: Vec::new(),
-            leader_vy: Vec::new(),
-            leader_heading: Vec::new(),
-            leader_age: Vec::new(),
-            plan: Vec::new(),
-            leader_image: Vec::new(),
-            leader_pose: Vec::new(),
-            action: Vec::new(),
-        };
-        let (obs, img) = (b.obs_len(), b.obs_len() * b.image_len());
-        b.episode = vec![0; obs];
-        b.ego_image = vec![0; img];
-        b.direction = vec![0; obs];
-        b.reward = vec![0.0; obs];
-        b.flags = vec![0; obs];
-        b.leader_vx = vec![0; obs];
-        b.leader_vy = vec![0; obs];
-        b.leader_heading = vec![0; obs];
-        b.leader_age = vec![0; obs];
-        b.plan = vec![0; obs * b.horizon as usize];
-        b.leader_image = vec![0; img];
-        b.leader_pose = vec![0; obs * 3];
-        b.action = vec![0; b.action_len()];
-        b
+            obs: Observations::zeroed(rows, shape.view_size as usize, shape.horizon as usize),
+            action: vec![0; shape.num_envs as usize * shape.steps as usize],
+        }
     }
 
     /// The batch's declared shape (E, T, vs, H).
@@ -159,20 +96,14 @@ impl ExperienceBatch {
         BatchShape {
             num_envs: self.num_envs,
             steps: self.steps,
-            view_size: self.view_size,
-            horizon: self.horizon,
+            view_size: self.obs.view_size,
+            horizon: self.obs.horizon,
         }
     }
 
-    /// Number of observations, E·(T+1): the length of every per-observation array.
+    /// Number of observations the header declares, E·(T+1).
     pub fn obs_len(&self) -> usize {
         self.num_envs as usize * (self.steps as usize + 1)
-    }
-
-    /// Bytes in one view image, vs·vs·3.
-    pub fn image_len(&self) -> usize {
-        let vs = self.view_size as usize;
-        vs * vs * 3
     }
 
     /// Number of actions, E·T: the length of `action`.
@@ -180,7 +111,7 @@ impl ExperienceBatch {
         self.num_envs as usize * self.steps as usize
     }
 
-    /// Flat index of observation `t` (0..=T) of stream `env` in the per-observation arrays.
+    /// Row of observation `t` (0..=T) of stream `env` in `obs`.
     pub fn obs_index(&self, env: usize, t: usize) -> usize {
         env * (self.steps as usize + 1) + t
     }
@@ -195,8 +126,8 @@ pub struct WeightsMessage {
     pub schema: u16,
     /// Run id, equal to the run in the key expression.
     pub run_id: String,
-    /// Which model: one of [`crate::keys::MODELS`].
-    pub model: String,
+    /// Which model.
+    pub model: ModelId,
     /// Weight version, >= 1, increasing per model.
     pub version: u64,
     /// Learner update step these weights come from.

@@ -5,25 +5,67 @@
 
 use thiserror::Error;
 
-/// Every metric label a rejection can carry: the six of [`Reject::reason`], then two set by the
-/// receiver itself after a message decoded and validated ("wrong_run": its run id is not this
-/// run's; "unknown_actor": its actor is not one the receiver admits).
-pub const REJECT_REASONS: [&str; 8] = [
-    "too_large",
-    "malformed",
-    "trailing_bytes",
-    "wrong_schema",
-    "invalid",
-    "non_finite",
-    REASON_WRONG_RUN,
-    REASON_UNKNOWN_ACTOR,
-];
+/// Why a message was refused, as a bounded metric label: the first six come from the decoders
+/// and validators of this crate, the last two from a receiver that checked a well-formed message
+/// against itself.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum RejectReason {
+    /// Over the byte limit.
+    TooLarge,
+    /// Not an encoding of the expected message.
+    Malformed,
+    /// Bytes left over after the message.
+    TrailingBytes,
+    /// Another schema version.
+    WrongSchema,
+    /// A field breaks the contract.
+    Invalid,
+    /// A NaN or an infinity.
+    NonFinite,
+    /// A well-formed message of another run.
+    WrongRun,
+    /// A well-formed message from an actor the receiver does not admit.
+    UnknownActor,
+}
 
-/// Label, set by the receiver, for a well-formed message of another run.
-pub const REASON_WRONG_RUN: &str = "wrong_run";
+impl RejectReason {
+    /// Every reason, in the order above.
+    pub const ALL: [RejectReason; 8] = [
+        RejectReason::TooLarge,
+        RejectReason::Malformed,
+        RejectReason::TrailingBytes,
+        RejectReason::WrongSchema,
+        RejectReason::Invalid,
+        RejectReason::NonFinite,
+        RejectReason::WrongRun,
+        RejectReason::UnknownActor,
+    ];
 
-/// Label, set by the receiver, for a well-formed message from an actor it does not admit.
-pub const REASON_UNKNOWN_ACTOR: &str = "unknown_actor";
+    /// The metric label (`reason="…"`).
+    pub fn label(self) -> &'static str {
+        match self {
+            RejectReason::TooLarge => "too_large",
+            RejectReason::Malformed => "malformed",
+            RejectReason::TrailingBytes => "trailing_bytes",
+            RejectReason::WrongSchema => "wrong_schema",
+            RejectReason::Invalid => "invalid",
+            RejectReason::NonFinite => "non_finite",
+            RejectReason::WrongRun => "wrong_run",
+            RejectReason::UnknownActor => "unknown_actor",
+        }
+    }
+
+    /// The reason whose label is `label`.
+    pub fn parse(label: &str) -> Option<RejectReason> {
+        RejectReason::ALL.into_iter().find(|r| r.label() == label)
+    }
+}
+
+impl std::fmt::Display for RejectReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.label())
+    }
+}
 
 /// A message refused by a decoder or validator.
 #[derive(Clone, Debug, PartialEq, Error)]
@@ -67,18 +109,39 @@ pub enum Reject {
         /// Index of the first non-finite element (0 for a scalar).
         index: usize,
     },
+    /// (Receiver) a well-formed message of another run.
+    #[error("message of run {got:?}, this is run {want:?}: is the sender's config this run's?")]
+    WrongRun {
+        /// The run id in the message.
+        got: String,
+        /// The receiver's run id.
+        want: String,
+    },
+    /// (Receiver) a well-formed message from an actor the receiver does not admit: published on
+    /// another actor's key, or an id above the receiver's limit.
+    #[error("message of actor {actor} on the key of {key:?} (highest admitted id {max})")]
+    UnknownActor {
+        /// The actor id in the message.
+        actor: u32,
+        /// The actor id of the key it came on, if the key names one.
+        key: Option<u32>,
+        /// The highest actor id the receiver admits.
+        max: u32,
+    },
 }
 
 impl Reject {
-    /// The bounded metric label of this rejection: one of the first six [`REJECT_REASONS`].
-    pub fn reason(&self) -> &'static str {
+    /// Why, as a bounded metric label.
+    pub fn reason(&self) -> RejectReason {
         match self {
-            Reject::TooLarge { .. } => REJECT_REASONS[0],
-            Reject::Malformed(_) => REJECT_REASONS[1],
-            Reject::TrailingBytes(_) => REJECT_REASONS[2],
-            Reject::WrongSchema { .. } => REJECT_REASONS[3],
-            Reject::Invalid { .. } => REJECT_REASONS[4],
-            Reject::NonFinite { .. } => REJECT_REASONS[5],
+            Reject::TooLarge { .. } => RejectReason::TooLarge,
+            Reject::Malformed(_) => RejectReason::Malformed,
+            Reject::TrailingBytes(_) => RejectReason::TrailingBytes,
+            Reject::WrongSchema { .. } => RejectReason::WrongSchema,
+            Reject::Invalid { .. } => RejectReason::Invalid,
+            Reject::NonFinite { .. } => RejectReason::NonFinite,
+            Reject::WrongRun { .. } => RejectReason::WrongRun,
+            Reject::UnknownActor { .. } => RejectReason::UnknownActor,
         }
     }
 
@@ -101,13 +164,18 @@ mod tests {
             Reject::WrongSchema { got: 2, want: 1 },
             Reject::invalid("f", "y"),
             Reject::NonFinite { field: "f", index: 0 },
+            Reject::WrongRun { got: "a".into(), want: "b".into() },
+            Reject::UnknownActor { actor: 3, key: Some(4), max: 10 },
         ];
         let reasons: Vec<_> = all.iter().map(Reject::reason).collect();
-        assert_eq!(reasons, REJECT_REASONS[..6]);
-        let mut sorted = REJECT_REASONS.to_vec();
-        sorted.sort_unstable();
-        sorted.dedup();
-        assert_eq!(sorted.len(), REJECT_REASONS.len());
+        assert_eq!(reasons, RejectReason::ALL[..8]);
+        let mut labels: Vec<_> = RejectReason::ALL.iter().map(|r| r.label()).collect();
+        labels.sort_unstable();
+        labels.dedup();
+        assert_eq!(labels.len(), RejectReason::ALL.len());
+        for r in RejectReason::ALL {
+            assert_eq!(RejectReason::parse(r.label()), Some(r));
+        }
     }
 
     #[test]

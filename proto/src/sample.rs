@@ -2,12 +2,14 @@
 //! crates that send and receive them). Every message built here passes [`crate::validate`] with
 //! [`crate::Limits::default`].
 
+use obs::flags;
+
 use crate::SCHEMA_VERSION;
-use crate::keys::MODELS;
 use crate::messages::{
     ActorReport, BatchShape, Control, ControlCommand, END_REASONS, EpisodeSummary, ExperienceBatch,
-    WeightVersions, WeightsMessage, flags,
+    WeightVersions, WeightsMessage,
 };
+use crate::model::ModelId;
 
 /// The run id of every sample message.
 pub const RUN: &str = "sample-run";
@@ -51,7 +53,8 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
     let mut b = ExperienceBatch::zeroed(RUN, ACTOR, shape);
     b.seq = seed;
     b.behaviour = versions(&mut rng);
-    let (t1, img, h) = (shape.steps as usize + 1, b.image_len(), shape.horizon as usize);
+    let (t1, img, h) = (shape.steps as usize + 1, b.obs.image_len(), shape.horizon as usize);
+    let o = &mut b.obs;
     for env in 0..shape.num_envs as usize {
         let mut episode = (env as u64) << 32 | rng.below(1000);
         let mut first = rng.below(2) == 0;
@@ -62,7 +65,7 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
                 episode += 1;
                 f |= flags::IS_FIRST;
             } else {
-                b.reward[i] = rng.unit();
+                o.reward[i] = rng.unit();
                 match rng.below(10) {
                     0 => f |= flags::TERMINATED,
                     1 => f |= flags::TRUNCATED,
@@ -70,32 +73,32 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
                 }
             }
             first = f & (flags::TERMINATED | flags::TRUNCATED) != 0;
-            b.episode[i] = episode;
+            o.episode[i] = episode;
             match rng.below(3) {
-                0 => b.leader_age[i] = u16::MAX,
+                0 => o.leader.age[i] = u16::MAX,
                 1 => {
                     f |= flags::KNOWN | flags::VISIBLE;
-                    b.leader_age[i] = 0;
+                    o.leader.age[i] = 0;
                 }
                 _ => {
                     f |= flags::KNOWN;
-                    b.leader_age[i] = 1 + rng.below(50) as u16;
+                    o.leader.age[i] = 1 + rng.below(50) as u16;
                 }
             }
-            b.flags[i] = f;
-            b.direction[i] = rng.below(4) as u8;
-            b.leader_heading[i] = rng.below(4) as u8;
-            b.leader_vx[i] = rng.below(17) as i16 - 8;
-            b.leader_vy[i] = rng.below(17) as i16 - 8;
-            b.leader_pose[3 * i..3 * i + 3].copy_from_slice(&[
+            o.flags[i] = f;
+            o.direction[i] = rng.below(4) as u8;
+            o.leader.heading[i] = rng.below(4) as u8;
+            o.leader.vx[i] = rng.below(17) as i16 - 8;
+            o.leader.vy[i] = rng.below(17) as i16 - 8;
+            o.leader_pose[3 * i..3 * i + 3].copy_from_slice(&[
                 rng.below(17) as i32,
                 rng.below(17) as i32,
                 rng.below(4) as i32,
             ]);
-            for p in &mut b.plan[i * h..(i + 1) * h] {
+            for p in &mut o.plan[i * h..(i + 1) * h] {
                 *p = rng.below(4) as u8;
             }
-            for image in [&mut b.ego_image, &mut b.leader_image] {
+            for image in [&mut o.ego_image, &mut o.leader_image] {
                 for cell in image[i * img..(i + 1) * img].chunks_exact_mut(3) {
                     cell.copy_from_slice(&[rng.below(11) as u8, rng.below(6) as u8, rng.below(3) as u8]);
                 }
@@ -125,14 +128,13 @@ pub fn safetensors(payload: usize, seed: u64) -> Vec<u8> {
     bytes
 }
 
-/// Weights of `model` (one of [`MODELS`]) with a `payload`-byte tensor; version and step from the seed.
-pub fn weights(model: &str, payload: usize, seed: u64) -> WeightsMessage {
-    debug_assert!(MODELS.contains(&model), "{model} is not a model");
+/// Weights of `model` with a `payload`-byte tensor; version and step from the seed.
+pub fn weights(model: ModelId, payload: usize, seed: u64) -> WeightsMessage {
     let mut rng = Mix(seed);
     WeightsMessage {
         schema: SCHEMA_VERSION,
         run_id: RUN.to_owned(),
-        model: model.to_owned(),
+        model,
         version: 1 + rng.below(1000),
         step: rng.below(1_000_000),
         arch_hash: format!("{:016x}{:016x}{:016x}{:016x}", rng.next(), rng.next(), rng.next(), rng.next()),

@@ -8,14 +8,13 @@
 //! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
 //! the field.
 
-use crate::SCHEMA_VERSION;
-use crate::codec::Limits;
-use crate::keys::MODELS;
-use crate::messages::{ActorReport, Control, EpisodeSummary, ExperienceBatch, WeightsMessage, flags};
-use crate::reject::Reject;
+use obs::{Observations, RelativePose, flags};
 
-/// Longest run id, in characters.
-pub const MAX_RUN_ID_LEN: usize = 64;
+use crate::SCHEMA_VERSION;
+pub use crate::keys::run_id;
+use crate::limits::Limits;
+use crate::messages::{ActorReport, Control, EpisodeSummary, ExperienceBatch, WeightsMessage};
+use crate::reject::Reject;
 /// MiniGrid object types (`OBJECT_TO_IDX`): an image's object channel is below this.
 pub const NUM_OBJECTS: u8 = 11;
 /// MiniGrid colours (`COLOR_TO_IDX`): an image's colour channel is below this.
@@ -30,18 +29,6 @@ pub const NUM_ACTIONS: u8 = 4;
 /// Checks a schema version against [`SCHEMA_VERSION`].
 pub fn schema(got: u16) -> Result<(), Reject> {
     if got == SCHEMA_VERSION { Ok(()) } else { Err(Reject::WrongSchema { got, want: SCHEMA_VERSION }) }
-}
-
-/// Checks a run id: 1..=64 characters of `[A-Za-z0-9_-]` (safe inside a Zenoh key expression and a
-/// file name).
-pub fn run_id(id: &str) -> Result<(), Reject> {
-    if id.is_empty() || id.len() > MAX_RUN_ID_LEN {
-        return Err(Reject::invalid("run_id", format!("{} bytes, want 1..={MAX_RUN_ID_LEN}", id.len())));
-    }
-    if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-')) {
-        return Err(Reject::invalid("run_id", format!("{c:?} is not one of [A-Za-z0-9_-]")));
-    }
-    Ok(())
 }
 
 /// Checks a free-form label: 1..=`limits.max_string` bytes of printable ASCII without spaces.
@@ -134,47 +121,67 @@ pub fn experience(b: &ExperienceBatch, limits: &Limits) -> Result<(), Reject> {
     run_id(&b.run_id)?;
     in_range("num_envs", b.num_envs, 1, limits.max_envs)?;
     in_range("steps", b.steps, 1, limits.max_steps)?;
-    in_range("view_size", b.view_size, 3, limits.max_view)?;
-    if b.view_size.is_multiple_of(2) {
-        return Err(Reject::invalid("view_size", format!("{} is even, views are odd", b.view_size)));
-    }
-    in_range("horizon", b.horizon, 1, limits.max_horizon)?;
+    observations(&b.obs, b.obs_len(), "E*(T+1)", limits)?;
+    length("action", b.action.len(), b.action_len(), "E*T")?;
+    below("action", &b.action, NUM_ACTIONS)?;
+    streams(b)
+}
 
+/// Checks an observation record of `rows` rows (`shape` names them in error text): view side and
+/// horizon, every column's length, value tables, finite bounded rewards, pose ranges and flags.
+pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits) -> Result<(), Reject> {
+    in_range("view_size", o.view_size, 3, limits.max_view)?;
+    if o.view_size.is_multiple_of(2) {
+        return Err(Reject::invalid("view_size", format!("{} is even, views are odd", o.view_size)));
+    }
+    in_range("horizon", o.horizon, 1, limits.max_horizon)?;
+    // Destructured so that a new column fails to compile here until it is checked.
+    let Observations {
+        view_size: _,
+        horizon: _,
+        episode,
+        ego_image,
+        direction,
+        reward,
+        flags,
+        leader: RelativePose { vx, vy, heading, age },
+        plan,
+        leader_image,
+        leader_pose,
+    } = o;
     // Lengths first: everything below indexes by them. With the default limits the products stay
     // below 2^32; with any u16/u8 header they fit a 64-bit usize.
-    let obs = b.obs_len();
-    let img = obs * b.image_len();
-    length("episode", b.episode.len(), obs, "E*(T+1)")?;
-    length("ego_image", b.ego_image.len(), img, "E*(T+1)*vs*vs*3")?;
-    length("direction", b.direction.len(), obs, "E*(T+1)")?;
-    length("reward", b.reward.len(), obs, "E*(T+1)")?;
-    length("flags", b.flags.len(), obs, "E*(T+1)")?;
-    length("leader_vx", b.leader_vx.len(), obs, "E*(T+1)")?;
-    length("leader_vy", b.leader_vy.len(), obs, "E*(T+1)")?;
-    length("leader_heading", b.leader_heading.len(), obs, "E*(T+1)")?;
-    length("leader_age", b.leader_age.len(), obs, "E*(T+1)")?;
-    length("plan", b.plan.len(), obs * b.horizon as usize, "E*(T+1)*H")?;
-    length("leader_image", b.leader_image.len(), img, "E*(T+1)*vs*vs*3")?;
-    length("leader_pose", b.leader_pose.len(), obs * 3, "E*(T+1)*3")?;
-    length("action", b.action.len(), b.action_len(), "E*T")?;
+    let img = rows * o.image_len();
+    let img_shape = format!("{shape}*vs*vs*3");
+    length("episode", episode.len(), rows, shape)?;
+    length("ego_image", ego_image.len(), img, &img_shape)?;
+    length("direction", direction.len(), rows, shape)?;
+    length("reward", reward.len(), rows, shape)?;
+    length("flags", flags.len(), rows, shape)?;
+    length("leader_vx", vx.len(), rows, shape)?;
+    length("leader_vy", vy.len(), rows, shape)?;
+    length("leader_heading", heading.len(), rows, shape)?;
+    length("leader_age", age.len(), rows, shape)?;
+    length("plan", plan.len(), rows * o.horizon as usize, &format!("{shape}*H"))?;
+    length("leader_image", leader_image.len(), img, &img_shape)?;
+    length("leader_pose", leader_pose.len(), rows * 3, &format!("{shape}*3"))?;
 
-    image("ego_image", &b.ego_image)?;
-    image("leader_image", &b.leader_image)?;
-    below("direction", &b.direction, NUM_DIRECTIONS)?;
-    below("leader_heading", &b.leader_heading, NUM_DIRECTIONS)?;
-    below("plan", &b.plan, NUM_ACTIONS)?;
-    below("action", &b.action, NUM_ACTIONS)?;
-    if let Some(i) = b.flags.iter().position(|&f| f & !flags::ALL != 0) {
-        return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", b.flags[i])));
+    image("ego_image", ego_image)?;
+    image("leader_image", leader_image)?;
+    below("direction", direction, NUM_DIRECTIONS)?;
+    below("leader_heading", heading, NUM_DIRECTIONS)?;
+    below("plan", plan, NUM_ACTIONS)?;
+    if let Some(i) = flags.iter().position(|&f| f & !flags::ALL != 0) {
+        return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", flags[i])));
     }
-    finite("reward", &b.reward)?;
-    if let Some(i) = b.reward.iter().position(|r| r.abs() > limits.max_abs_reward) {
+    finite("reward", reward)?;
+    if let Some(i) = reward.iter().position(|r| r.abs() > limits.max_abs_reward) {
         return Err(Reject::invalid(
             "reward",
-            format!("[{i}] = {}, want |r| <= {}", b.reward[i], limits.max_abs_reward),
+            format!("[{i}] = {}, want |r| <= {}", reward[i], limits.max_abs_reward),
         ));
     }
-    for (i, p) in b.leader_pose.chunks_exact(3).enumerate() {
+    for (i, p) in leader_pose.chunks_exact(3).enumerate() {
         let ok = (0..=limits.max_grid).contains(&p[0])
             && (0..=limits.max_grid).contains(&p[1])
             && (0..NUM_DIRECTIONS as i32).contains(&p[2]);
@@ -187,22 +194,23 @@ pub fn experience(b: &ExperienceBatch, limits: &Limits) -> Result<(), Reject> {
     }
     // The estimate is relative to the follower, whose view may sit anywhere on the grid.
     let reach = limits.max_grid.saturating_mul(2).saturating_add(limits.max_view as i32);
-    for (field, v) in [("leader_vx", &b.leader_vx), ("leader_vy", &b.leader_vy)] {
+    for (field, v) in [("leader_vx", vx), ("leader_vy", vy)] {
         if let Some(i) = v.iter().position(|&x| (x as i32).abs() > reach) {
             return Err(Reject::invalid(field, format!("[{i}] = {}, want |v| <= {reach}", v[i])));
         }
     }
-    streams(b)
+    Ok(())
 }
 
 /// The next-step auto-reset bookkeeping of each stream (see `gridworld::task::batch`).
 fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
     let t1 = b.steps as usize + 1;
+    let (fl, episode) = (&b.obs.flags, &b.obs.episode);
     let ended = flags::TERMINATED | flags::TRUNCATED;
     for env in 0..b.num_envs as usize {
         for t in 0..t1 {
             let i = env * t1 + t;
-            let f = b.flags[i];
+            let f = fl[i];
             let first = f & flags::IS_FIRST != 0;
             if first && f & ended != 0 {
                 return Err(Reject::invalid(
@@ -216,19 +224,19 @@ fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
             if t == 0 {
                 continue;
             }
-            if b.flags[i - 1] & ended != 0 && !first {
+            if fl[i - 1] & ended != 0 && !first {
                 return Err(Reject::invalid(
                     "flags",
                     format!("env {env}, t {t}: the episode ended at t-1, so t must be IS_FIRST"),
                 ));
             }
-            if first != (b.episode[i] != b.episode[i - 1]) {
+            if first != (episode[i] != episode[i - 1]) {
                 return Err(Reject::invalid(
                     "episode",
                     format!(
                         "env {env}, t {t}: id {} after {}, but it must change exactly at IS_FIRST (is {})",
-                        b.episode[i],
-                        b.episode[i - 1],
+                        episode[i],
+                        episode[i - 1],
                         if first { "set" } else { "clear" }
                     ),
                 ));
@@ -238,15 +246,12 @@ fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
     Ok(())
 }
 
-/// Checks a weights message: known model, version >= 1, a label-like architecture hash, and a
+/// Checks a weights message (its model is known by construction: the decoder refuses unknown
+/// variants): version >= 1, a label-like architecture hash, and a
 /// safetensors payload whose header length fits inside it.
 pub fn weights(w: &WeightsMessage, limits: &Limits) -> Result<(), Reject> {
     schema(w.schema)?;
     run_id(&w.run_id)?;
-    if !MODELS.contains(&w.model.as_str()) {
-        let shown: String = w.model.chars().take(limits.max_string).collect();
-        return Err(Reject::invalid("model", format!("{shown:?} is not one of {MODELS:?}")));
-    }
     if w.version == 0 {
         return Err(Reject::invalid("version", "0, weights versions start at 1"));
     }

@@ -2,7 +2,7 @@ use wincode::TypeMeta;
 
 use super::*;
 use crate::messages::{ControlCommand, EpisodeSummary, WeightVersions};
-use crate::{SCHEMA_VERSION, sample};
+use crate::{ModelId, SCHEMA_VERSION, sample};
 
 fn limits() -> Limits {
     Limits::default()
@@ -15,7 +15,7 @@ fn every_message_round_trips_at_realistic_sizes() {
     assert_eq!(bytes.len(), encoded_len(&b));
     assert_eq!(decode_experience(&bytes, &limits()), Ok(b));
 
-    for (i, model) in crate::MODELS.into_iter().enumerate() {
+    for (i, model) in crate::ModelId::ALL.into_iter().enumerate() {
         let w = sample::weights(model, 100_000, i as u64);
         assert_eq!(decode_weights(&encode(&w), &limits()), Ok(w));
     }
@@ -51,17 +51,17 @@ fn encode_into_replaces_and_reuses_the_buffer() {
 /// u64 length then the items, enums as a u32 variant index.
 #[test]
 fn layout_is_bincode_legacy() {
-    let c = Control { schema: 1, run_id: "ab".into(), command: ControlCommand::Resume };
+    let c = Control { schema: SCHEMA_VERSION, run_id: "ab".into(), command: ControlCommand::Resume };
     #[rustfmt::skip]
     let want = [
-        0x01, 0x00,                                     // schema: u16 1
+        0x02, 0x00,                                     // schema: u16 2
         0x02, 0, 0, 0, 0, 0, 0, 0, b'a', b'b',          // run_id: u64 length 2, bytes
         0x02, 0x00, 0x00, 0x00,                         // command: u32 variant 2 (Resume)
     ];
     assert_eq!(encode(&c), want);
 
     let r = ActorReport::Stats {
-        schema: 1,
+        schema: SCHEMA_VERSION,
         run_id: "r".into(),
         actor_id: 0x0102_0304,
         seq: 5,
@@ -79,7 +79,7 @@ fn layout_is_bincode_legacy() {
         }],
     };
     let mut want = vec![1, 0, 0, 0]; // variant 1 (Stats)
-    want.extend([1, 0]); // schema
+    want.extend([2, 0]); // schema
     want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
     want.extend([4, 3, 2, 1]); // actor_id
     for v in [5u64, 6, 7, 8, 9, 10] {
@@ -132,10 +132,10 @@ fn another_schema_is_reported_even_over_garbage() {
 
     // An otherwise valid message of another version.
     let mut c = sample::control(ControlCommand::Stop);
-    c.schema = 2;
+    c.schema = SCHEMA_VERSION + 1;
     let got = decode_control(&encode(&c), &limits()).unwrap_err();
-    assert_eq!(got, Reject::WrongSchema { got: 2, want: 1 });
-    assert_eq!(got.reason(), "wrong_schema");
+    assert_eq!(got, Reject::WrongSchema { got: SCHEMA_VERSION + 1, want: SCHEMA_VERSION });
+    assert_eq!(got.reason(), crate::RejectReason::WrongSchema);
 }
 
 #[test]
@@ -149,12 +149,12 @@ fn each_decode_step_has_its_own_rejection() {
         Reject::TooLarge { len: bytes.len(), max: bytes.len() - 1 }
     );
     // Weights have their own, larger cap.
-    let w = encode(&sample::weights("dqn", 20 << 20, 0));
+    let w = encode(&sample::weights(ModelId::Dqn, 20 << 20, 0));
     assert!(w.len() > l.max_message_bytes);
     assert!(decode_weights(&w, &l).is_ok());
     assert_eq!(
         decode_weights(&w, &Limits { max_weights_bytes: 1000, ..l }).unwrap_err().reason(),
-        "too_large"
+        crate::RejectReason::TooLarge
     );
 
     for cut in [0, 1, bytes.len() / 2, bytes.len() - 1] {
@@ -167,7 +167,7 @@ fn each_decode_step_has_its_own_rejection() {
     assert_eq!(decode_experience(&long, &l).unwrap_err(), Reject::TrailingBytes(3));
 
     let mut b = sample::experience(sample::TINY, 3);
-    b.reward[1] = f32::NAN;
+    b.obs.reward[1] = f32::NAN;
     assert_eq!(
         decode_experience(&encode(&b), &l).unwrap_err(),
         Reject::NonFinite { field: "reward", index: 1 }

@@ -1,6 +1,6 @@
 use super::*;
 use crate::messages::{BatchShape, ControlCommand};
-use crate::sample;
+use crate::{ModelId, sample};
 
 /// A broken rule: the field it must be reported for, and how to break it.
 type Case<T> = (&'static str, fn(&mut T));
@@ -33,7 +33,7 @@ fn samples_are_valid() {
         experience(&sample::experience(shape, seed), &limits()).unwrap();
     }
     experience(&ExperienceBatch::zeroed("r", 0, sample::REALISTIC), &limits()).unwrap();
-    weights(&sample::weights("bridge", 10, 0), &limits()).unwrap();
+    weights(&sample::weights(ModelId::Bridge, 10, 0), &limits()).unwrap();
     report(&sample::hello(0), &limits()).unwrap();
     report(&sample::stats(20, 0), &limits()).unwrap();
     control(&sample::control(ControlCommand::Pause), &limits()).unwrap();
@@ -46,11 +46,11 @@ fn header_ranges() {
         ("num_envs", |b| b.num_envs = 0),
         ("num_envs", |b| b.num_envs = 1025),
         ("steps", |b| b.steps = 0),
-        ("view_size", |b| b.view_size = 4),
-        ("view_size", |b| b.view_size = 1),
-        ("view_size", |b| b.view_size = 17),
-        ("horizon", |b| b.horizon = 0),
-        ("horizon", |b| b.horizon = 33),
+        ("view_size", |b| b.obs.view_size = 4),
+        ("view_size", |b| b.obs.view_size = 1),
+        ("view_size", |b| b.obs.view_size = 17),
+        ("horizon", |b| b.obs.horizon = 0),
+        ("horizon", |b| b.obs.horizon = 33),
     ];
     for (field, break_it) in cases {
         let mut b = batch();
@@ -59,24 +59,24 @@ fn header_ranges() {
     }
     let mut b = batch();
     b.schema = 0;
-    assert_eq!(experience(&b, &limits()), Err(Reject::WrongSchema { got: 0, want: 1 }));
+    assert_eq!(experience(&b, &limits()), Err(Reject::WrongSchema { got: 0, want: SCHEMA_VERSION }));
 }
 
 #[test]
 fn every_array_length_is_checked() {
     let cases: [Case<ExperienceBatch>; 13] = [
-        ("episode", |b| b.episode.truncate(b.episode.len() - 1)),
-        ("ego_image", |b| b.ego_image.push(0)),
-        ("direction", |b| b.direction.truncate(b.direction.len() - 1)),
-        ("reward", |b| b.reward.push(0.0)),
-        ("flags", |b| b.flags.truncate(b.flags.len() - 1)),
-        ("leader_vx", |b| b.leader_vx.truncate(b.leader_vx.len() - 1)),
-        ("leader_vy", |b| b.leader_vy.clear()),
-        ("leader_heading", |b| b.leader_heading.push(0)),
-        ("leader_age", |b| b.leader_age.truncate(b.leader_age.len() - 1)),
-        ("plan", |b| b.plan.truncate(b.plan.len() - 1)),
-        ("leader_image", |b| b.leader_image.truncate(3)),
-        ("leader_pose", |b| b.leader_pose.extend([0, 0, 0])),
+        ("episode", |b| b.obs.episode.truncate(b.obs.episode.len() - 1)),
+        ("ego_image", |b| b.obs.ego_image.push(0)),
+        ("direction", |b| b.obs.direction.truncate(b.obs.direction.len() - 1)),
+        ("reward", |b| b.obs.reward.push(0.0)),
+        ("flags", |b| b.obs.flags.truncate(b.obs.flags.len() - 1)),
+        ("leader_vx", |b| b.obs.leader.vx.truncate(b.obs.leader.vx.len() - 1)),
+        ("leader_vy", |b| b.obs.leader.vy.clear()),
+        ("leader_heading", |b| b.obs.leader.heading.push(0)),
+        ("leader_age", |b| b.obs.leader.age.truncate(b.obs.leader.age.len() - 1)),
+        ("plan", |b| b.obs.plan.truncate(b.obs.plan.len() - 1)),
+        ("leader_image", |b| b.obs.leader_image.truncate(3)),
+        ("leader_pose", |b| b.obs.leader_pose.extend([0, 0, 0])),
         ("action", |b| b.action.push(0)),
     ];
     for (field, break_it) in cases {
@@ -93,21 +93,21 @@ fn every_array_length_is_checked() {
 #[test]
 fn value_tables() {
     let cases: [Case<ExperienceBatch>; 15] = [
-        ("ego_image", |b| b.ego_image[0] = 11),
-        ("ego_image", |b| b.ego_image[4] = 6),
-        ("ego_image", |b| b.ego_image[8] = 3),
-        ("leader_image", |b| *b.leader_image.last_mut().unwrap() = 3),
-        ("direction", |b| b.direction[2] = 4),
-        ("leader_heading", |b| b.leader_heading[0] = 200),
-        ("plan", |b| b.plan[5] = 4),
+        ("ego_image", |b| b.obs.ego_image[0] = 11),
+        ("ego_image", |b| b.obs.ego_image[4] = 6),
+        ("ego_image", |b| b.obs.ego_image[8] = 3),
+        ("leader_image", |b| *b.obs.leader_image.last_mut().unwrap() = 3),
+        ("direction", |b| b.obs.direction[2] = 4),
+        ("leader_heading", |b| b.obs.leader.heading[0] = 200),
+        ("plan", |b| b.obs.plan[5] = 4),
         ("action", |b| b.action[1] = 4),
-        ("flags", |b| b.flags[3] |= 32),
-        ("reward", |b| b.reward[4] = f32::INFINITY),
-        ("reward", |b| b.reward[4] = 1e5),
-        ("leader_pose", |b| b.leader_pose[0] = -1),
-        ("leader_pose", |b| b.leader_pose[4] = 65),
-        ("leader_pose", |b| b.leader_pose[5] = 4),
-        ("leader_vx", |b| b.leader_vx[0] = i16::MIN),
+        ("flags", |b| b.obs.flags[3] |= 32),
+        ("reward", |b| b.obs.reward[4] = f32::INFINITY),
+        ("reward", |b| b.obs.reward[4] = 1e5),
+        ("leader_pose", |b| b.obs.leader_pose[0] = -1),
+        ("leader_pose", |b| b.obs.leader_pose[4] = 65),
+        ("leader_pose", |b| b.obs.leader_pose[5] = 4),
+        ("leader_vx", |b| b.obs.leader.vx[0] = i16::MIN),
     ];
     for (field, break_it) in cases {
         let mut b = batch();
@@ -115,11 +115,11 @@ fn value_tables() {
         assert_eq!(field_of(&b), field);
     }
     let mut b = batch();
-    b.reward[2] = f32::NAN;
+    b.obs.reward[2] = f32::NAN;
     assert_eq!(experience(&b, &limits()), Err(Reject::NonFinite { field: "reward", index: 2 }));
     // The bounds follow the limits.
     let mut b = batch();
-    b.reward[1] = 50.0;
+    b.obs.reward[1] = 50.0;
     assert!(experience(&b, &limits()).is_ok());
     assert!(experience(&b, &Limits { max_abs_reward: 10.0, ..limits() }).is_err());
 }
@@ -130,36 +130,35 @@ fn stream_bookkeeping() {
     // An episode id that changes without IS_FIRST.
     let mut b =
         ExperienceBatch::zeroed("r", 0, BatchShape { num_envs: 2, steps: 6, view_size: 3, horizon: 1 });
-    b.episode[t1 + 3] = 9;
+    b.obs.episode[t1 + 3] = 9;
     assert_eq!(field_of(&b), "episode");
     // IS_FIRST without a new id.
     let mut b = ExperienceBatch::zeroed("r", 0, b.shape());
-    b.flags[2] = flags::IS_FIRST;
+    b.obs.flags[2] = flags::IS_FIRST;
     assert_eq!(field_of(&b), "episode");
     // IS_FIRST at t = 0 needs nothing before it; a proper restart passes.
-    b.flags[0] = flags::IS_FIRST;
-    b.flags[1] = flags::TERMINATED;
-    b.episode[2..t1].fill(1);
+    b.obs.flags[0] = flags::IS_FIRST;
+    b.obs.flags[1] = flags::TERMINATED;
+    b.obs.episode[2..t1].fill(1);
     assert!(experience(&b, &limits()).is_ok());
     // An end not followed by IS_FIRST.
-    b.flags[2] = 0;
+    b.obs.flags[2] = 0;
     assert_eq!(field_of(&b), "flags");
     // IS_FIRST and an end on one observation; VISIBLE without KNOWN.
     let mut b = ExperienceBatch::zeroed("r", 0, b.shape());
-    b.flags[t1] = flags::IS_FIRST | flags::TRUNCATED;
+    b.obs.flags[t1] = flags::IS_FIRST | flags::TRUNCATED;
     assert_eq!(field_of(&b), "flags");
-    b.flags[t1] = flags::VISIBLE;
+    b.obs.flags[t1] = flags::VISIBLE;
     assert_eq!(field_of(&b), "flags");
-    b.flags[t1] = flags::VISIBLE | flags::KNOWN;
+    b.obs.flags[t1] = flags::VISIBLE | flags::KNOWN;
     assert!(experience(&b, &limits()).is_ok());
 }
 
 #[test]
 fn weights_rules() {
     let l = limits();
-    let cases: [Case<WeightsMessage>; 9] = [
+    let cases: [Case<WeightsMessage>; 8] = [
         ("run_id", |w| w.run_id.clear()),
-        ("model", |w| w.model = "critic".into()),
         ("version", |w| w.version = 0),
         ("arch_hash", |w| w.arch_hash.clear()),
         ("arch_hash", |w| w.arch_hash = "a b".into()),
@@ -169,21 +168,28 @@ fn weights_rules() {
         ("safetensors", |w| w.safetensors[8] = b'['),
     ];
     for (field, break_it) in cases {
-        let mut w = sample::weights("dqn", 16, 1);
+        let mut w = sample::weights(ModelId::Dqn, 16, 1);
         break_it(&mut w);
         match weights(&w, &l) {
             Err(Reject::Invalid { field: f, .. }) => assert_eq!(f, field),
             other => panic!("{field}: {other:?}"),
         }
     }
-    let mut w = sample::weights("dqn", 16, 1);
+    let mut w = sample::weights(ModelId::Dqn, 16, 1);
     w.arch_hash = "x".repeat(l.max_string + 1);
     assert!(matches!(weights(&w, &l), Err(Reject::Invalid { field: "arch_hash", .. })));
     // A header that exactly fills the file is fine.
-    let mut w = sample::weights("dqn", 0, 1);
+    let mut w = sample::weights(ModelId::Dqn, 0, 1);
     let n = w.safetensors.len() as u64 - 8;
     w.safetensors[..8].copy_from_slice(&n.to_le_bytes());
     assert!(weights(&w, &l).is_ok());
+    // An unknown model is no value of the type: the decoder refuses its variant tag.
+    let w = sample::weights(ModelId::Bridge, 16, 1);
+    let mut bytes = crate::encode(&w);
+    let tag = 2 + 8 + w.run_id.len();
+    assert_eq!(bytes[tag..tag + 4], 1u32.to_le_bytes());
+    bytes[tag..tag + 4].copy_from_slice(&3u32.to_le_bytes());
+    assert_eq!(crate::decode_weights(&bytes, &l).unwrap_err().reason(), crate::RejectReason::Malformed);
 }
 
 #[test]
@@ -225,7 +231,7 @@ fn report_rules() {
     if let ActorReport::Stats { schema, .. } = &mut r {
         *schema = 3;
     }
-    assert_eq!(report(&r, &l), Err(Reject::WrongSchema { got: 3, want: 1 }));
+    assert_eq!(report(&r, &l), Err(Reject::WrongSchema { got: 3, want: SCHEMA_VERSION }));
 }
 
 fn field_of_report(r: &ActorReport, l: &Limits) -> &'static str {
@@ -257,5 +263,5 @@ fn control_rules() {
     assert!(matches!(control(&c, &limits()), Err(Reject::Invalid { field: "run_id", .. })));
     c.run_id = "ok".into();
     c.schema = 9;
-    assert_eq!(control(&c, &limits()), Err(Reject::WrongSchema { got: 9, want: 1 }));
+    assert_eq!(control(&c, &limits()), Err(Reject::WrongSchema { got: 9, want: SCHEMA_VERSION }));
 }

@@ -1,0 +1,312 @@
+//! The observation record: what one step of the person-following task shows, as a struct of
+//! arrays with named columns, one row per observation.
+//!
+//! It is defined once, here, and every stage speaks it: the batched environment writes its rows
+//! (`gridworld::task::BatchEnv`), an experience batch carries them on the wire
+//! (`proto::ExperienceBatch::obs`, whose byte layout is these fields in order), the learner's
+//! replay stores them, the offline rollouts collect them, and the models turn them into tensors.
+//! Rows move between stages with one routine, [`Observations::copy_row`]; adding a column means
+//! the struct, that routine, and the wire validation in `proto` (the compiler points at all three,
+//! since each destructures the struct).
+//!
+//! The crate depends on nothing but `wincode` (for the wire layout), so the simulation, the wire
+//! format and the models can all share it without depending on each other.
+
+use wincode::{SchemaRead, SchemaWrite};
+
+/// Flag bits of [`Observations::flags`], one byte per observation.
+pub mod flags {
+    /// Arriving at this observation ended the episode by termination (a real end: no bootstrap).
+    pub const TERMINATED: u8 = 1;
+    /// Arriving at this observation ended the episode by truncation (time or loss limit: bootstrap).
+    pub const TRUNCATED: u8 = 2;
+    /// This observation starts a new episode; the tuple into it is not a real one.
+    pub const IS_FIRST: u8 = 4;
+    /// The leader is visible in the follower's view at this observation.
+    pub const VISIBLE: u8 = 8;
+    /// The leader has been seen at least once this episode (the leader estimate means something).
+    pub const KNOWN: u8 = 16;
+    /// Every defined bit; any other bit set makes a record invalid.
+    pub const ALL: u8 = 31;
+}
+
+/// Bits of an episode id above the stream's episode number: id = stream << 40 | episode.
+pub const EPISODE_BITS: u32 = 40;
+
+/// The id of episode `number` (1-based) of stream `stream`: unique within one batched environment.
+pub fn episode_id(stream: usize, number: u64) -> u64 {
+    ((stream as u64) << EPISODE_BITS) | number
+}
+
+/// The leader's pose relative to the follower, as the follower estimates it (SPEC §2), one row
+/// per observation. Visibility is [`flags::VISIBLE`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
+pub struct RelativePose {
+    /// Leader's view column (odometry-carried when not visible; may leave the view).
+    pub vx: Vec<i16>,
+    /// Leader's view row (the follower sits at (vs/2, vs − 1) facing view-up).
+    pub vy: Vec<i16>,
+    /// Leader's heading relative to the follower's, 0..4.
+    pub heading: Vec<u8>,
+    /// Steps since the leader was last seen (0 while visible, `u16::MAX` = never seen).
+    pub age: Vec<u16>,
+}
+
+/// Rows of observations, struct-of-arrays. Images are `[row][vs][vs][3]` MiniGrid (object,
+/// colour, state) triples; plans `[row][H]`; poses `[row][3]`.
+#[derive(Clone, Debug, Default, PartialEq, SchemaWrite, SchemaRead)]
+pub struct Observations {
+    /// vs, side of the egocentric view.
+    pub view_size: u8,
+    /// H, length of the local planner's plan.
+    pub horizon: u8,
+    /// Episode id of each row ([`episode_id`]); changes exactly at [`flags::IS_FIRST`].
+    pub episode: Vec<u64>,
+    /// `[n, vs, vs, 3]` follower's view, leader removed.
+    pub ego_image: Vec<u8>,
+    /// `[n]` follower's global direction, 0..4.
+    pub direction: Vec<u8>,
+    /// `[n]` reward of arriving at the observation.
+    pub reward: Vec<f32>,
+    /// `[n]` bits of [`flags`].
+    pub flags: Vec<u8>,
+    /// `[n]` the leader's estimated relative pose.
+    pub leader: RelativePose,
+    /// `[n, H]` local planner's follower actions, 0..4 (padded with stay).
+    pub plan: Vec<u8>,
+    /// `[n, vs, vs, 3]` privileged: the leader's view, follower removed.
+    pub leader_image: Vec<u8>,
+    /// `[n, 3]` privileged: leader pose (x, y, dir).
+    pub leader_pose: Vec<i32>,
+}
+
+impl Observations {
+    /// `rows` all-zero rows (episode 0, no flags) for views of side `view_size` and plans of
+    /// `horizon` actions.
+    pub fn zeroed(rows: usize, view_size: usize, horizon: usize) -> Observations {
+        let img = view_size * view_size * 3;
+        Observations {
+            view_size: view_size as u8,
+            horizon: horizon as u8,
+            episode: vec![0; rows],
+            ego_image: vec![0; rows * img],
+            direction: vec![0; rows],
+            reward: vec![0.0; rows],
+            flags: vec![0; rows],
+            leader: RelativePose {
+                vx: vec![0; rows],
+                vy: vec![0; rows],
+                heading: vec![0; rows],
+                age: vec![0; rows],
+            },
+            plan: vec![0; rows * horizon],
+            leader_image: vec![0; rows * img],
+            leader_pose: vec![0; rows * 3],
+        }
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.flags.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.flags.is_empty()
+    }
+
+    /// Bytes in one view image, vs·vs·3.
+    pub fn image_len(&self) -> usize {
+        let vs = self.view_size as usize;
+        vs * vs * 3
+    }
+
+    /// Cells in one view, vs·vs.
+    pub fn cells(&self) -> usize {
+        let vs = self.view_size as usize;
+        vs * vs
+    }
+
+    /// Copies row `i` of `src` into row `dst` of `self`: the one way rows move between stages.
+    /// Both must have the same view size and horizon.
+    pub fn copy_row(&mut self, dst: usize, src: &Observations, i: usize) {
+        debug_assert_eq!((self.view_size, self.horizon), (src.view_size, src.horizon), "row shapes differ");
+        let (img, h) = (self.image_len(), self.horizon as usize);
+        // Destructured so that a new column fails to compile here until it is copied.
+        let Observations {
+            view_size: _,
+            horizon: _,
+            episode,
+            ego_image,
+            direction,
+            reward,
+            flags,
+            leader: RelativePose { vx, vy, heading, age },
+            plan,
+            leader_image,
+            leader_pose,
+        } = self;
+        episode[dst] = src.episode[i];
+        ego_image[dst * img..(dst + 1) * img].copy_from_slice(&src.ego_image[i * img..(i + 1) * img]);
+        direction[dst] = src.direction[i];
+        reward[dst] = src.reward[i];
+        flags[dst] = src.flags[i];
+        vx[dst] = src.leader.vx[i];
+        vy[dst] = src.leader.vy[i];
+        heading[dst] = src.leader.heading[i];
+        age[dst] = src.leader.age[i];
+        plan[dst * h..(dst + 1) * h].copy_from_slice(&src.plan[i * h..(i + 1) * h]);
+        leader_image[dst * img..(dst + 1) * img].copy_from_slice(&src.leader_image[i * img..(i + 1) * img]);
+        leader_pose[dst * 3..(dst + 1) * 3].copy_from_slice(&src.leader_pose[i * 3..(i + 1) * 3]);
+    }
+
+    /// The rows `idx` of `self`, in that order, as a new record.
+    pub fn gather(&self, idx: &[usize]) -> Observations {
+        let mut out = Observations::zeroed(idx.len(), self.view_size as usize, self.horizon as usize);
+        for (dst, &i) in idx.iter().enumerate() {
+            out.copy_row(dst, self, i);
+        }
+        out
+    }
+
+    /// `self`'s rows followed by `other`'s.
+    pub fn concat(&self, other: &Observations) -> Observations {
+        let mut out = Observations::zeroed(self.len() + other.len(), self.view_size as usize, self.horizon as usize);
+        for i in 0..self.len() {
+            out.copy_row(i, self, i);
+        }
+        for i in 0..other.len() {
+            out.copy_row(self.len() + i, other, i);
+        }
+        out
+    }
+
+    /// Whether `bit` (one of [`flags`]) is set in row `i`.
+    pub fn flag(&self, i: usize, bit: u8) -> bool {
+        self.flags[i] & bit != 0
+    }
+
+    /// Object ids (channel 0) of a `[n, vs, vs, 3]` image column, `[n, vs, vs]`.
+    pub fn object_ids(image: &[u8]) -> impl ExactSizeIterator<Item = u8> + '_ {
+        image.chunks_exact(3).map(|c| c[0])
+    }
+}
+
+/// Experience tuples (s, a, r, s', terminated), struct-of-arrays: the offline rollouts, the
+/// replay's ring and its samples. Row i of `s` and row i of `next` are one tuple.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tuples {
+    /// The observations the actions were taken at.
+    pub s: Observations,
+    /// The observations they led to.
+    pub next: Observations,
+    /// `[n]` action taken at s, 0..4.
+    pub action: Vec<u8>,
+    /// `[n]` reward of arriving at s'.
+    pub reward: Vec<f32>,
+    /// `[n]` whether arriving at s' terminated the episode (no bootstrap).
+    pub terminated: Vec<bool>,
+}
+
+impl Tuples {
+    /// `rows` all-zero tuples.
+    pub fn zeroed(rows: usize, view_size: usize, horizon: usize) -> Tuples {
+        Tuples {
+            s: Observations::zeroed(rows, view_size, horizon),
+            next: Observations::zeroed(rows, view_size, horizon),
+            action: vec![0; rows],
+            reward: vec![0.0; rows],
+            terminated: vec![false; rows],
+        }
+    }
+
+    /// Number of tuples.
+    pub fn len(&self) -> usize {
+        self.action.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.action.is_empty()
+    }
+
+    /// Writes tuple `dst` from rows `i` → `j` of `obs` and the action between them; reward and
+    /// termination come from arriving at `j`.
+    pub fn set(&mut self, dst: usize, obs: &Observations, i: usize, j: usize, action: u8) {
+        self.s.copy_row(dst, obs, i);
+        self.next.copy_row(dst, obs, j);
+        self.action[dst] = action;
+        self.reward[dst] = obs.reward[j];
+        self.terminated[dst] = obs.flag(j, flags::TERMINATED);
+    }
+
+    /// The tuples `idx`, in that order.
+    pub fn gather(&self, idx: &[usize]) -> Tuples {
+        Tuples {
+            s: self.s.gather(idx),
+            next: self.next.gather(idx),
+            action: idx.iter().map(|&i| self.action[i]).collect(),
+            reward: idx.iter().map(|&i| self.reward[i]).collect(),
+            terminated: idx.iter().map(|&i| self.terminated[i]).collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A record whose every element is distinct per row, so a mis-copied column shows.
+    fn numbered(rows: usize, vs: usize, h: usize) -> Observations {
+        let mut o = Observations::zeroed(rows, vs, h);
+        for r in 0..rows {
+            let x = r as u8 + 1;
+            o.episode[r] = 100 + r as u64;
+            o.ego_image[r * vs * vs * 3..(r + 1) * vs * vs * 3].fill(x);
+            o.direction[r] = x;
+            o.reward[r] = r as f32 + 0.5;
+            o.flags[r] = x;
+            o.leader.vx[r] = -(x as i16);
+            o.leader.vy[r] = 2 * x as i16;
+            o.leader.heading[r] = x + 1;
+            o.leader.age[r] = 7 * x as u16;
+            o.plan[r * h..(r + 1) * h].fill(x + 2);
+            o.leader_image[r * vs * vs * 3..(r + 1) * vs * vs * 3].fill(x + 3);
+            o.leader_pose[r * 3..(r + 1) * 3].copy_from_slice(&[r as i32, 2 * r as i32, 3]);
+        }
+        o
+    }
+
+    #[test]
+    fn copy_row_moves_every_column() {
+        let src = numbered(4, 3, 2);
+        let mut dst = Observations::zeroed(4, 3, 2);
+        for r in 0..4 {
+            dst.copy_row(3 - r, &src, r);
+        }
+        let back = dst.gather(&[3, 2, 1, 0]);
+        assert_eq!(back, src);
+        assert_eq!(src.concat(&src).gather(&[5]), src.gather(&[1]));
+    }
+
+    #[test]
+    fn tuples_take_reward_and_termination_from_the_arrival() {
+        let mut o = numbered(3, 3, 2);
+        o.flags[2] = flags::TERMINATED;
+        let mut t = Tuples::zeroed(2, 3, 2);
+        t.set(0, &o, 0, 1, 3);
+        t.set(1, &o, 1, 2, 1);
+        assert_eq!(t.reward, vec![1.5, 2.5]);
+        assert_eq!(t.terminated, vec![false, true]);
+        assert_eq!(t.s.gather(&[1]), o.gather(&[1]));
+        assert_eq!(t.next.gather(&[1]), o.gather(&[2]));
+        assert_eq!(t.gather(&[1, 0]).action, vec![1, 3]);
+    }
+
+    #[test]
+    fn episode_ids_keep_the_stream_above_the_number() {
+        assert_eq!(episode_id(0, 5), 5);
+        assert_eq!(episode_id(3, 1) >> EPISODE_BITS, 3);
+        assert_eq!(Observations::object_ids(&[4, 1, 0, 2, 5, 1]).collect::<Vec<_>>(), vec![4, 2]);
+    }
+}

@@ -1,10 +1,10 @@
 //! The actor: steps a batch of person-following environments, runs the perspective shift and the
 //! Q-network locally (one batched inference per step), and sends experience to the learner over
-//! Zenoh. [`core::ActorCore`] is the I/O-free part the learner's serial mode and evaluation reuse;
-//! [`run`] is the process.
+//! Zenoh. [`core::ActorCore`] is the I/O-free part (the harness's serial mode drives it too);
+//! [`run`] is the process. What to do in a state is `models::policy`'s: the actor only schedules
+//! and moves bytes.
 
 pub mod core;
-pub mod inference;
 pub mod model_set;
 pub mod run;
 

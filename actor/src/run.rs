@@ -20,7 +20,9 @@ use node::RunConfig;
 use node::metrics::{MetricSet, latency_buckets, return_buckets};
 use node::net::Join;
 use node::shutdown::Stop;
-use proto::{ActorReport, ControlCommand, Keys, Limits, MODELS, SCHEMA_VERSION, WeightsMessage};
+use proto::{
+    ActorReport, ControlCommand, Keys, Limits, PerModel, RejectReason, SCHEMA_VERSION, WeightsMessage,
+};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -91,13 +93,13 @@ impl ActorMetrics {
 }
 
 /// Latest weights per model, written by Zenoh callbacks, taken by the stepping loop.
-type Slots = Arc<Mutex<[Option<WeightsMessage>; 3]>>;
+type Slots = Arc<Mutex<PerModel<Option<WeightsMessage>>>>;
 
 fn offer(slots: &Slots, msg: WeightsMessage) {
-    let Some(i) = MODELS.iter().position(|m| *m == msg.model) else { return };
     let mut s = slots.lock().unwrap();
-    if s[i].as_ref().is_none_or(|old| old.version < msg.version) {
-        s[i] = Some(msg);
+    let slot = &mut s[msg.model];
+    if slot.as_ref().is_none_or(|old| old.version < msg.version) {
+        *slot = Some(msg);
     }
 }
 
@@ -140,7 +142,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the stats publisher: {e}"))?;
 
-    let slots: Slots = Arc::new(Mutex::new([None, None, None]));
+    let slots: Slots = Arc::new(Mutex::new(PerModel::default()));
     let bad_weights = Arc::new(AtomicU64::new(0));
     let _weights_sub = {
         let (slots, bad, rejected, run) =
@@ -149,9 +151,9 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             .declare_subscriber(keys.weights_all())
             .callback(move |sample| match proto::decode_weights(&sample.payload().to_bytes(), &limits) {
                 Ok(msg) if msg.run_id == run => offer(&slots, msg),
-                Ok(_) => rejected.with_label_values(&["wrong_run"]).inc(),
+                Ok(_) => rejected.with_label_values(&[RejectReason::WrongRun.label()]).inc(),
                 Err(e) => {
-                    rejected.with_label_values(&[e.reason()]).inc();
+                    rejected.with_label_values(&[e.reason().label()]).inc();
                     if bad.fetch_add(1, Ordering::Relaxed) == 0 {
                         tracing::warn!("refused a weights message: {e}");
                     }
@@ -162,13 +164,14 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     };
     let paused = Arc::new(AtomicBool::new(false));
     let _ctl_sub = {
-        let (stop, paused, run, me) = (stop.clone(), paused.clone(), cfg.run_id.clone(), opts.id.to_string());
+        let (stop, paused, run, me) = (stop.clone(), paused.clone(), cfg.run_id.clone(), opts.id);
         session
             .declare_subscriber(keys.ctl_all())
             .callback(move |sample| {
-                let target = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                let target = proto::ctl_target_from_key(sample.key_expr().as_str());
+                let for_me = target.is_some_and(|t| t.includes(me));
                 match proto::decode_control(&sample.payload().to_bytes(), &limits) {
-                    Ok(c) if c.run_id == run && (target == "all" || target == me) => match c.command {
+                    Ok(c) if c.run_id == run && for_me => match c.command {
                         ControlCommand::Stop => {
                             tracing::info!("ctl stop");
                             stop.set()
@@ -189,7 +192,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         actor_id: opts.id,
         pid: std::process::id(),
         num_envs: cfg.actor.num_envs as u16,
-        belief: cfg.belief.clone(),
+        belief: cfg.belief.as_str().to_string(),
         seed: cfg.seed + opts.id as u64,
     };
     let _ = stats_pub.put(proto::encode(&hello)).wait();
@@ -206,17 +209,17 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     let mut next_tick = Instant::now();
     while !stop.is_set() && (opts.max_steps == 0 || steps < opts.max_steps) {
         // weights: ask while some model has none; apply whatever arrived
-        if !core.models.ready(&cfg.belief) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
+        if !core.models.ready(cfg.belief) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
             query_latest(&session, &keys, &slots, &limits, &cfg.run_id);
             last_query = Some(Instant::now());
         }
         let pending: Vec<WeightsMessage> =
-            slots.lock().unwrap().iter_mut().filter_map(Option::take).collect();
+            slots.lock().unwrap().0.iter_mut().filter_map(Option::take).collect();
         for msg in pending {
             match core.models.apply(&msg) {
                 Ok(_) => {
-                    metrics.applied.with_label_values(&[&msg.model]).inc();
-                    metrics.version.with_label_values(&[&msg.model]).set(msg.version as i64);
+                    metrics.applied.with_label_values(&[msg.model.as_str()]).inc();
+                    metrics.version.with_label_values(&[msg.model.as_str()]).set(msg.version as i64);
                     tracing::debug!(model = %msg.model, version = msg.version, "weights applied");
                 }
                 Err(e) => {
@@ -232,9 +235,9 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         let out = core.step()?;
         steps += 1;
         metrics.env_steps.inc_by(cfg.actor.num_envs as u64);
-        if let Some((inf, shift)) = out.inference {
-            metrics.inference.observe(inf.as_secs_f64());
-            metrics.shift.observe(shift.as_secs_f64());
+        if let Some(t) = out.timing {
+            metrics.inference.observe(t.inference.as_secs_f64());
+            metrics.shift.observe(t.shift.as_secs_f64());
         }
         if let Some(batch) = out.batch {
             // the encoded buffer moves into the put (no copy); Block: never drop experience

@@ -55,7 +55,7 @@ fn stepping_allocates_nothing() {
             for _ in 0..20_000 {
                 actions.iter_mut().for_each(|a| *a = next());
                 env.step(&actions, &mut out).unwrap();
-                resets += out.is_first.iter().filter(|&&f| f).count();
+                resets += (0..b).filter(|&i| out.obs.flag(i, obs::flags::IS_FIRST)).count();
                 steps += b;
             }
         });

@@ -45,7 +45,7 @@ pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -
     let tmp = root.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp)?;
-    for model in proto::MODELS {
+    for model in proto::ModelId::ALL {
         let (bytes, _) = learner.trainers.export(model, learner.counters.version)?;
         write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
     }
@@ -98,11 +98,11 @@ pub fn restore(learner: &mut Learner, dir: &Path) -> anyhow::Result<f64> {
             learner.cfg.run_id
         );
     }
-    for model in proto::MODELS {
+    for model in proto::ModelId::ALL {
         let path = dir.join(format!("{model}.safetensors"));
         learner.trainers.load(model, &path).with_context(|| format!("loading {}", path.display()))?;
     }
-    learner.restore(state.counters);
+    learner.restore(state.counters, state.wall_seconds);
     Ok(state.wall_seconds)
 }
 
@@ -143,7 +143,7 @@ mod tests {
         let mut b = Learner::new(&cfg, tch::Device::Cpu).unwrap();
         assert_eq!(restore(&mut b, &latest).unwrap(), 1.5);
         assert_eq!(b.counters, a.counters);
-        for model in proto::MODELS {
+        for model in proto::ModelId::ALL {
             let (x, _) = a.trainers.export(model, 7).unwrap();
             let (y, _) = b.trainers.export(model, 7).unwrap();
             let (px, py) = (

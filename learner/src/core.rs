@@ -1,18 +1,25 @@
 //! The learner's state and one step of its work, free of network I/O so that the distributed
-//! process (`run`) and serial mode drive the same code: accept a batch (validate, count, insert),
-//! do one training iteration under the rate limiter, export weights when a broadcast is due.
+//! process (`run`) and serial mode (the `harness` crate) drive the same code: accept a batch
+//! (validate, count, insert), do one training iteration under the rate limiter, export weights
+//! when a broadcast is due, and follow one schedule for what happens between iterations
+//! (episode counting, greedy evaluations, checkpoints and their retention, curve refreshes), so
+//! that the two drivers cannot drift apart.
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use node::RunConfig;
-use proto::{ExperienceBatch, Reject, WeightsMessage};
+use proto::{EpisodeSummary, ExperienceBatch, ModelId, PerModel, Reject, WeightsMessage};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
+use crate::checkpoint;
+use crate::eval::{EvalResult, evaluate};
 use crate::metrics::LearnerMetrics;
+use crate::records::Records;
 use crate::replay::{RateLimiter, Replay};
 use crate::trainer::Trainers;
 
@@ -30,17 +37,14 @@ pub struct Counters {
     pub env_steps: u64,
     pub batches: u64,
     pub batches_lost: u64,
+    /// Episodes actors reported finished.
     pub episodes: u64,
+    /// Rejected batches by reason label ([`proto::RejectReason::label`]).
     pub rejected: BTreeMap<String, u64>,
     /// Samples drawn by the DQN (the rate limiter's state).
     pub drawn: u64,
     /// Tuples inserted (the rate limiter's clock).
     pub inserted: u64,
-}
-
-/// Why a batch was turned away, beyond what `proto` checks.
-pub fn reject_label(r: &Reject) -> &'static str {
-    r.reason()
 }
 
 /// The learner.
@@ -55,7 +59,27 @@ pub struct Learner {
     /// Last sequence number per actor.
     last_seq: BTreeMap<u32, u64>,
     /// Last losses, for the progress line.
-    pub last_loss: [f64; 3],
+    pub last_loss: PerModel<f64>,
+    schedule: Schedule,
+}
+
+/// When the schedule last did each of its things.
+#[derive(Clone, Copy, Debug, Default)]
+struct Schedule {
+    /// Iteration of the last greedy evaluation.
+    eval_iteration: u64,
+    /// Wall seconds of the last checkpoint and curve refresh.
+    checkpoint_s: f64,
+    plot_s: f64,
+}
+
+/// What [`Learner::housekeeping`] did.
+#[derive(Debug, Default)]
+pub struct Housekeeping {
+    /// A greedy evaluation ran, with this result.
+    pub evaluation: Option<EvalResult>,
+    /// A checkpoint was written here.
+    pub checkpoint: Option<PathBuf>,
 }
 
 /// What one iteration did.
@@ -84,49 +108,31 @@ impl Learner {
             metrics: LearnerMetrics::new(),
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1ea2_4e20),
             last_seq: BTreeMap::new(),
-            last_loss: [f64::NAN; 3],
+            last_loss: PerModel([f64::NAN; 3]),
+            schedule: Schedule::default(),
             cfg: cfg.clone(),
         })
     }
 
     /// Counts a rejection by reason.
-    pub fn reject(&mut self, reason: &str) {
-        self.metrics.rejected.with_label_values(&[reason]).inc();
-        *self.counters.rejected.entry(reason.to_string()).or_default() += 1;
+    pub fn reject(&mut self, r: &Reject) {
+        let label = r.reason().label();
+        self.metrics.rejected.with_label_values(&[label]).inc();
+        *self.counters.rejected.entry(label.to_string()).or_default() += 1;
     }
 
     /// Decodes, validates and inserts one experience message published on `key_actor`'s key.
-    /// Returns the rejection reason (already counted) on failure.
-    pub fn accept(&mut self, bytes: &[u8], key_actor: Option<u32>) -> Result<usize, String> {
+    /// Returns the rejection (already counted) on failure.
+    pub fn accept(&mut self, bytes: &[u8], key_actor: Option<u32>) -> Result<usize, Reject> {
         self.metrics.batch_bytes.observe(bytes.len() as f64);
-        let batch = match proto::decode_experience(bytes, &proto::Limits::default()) {
-            Ok(b) => b,
-            Err(e) => {
-                self.reject(e.reason());
-                return Err(format!("{}: {e}", e.reason()));
-            }
-        };
+        let batch =
+            proto::decode_experience(bytes, &proto::Limits::default()).inspect_err(|e| self.reject(e))?;
         self.insert(batch, key_actor)
     }
 
     /// Checks a decoded batch against the run and inserts it.
-    pub fn insert(&mut self, batch: ExperienceBatch, key_actor: Option<u32>) -> Result<usize, String> {
-        if batch.run_id != self.cfg.run_id {
-            self.reject("wrong_run");
-            return Err(format!("wrong_run: batch of run {:?}, this is {:?}", batch.run_id, self.cfg.run_id));
-        }
-        if key_actor != Some(batch.actor_id) || batch.actor_id > self.cfg.learner.max_actor_id {
-            self.reject("unknown_actor");
-            return Err(format!("unknown_actor: actor {} on key of {key_actor:?}", batch.actor_id));
-        }
-        let t = self.cfg.task;
-        if batch.view_size as usize != t.view_size || batch.horizon as usize != t.horizon {
-            self.reject("invalid");
-            return Err(format!(
-                "invalid: view {} / horizon {} but the run has {} / {}",
-                batch.view_size, batch.horizon, t.view_size, t.horizon
-            ));
-        }
+    pub fn insert(&mut self, batch: ExperienceBatch, key_actor: Option<u32>) -> Result<usize, Reject> {
+        self.check(&batch, key_actor).inspect_err(|e| self.reject(e))?;
         // sequence numbers: count gaps; a restarted actor starts again from 0
         match self.last_seq.get(&batch.actor_id) {
             Some(&last) if batch.seq > last + 1 => {
@@ -154,6 +160,30 @@ impl Learner {
         Ok(n)
     }
 
+    /// What `proto` cannot check: the batch is this run's, from the actor whose key it came on,
+    /// and shaped as this run's task.
+    fn check(&self, batch: &ExperienceBatch, key_actor: Option<u32>) -> Result<(), Reject> {
+        if batch.run_id != self.cfg.run_id {
+            return Err(Reject::WrongRun { got: batch.run_id.clone(), want: self.cfg.run_id.clone() });
+        }
+        let max = self.cfg.learner.max_actor_id;
+        if key_actor != Some(batch.actor_id) || batch.actor_id > max {
+            return Err(Reject::UnknownActor { actor: batch.actor_id, key: key_actor, max });
+        }
+        let t = self.cfg.task;
+        let o = &batch.obs;
+        if o.view_size as usize != t.view_size || o.horizon as usize != t.horizon {
+            return Err(Reject::invalid(
+                "view_size",
+                format!(
+                    "view {} / horizon {} but the run has {} / {}",
+                    o.view_size, o.horizon, t.view_size, t.horizon
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// One iteration: updates at the configured ratios, if the data and the rate limiter allow.
     pub fn iterate(&mut self) -> anyhow::Result<Iteration> {
         let l = self.cfg.learner.clone();
@@ -171,19 +201,19 @@ impl Learner {
         if i.is_multiple_of(l.wm_every) {
             let t0 = Instant::now();
             let s = self.trainers.wm_step(&sample);
-            self.record_update(0, s.loss, t0);
+            self.record_update(ModelId::WorldModel, s.loss, t0);
             self.counters.wm_updates += 1;
         }
         if warm && i.is_multiple_of(l.bridge_every) {
             let t0 = Instant::now();
             let s = self.trainers.bridge_step(&sample);
-            self.record_update(1, s.loss, t0);
+            self.record_update(ModelId::Bridge, s.loss, t0);
             self.counters.bridge_updates += 1;
         }
         if dqn_due {
             let t0 = Instant::now();
             let s = self.trainers.dqn_step(&sample)?;
-            self.record_update(2, s.loss, t0);
+            self.record_update(ModelId::Dqn, s.loss, t0);
             self.counters.dqn_updates += 1;
             self.limiter.record(bs);
             self.counters.drawn = self.limiter.drawn;
@@ -193,8 +223,8 @@ impl Learner {
         Ok(Iteration { worked: true, broadcast })
     }
 
-    fn record_update(&mut self, model: usize, loss: f64, t0: Instant) {
-        let name = proto::MODELS[model];
+    fn record_update(&mut self, model: ModelId, loss: f64, t0: Instant) {
+        let name = model.as_str();
         self.metrics.updates.with_label_values(&[name]).inc();
         self.metrics.update_duration.with_label_values(&[name]).observe(t0.elapsed().as_secs_f64());
         if loss.is_finite() {
@@ -209,34 +239,122 @@ impl Learner {
     pub fn broadcast(&mut self) -> anyhow::Result<Vec<WeightsMessage>> {
         self.counters.version += 1;
         let v = self.counters.version;
-        let mut out = Vec::with_capacity(3);
-        for model in proto::MODELS {
+        let mut out = Vec::with_capacity(ModelId::ALL.len());
+        for model in ModelId::ALL {
             out.push(self.trainers.message(model, v)?);
-            self.metrics.version.with_label_values(&[model]).set(v as i64);
+            self.metrics.version.with_label_values(&[model.as_str()]).set(v as i64);
         }
         Ok(out)
     }
 
-    /// Restores counters from a checkpoint sidecar.
-    pub fn restore(&mut self, counters: Counters) {
+    /// Counts and records one episode actor `actor` finished: the one place episodes are counted.
+    pub fn record_episode(
+        &mut self,
+        records: &mut Records,
+        wall_s: f64,
+        actor: u32,
+        e: &EpisodeSummary,
+    ) -> anyhow::Result<()> {
+        self.counters.episodes += 1;
+        self.metrics.episodes.inc();
+        self.metrics.episode_return.observe(e.episode_return as f64);
+        records.episode(wall_s, self.counters.env_steps, actor, e)
+    }
+
+    /// Whether the world model has had its warm-up updates (the bridge and the DQN train, and
+    /// evaluations run, only after it).
+    pub fn warm(&self) -> bool {
+        self.counters.wm_updates >= self.cfg.learner.wm_warmup
+    }
+
+    /// One greedy evaluation under the current models, into `eval.csv` and the `eval_return` gauge.
+    pub fn evaluate(&mut self, records: &mut Records, wall_s: f64) -> anyhow::Result<EvalResult> {
+        let r = evaluate(&self.trainers, &self.cfg, self.cfg.learner.eval_episodes)?;
+        self.metrics.eval_return.set(r.mean_return);
+        let c = &self.counters;
+        records.eval(wall_s, c.env_steps, c.iterations, c.version, &r)?;
+        self.schedule.eval_iteration = c.iterations;
+        Ok(r)
+    }
+
+    /// A checkpoint under `run_dir`, keeping the newest `learner.checkpoints_kept`.
+    pub fn checkpoint(&mut self, run_dir: &Path, wall_s: f64) -> anyhow::Result<PathBuf> {
+        self.schedule.checkpoint_s = wall_s;
+        checkpoint::save(self, run_dir, wall_s, self.cfg.learner.checkpoints_kept)
+    }
+
+    /// Does whatever the schedule says is due at wall time `wall_s` (seconds of the whole run,
+    /// across resumes): a greedy evaluation every `eval_every` iterations once the world model is
+    /// warm, a checkpoint every `checkpoint_every_s`, a refresh of the curves every
+    /// `plot_every_s`. Both drivers call it after every iteration.
+    pub fn housekeeping(
+        &mut self,
+        records: &mut Records,
+        run_dir: &Path,
+        wall_s: f64,
+    ) -> anyhow::Result<Housekeeping> {
+        let l = self.cfg.learner.clone();
+        let mut done = Housekeeping::default();
+        if l.eval_every > 0
+            && self.warm()
+            && self.counters.iterations >= self.schedule.eval_iteration + l.eval_every
+        {
+            done.evaluation = Some(self.evaluate(records, wall_s)?);
+        }
+        if wall_s - self.schedule.plot_s >= l.plot_every_s {
+            records.refresh()?;
+            self.schedule.plot_s = wall_s;
+        }
+        if wall_s - self.schedule.checkpoint_s >= l.checkpoint_every_s {
+            done.checkpoint = Some(self.checkpoint(run_dir, wall_s)?);
+        }
+        Ok(done)
+    }
+
+    /// The end of a run: a last evaluation if iterations ran since the previous one (once warm),
+    /// the curves, a last checkpoint (returned).
+    pub fn finish(
+        &mut self,
+        records: &mut Records,
+        run_dir: &Path,
+        wall_s: f64,
+    ) -> anyhow::Result<(Option<EvalResult>, PathBuf)> {
+        let l = &self.cfg.learner;
+        let eval =
+            if l.eval_every > 0 && self.warm() && self.counters.iterations > self.schedule.eval_iteration {
+                Some(self.evaluate(records, wall_s)?)
+            } else {
+                None
+            };
+        let dir = self.checkpoint(run_dir, wall_s)?;
+        records.refresh()?;
+        Ok((eval, dir))
+    }
+
+    /// Restores counters from a checkpoint sidecar written at wall time `wall_s`.
+    pub fn restore(&mut self, counters: Counters, wall_s: f64) {
         self.limiter.drawn = counters.drawn;
         self.replay.inserted = counters.inserted;
         self.trainers.dqn.set_updates(counters.dqn_updates);
+        self.schedule =
+            Schedule { eval_iteration: counters.iterations, checkpoint_s: wall_s, plot_s: wall_s };
         // the process's counters continue where the checkpoint left them
         let m = &self.metrics;
-        for model in proto::MODELS {
-            m.version.with_label_values(&[model]).set(counters.version as i64);
+        for model in ModelId::ALL {
+            m.version.with_label_values(&[model.as_str()]).set(counters.version as i64);
         }
-        m.updates.with_label_values(&["world_model"]).inc_by(counters.wm_updates);
-        m.updates.with_label_values(&["bridge"]).inc_by(counters.bridge_updates);
-        m.updates.with_label_values(&["dqn"]).inc_by(counters.dqn_updates);
+        m.updates.with_label_values(&[ModelId::WorldModel.as_str()]).inc_by(counters.wm_updates);
+        m.updates.with_label_values(&[ModelId::Bridge.as_str()]).inc_by(counters.bridge_updates);
+        m.updates.with_label_values(&[ModelId::Dqn.as_str()]).inc_by(counters.dqn_updates);
         m.received.inc_by(counters.env_steps);
         m.env_steps.inc_by(counters.env_steps);
         m.batches.inc_by(counters.batches);
         m.lost.inc_by(counters.batches_lost);
         m.episodes.inc_by(counters.episodes);
-        for (reason, n) in &counters.rejected {
-            m.rejected.with_label_values(&[reason.as_str()]).inc_by(*n);
+        for (label, n) in &counters.rejected {
+            if let Some(reason) = proto::RejectReason::parse(label) {
+                m.rejected.with_label_values(&[reason.label()]).inc_by(*n);
+            }
         }
         self.counters = counters;
     }

@@ -2,9 +2,6 @@
 //! `eval_seed + i` (never an actor's seed), actions argmax Q under the learner's current models.
 
 use gridworld::task::{BatchEnv, BatchObs, EndReason};
-use models::belief::{BeliefProvider, Models};
-
-use actor::inference::{ObsSlices, object_ids, policy_features};
 
 use crate::trainer::Trainers;
 
@@ -17,13 +14,9 @@ pub struct EvalResult {
     pub escort_rate: f64,
 }
 
-/// Runs `episodes` greedy episodes.
-pub fn evaluate(
-    trainers: &Trainers,
-    provider: &dyn BeliefProvider,
-    cfg: &node::RunConfig,
-    episodes: usize,
-) -> anyhow::Result<EvalResult> {
+/// Runs `episodes` greedy episodes with the policy of `trainers` (`models::policy`, as actors
+/// act, without exploration).
+pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
     let n = episodes.max(1);
     let mut env = BatchEnv::new(cfg.task, n, cfg.learner.eval_seed)?;
     let mut obs = BatchObs::new(&cfg.task, n);
@@ -31,23 +24,15 @@ pub fn evaluate(
     let mut done = vec![false; n];
     let mut returns = vec![0.0f64; n];
     let mut escorted = vec![false; n];
-    let (mut ids, mut lids) = (Vec::new(), Vec::new());
-    let m = Models { world_model: &trainers.wm.model, bridge: Some(&trainers.bridge.bridge) };
+    let policy = trainers.policy();
     for _ in 0..=cfg.task.max_steps {
         if done.iter().all(|&d| d) {
             break;
         }
-        ids.clear();
-        lids.clear();
-        object_ids(&obs.ego_image, &mut ids);
-        object_ids(&obs.leader_image, &mut lids);
-        let x = ObsSlices::of_batch(&obs, &ids, &lids);
-        let (f, _) = policy_features(&m, provider, &x, cfg.actor.age_cap, trainers.device)?;
-        let greedy: Vec<i64> = Vec::<i64>::try_from(trainers.dqn.greedy(&f).to_device(tch::Device::Cpu))?;
-        let actions: Vec<u8> = greedy.iter().map(|&a| a as u8).collect();
+        let actions = policy.greedy(&obs.obs)?;
         env.step(&actions, &mut obs)?;
         for i in 0..n {
-            if !done[i] && (obs.terminated[i] || obs.truncated[i]) {
+            if !done[i] && obs.ended(i) {
                 done[i] = true;
                 returns[i] = obs.episode_return[i] as f64;
                 escorted[i] = obs.end[i] == EndReason::Escorted;

@@ -1,7 +1,9 @@
 //! The learner: replay with a rate limiter, world-model, bridge and DQN updates, versioned weight
 //! broadcast, checkpoints, greedy evaluation, the run directory, and the local actors of the
-//! embedded default. [`core::Learner`] is the I/O-free part; [`run`] is the distributed process and
-//! [`serial`] the one-process twin.
+//! embedded default. [`core::Learner`] is the I/O-free part and owns the schedule; [`run`] is the
+//! distributed process (the one-process twin, serial mode, is the `harness` crate's: it drives
+//! actors too). The policy it trains and evaluates is `models::policy`; this crate does not
+//! depend on the actor.
 
 pub mod checkpoint;
 pub mod core;
@@ -12,5 +14,4 @@ pub mod plot;
 pub mod records;
 pub mod replay;
 pub mod run;
-pub mod serial;
 pub mod trainer;

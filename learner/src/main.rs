@@ -20,15 +20,15 @@ struct Args {
     set: Vec<String>,
     /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
     #[arg(long)]
-    belief: Option<String>,
+    belief: Option<models::belief::Condition>,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
     /// Local actor processes to start and supervise (embedded default).
     #[arg(long, default_value_t = 0)]
     actors: usize,
-    /// Learner and actors in one process, deterministic for a seed (needs learner.max_env_steps).
-    #[arg(long)]
+    /// Moved: serial mode is the `mbserial` binary (harness crate), which takes the same flags.
+    #[arg(long, hide = true)]
     serial: bool,
     /// Start from scratch even if the run directory has checkpoints.
     #[arg(long)]
@@ -78,13 +78,15 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
         (None, Some(ep)) => Join::Connect(vec![ep.clone()]),
         (None, None) => Join::Connect(vec![cfg.net.listen.clone()]),
     };
+    let target = proto::CtlTarget::parse(&args.ctl_target)
+        .ok_or_else(|| anyhow::anyhow!("--ctl-target {:?}: use `all` or an actor id", args.ctl_target))?;
     let session = node::net::open(&join)?;
     let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     // give the session a moment to learn the actors' subscriptions
     std::thread::sleep(std::time::Duration::from_millis(500));
     let msg = proto::Control { schema: proto::SCHEMA_VERSION, run_id: cfg.run_id.clone(), command };
     session
-        .put(keys.ctl(&args.ctl_target), proto::encode(&msg))
+        .put(keys.ctl(target), proto::encode(&msg))
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .map_err(|e| anyhow::anyhow!("publishing the control message: {e}"))?;
@@ -113,9 +115,12 @@ fn main() -> anyhow::Result<()> {
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
     if args.serial {
-        let summary = learner::serial::run(&cfg, &run_dir, args.actors.max(1))?;
-        println!("SUMMARY {}", serde_json::to_string(&summary)?);
-        return Ok(());
+        anyhow::bail!(
+            "serial mode is the `mbserial` binary now (same flags, without --serial): \
+             mbserial --actors {} --run-dir {}",
+            args.actors.max(1),
+            run_dir.display()
+        );
     }
     let join = match &args.zenoh_config {
         Some(path) => Join::File(path.clone()),

@@ -70,12 +70,12 @@ impl LearnerMetrics {
             rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             set,
         };
-        for reason in proto::REJECT_REASONS {
-            m.rejected.with_label_values(&[reason]).inc_by(0);
+        for reason in proto::RejectReason::ALL {
+            m.rejected.with_label_values(&[reason.label()]).inc_by(0);
         }
-        for model in proto::MODELS {
-            m.updates.with_label_values(&[model]).inc_by(0);
-            m.version.with_label_values(&[model]).set(0);
+        for model in proto::ModelId::ALL {
+            m.updates.with_label_values(&[model.as_str()]).inc_by(0);
+            m.version.with_label_values(&[model.as_str()]).set(0);
         }
         m
     }

@@ -15,7 +15,7 @@ use anyhow::Context;
 use node::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
-use proto::{ActorReport, Keys, Limits, MODELS};
+use proto::{ActorReport, Keys, Limits, ModelId, PerModel};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::key_expr::KeyExpr;
@@ -23,8 +23,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 use crate::checkpoint;
-use crate::core::Learner;
-use crate::eval::evaluate;
+use crate::core::{Housekeeping, Learner};
 use crate::launch::Launcher;
 use crate::records::Records;
 
@@ -58,20 +57,19 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     Ok(path)
 }
 
-/// One greedy evaluation: into `eval.csv`, the `eval_return` gauge and the log.
-fn evaluate_and_record(
-    learner: &mut Learner,
-    provider: &dyn models::belief::BeliefProvider,
-    records: &mut Records,
-    wall_s: f64,
-    what: &str,
-) -> anyhow::Result<()> {
-    let r = evaluate(&learner.trainers, provider, &learner.cfg, learner.cfg.learner.eval_episodes)?;
-    learner.metrics.eval_return.set(r.mean_return);
-    let c = &learner.counters;
-    records.eval(wall_s, c.env_steps, c.iterations, c.version, &r)?;
-    tracing::info!(mean = r.mean_return, median = r.median_return, escort = r.escort_rate, "{what}");
-    Ok(())
+/// Logs what the schedule did.
+fn log_housekeeping(done: &Housekeeping) {
+    if let Some(r) = &done.evaluation {
+        tracing::info!(
+            mean = r.mean_return,
+            median = r.median_return,
+            escort = r.escort_rate,
+            "greedy evaluation"
+        );
+    }
+    if let Some(dir) = &done.checkpoint {
+        tracing::info!(checkpoint = %dir.display(), "checkpoint written");
+    }
 }
 
 /// Runs the learner until the budget is spent or a signal arrives.
@@ -88,7 +86,6 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             env_steps = learner.counters.env_steps, "resumed");
     }
     let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.belief))?;
-    let provider = models::belief::provider(&cfg.belief)?;
 
     let stop = Stop::new();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
@@ -121,7 +118,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to actor liveliness: {e}"))?;
     let mut publishers = Vec::new();
-    for model in MODELS {
+    for model in ModelId::ALL {
         publishers.push(
             session
                 .declare_publisher(keys.weights(model))
@@ -130,8 +127,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!("declaring the {model} weights publisher: {e}"))?,
         );
     }
+    let publishers = PerModel(publishers.try_into().map_err(|_| anyhow::anyhow!("one publisher per model"))?);
     // the latest encoded weights message per model, served to new actors
-    let latest: Arc<Mutex<[Option<Vec<u8>>; 3]>> = Arc::new(Mutex::new([None, None, None]));
+    let latest: Arc<Mutex<PerModel<Option<Vec<u8>>>>> = Arc::new(Mutex::new(PerModel::default()));
     let _queryable = {
         let (latest, keys) = (latest.clone(), keys.clone());
         session
@@ -139,10 +137,10 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             .callback(move |query| {
                 let asked = query.key_expr().clone();
                 let slots = latest.lock().unwrap().clone();
-                for (i, model) in MODELS.iter().enumerate() {
+                for (model, slot) in slots.iter() {
                     let key = keys.weights_latest(model);
                     let Ok(k) = KeyExpr::try_from(key.clone()) else { continue };
-                    if let (true, Some(bytes)) = (asked.intersects(&k), &slots[i])
+                    if let (true, Some(bytes)) = (asked.intersects(&k), slot)
                         && let Err(e) = query.reply(key, bytes.clone()).wait()
                     {
                         tracing::warn!("answering a latest-weights query: {e}");
@@ -155,13 +153,13 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let broadcast = |learner: &mut Learner| -> anyhow::Result<()> {
         let msgs = learner.broadcast()?;
         let mut slots = latest.lock().unwrap();
-        for (i, msg) in msgs.iter().enumerate() {
+        for msg in &msgs {
             let bytes = proto::encode(msg);
             learner.metrics.broadcast_bytes.inc_by(bytes.len() as u64);
-            if let Err(e) = publishers[i].put(bytes.clone()).wait() {
+            if let Err(e) = publishers[msg.model].put(bytes.clone()).wait() {
                 tracing::warn!("broadcasting {} weights: {e}", msg.model);
             }
-            slots[i] = Some(bytes);
+            slots[msg.model] = Some(bytes);
         }
         Ok(())
     };
@@ -195,10 +193,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let wall = |t0: Instant| wall_before + t0.elapsed().as_secs_f64();
     let l = cfg.learner.clone();
-    let (mut last_progress, mut last_plot, mut last_ckpt) = (Instant::now(), Instant::now(), Instant::now());
+    let mut last_progress = Instant::now();
     let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, BTreeSet::<u32>::new());
-    let mut warned = BTreeSet::<(String, u32)>::new();
-    let mut last_eval_iteration = learner.counters.iterations;
+    let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
     let reason;
     loop {
         if stop.is_set() {
@@ -216,11 +213,10 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         // 1. experience
         while let Ok(Some(sample)) = experience.try_recv() {
             let key_actor = proto::actor_from_key(sample.key_expr().as_str());
-            if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor) {
-                let label = why.split(':').next().unwrap_or("invalid").to_string();
-                if warned.insert((label, key_actor.unwrap_or(u32::MAX))) {
-                    tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
-                }
+            if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
+                && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
+            {
+                tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
             }
         }
         // 2. episode reports and liveliness
@@ -228,10 +224,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             match proto::decode_report(&sample.payload().to_bytes(), &limits) {
                 Ok(ActorReport::Stats { run_id, actor_id, finished, .. }) if run_id == cfg.run_id => {
                     for e in &finished {
-                        learner.counters.episodes += 1;
-                        learner.metrics.episodes.inc();
-                        learner.metrics.episode_return.observe(e.episode_return as f64);
-                        records.episode(wall(t0), learner.counters.env_steps, actor_id, e)?;
+                        learner.record_episode(&mut records, wall(t0), actor_id, e)?;
                     }
                 }
                 Ok(ActorReport::Hello { actor_id, pid, belief, .. }) => {
@@ -262,11 +255,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         if it.broadcast {
             broadcast(&mut learner)?;
         }
-        let warm = learner.counters.wm_updates >= l.wm_warmup;
-        if l.eval_every > 0 && warm && learner.counters.iterations >= last_eval_iteration + l.eval_every {
-            last_eval_iteration = learner.counters.iterations;
-            evaluate_and_record(&mut learner, &*provider, &mut records, wall(t0), "greedy evaluation")?;
-        }
+        log_housekeeping(&learner.housekeeping(&mut records, &run_dir, wall(t0))?);
         if !it.worked {
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -287,33 +276,25 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                 c.wm_updates,
                 c.bridge_updates,
                 c.dqn_updates,
-                learner.last_loss[0],
-                learner.last_loss[1],
-                learner.last_loss[2],
+                learner.last_loss[ModelId::WorldModel],
+                learner.last_loss[ModelId::Bridge],
+                learner.last_loss[ModelId::Dqn],
             );
             learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
             steps_at_progress = c.env_steps;
             last_progress = Instant::now();
         }
-        if last_plot.elapsed().as_secs_f64() >= l.plot_every_s {
-            records.refresh()?;
-            last_plot = Instant::now();
-        }
-        if last_ckpt.elapsed().as_secs_f64() >= l.checkpoint_every_s {
-            let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
-            tracing::info!(checkpoint = %dir.display(), "checkpoint written");
-            last_ckpt = Instant::now();
-        }
     }
     tracing::info!(reason, "learner stopping");
-    if l.eval_every > 0
-        && learner.counters.wm_updates >= l.wm_warmup
-        && learner.counters.iterations > last_eval_iteration
-    {
-        evaluate_and_record(&mut learner, &*provider, &mut records, wall(t0), "final greedy evaluation")?;
+    let (eval, dir) = learner.finish(&mut records, &run_dir, wall(t0))?;
+    if let Some(r) = eval {
+        tracing::info!(
+            mean = r.mean_return,
+            median = r.median_return,
+            escort = r.escort_rate,
+            "final greedy evaluation"
+        );
     }
-    let dir = checkpoint::save(&learner, &run_dir, wall(t0), 3)?;
-    records.refresh()?;
     if let Some(mut launcher) = launcher {
         launcher.stop(Duration::from_secs(5));
     }

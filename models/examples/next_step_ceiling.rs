@@ -15,6 +15,12 @@ use std::collections::HashMap;
 
 use gridworld::task::PersonFollowingConfig;
 use models::rollouts::Rollouts;
+use obs::Observations;
+
+/// Object ids of the ego views of one side: [M, vs, vs] flattened.
+fn ids(o: &Observations) -> Vec<u8> {
+    Observations::object_ids(&o.ego_image).collect()
+}
 
 const CLASSES: usize = 11;
 
@@ -24,14 +30,16 @@ fn main() {
     let cells = task.view_size * task.view_size;
     // as `models pretrain` (seed 0): training set seed 0, held-out seed 0 + 1 000 003
     let held = Rollouts::collect(task, 8_000, 1_000_003, 0.5);
-    let mut table: HashMap<(Vec<u8>, i64), Vec<u32>> = HashMap::new();
+    let (held_obs, held_next) = (ids(&held.data.s), ids(&held.data.next));
+    let mut table: HashMap<(Vec<u8>, u8), Vec<u32>> = HashMap::new();
     let chunk = 200_000;
     for (k, start) in (0..sample).step_by(chunk).enumerate() {
         let r = Rollouts::collect(task, chunk.min(sample - start), 77_000 + k as u64, 0.5);
+        let (obs, next) = (ids(&r.data.s), ids(&r.data.next));
         for i in 0..r.len() {
-            let key = (r.obs[i * cells..(i + 1) * cells].to_vec(), r.action[i]);
+            let key = (obs[i * cells..(i + 1) * cells].to_vec(), r.data.action[i]);
             let counts = table.entry(key).or_insert_with(|| vec![0; cells * CLASSES]);
-            for (c, &v) in r.next_obs[i * cells..(i + 1) * cells].iter().enumerate() {
+            for (c, &v) in next[i * cells..(i + 1) * cells].iter().enumerate() {
                 counts[c * CLASSES + v as usize] += 1;
             }
         }
@@ -39,9 +47,9 @@ fn main() {
     let (mut hit, mut hit_cells, mut hit_right, mut miss_cells, mut miss_right) =
         (0usize, 0usize, 0usize, 0, 0);
     for i in 0..held.len() {
-        let obs = &held.obs[i * cells..(i + 1) * cells];
-        let next = &held.next_obs[i * cells..(i + 1) * cells];
-        match table.get(&(obs.to_vec(), held.action[i])) {
+        let obs = &held_obs[i * cells..(i + 1) * cells];
+        let next = &held_next[i * cells..(i + 1) * cells];
+        match table.get(&(obs.to_vec(), held.data.action[i])) {
             Some(counts) => {
                 hit += 1;
                 for (c, &v) in next.iter().enumerate() {

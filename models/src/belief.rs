@@ -9,22 +9,81 @@
 //! The exact bridge is no provider: it needs the unknown b_n. It teaches the amortized bridge and
 //! is its latency anchor.
 
+use proto::ModelId;
+use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::bridge::{AmortizedBridge, perspective_shift, reference_rollout};
+use crate::tensors::ObsTensors;
 use crate::world_model::WorldModel;
 
-/// One batch of what an actor has at decision time (plus the privileged leader view, which only
-/// `perfect` reads).
-pub struct PerspectiveInput<'a> {
-    /// [B, vs, vs] follower view ids.
-    pub ego: &'a Tensor,
-    /// [B, n] planned actions for the leader.
-    pub plan: &'a Tensor,
-    /// [B, POSE_DIM] relative-pose features.
-    pub pose: &'a Tensor,
-    /// [B, vs, vs] leader view ids, when available (privileged).
-    pub leader: Option<&'a Tensor>,
+/// The belief condition of a run (SPEC §4): which estimate b̂ of the leader's belief the policy
+/// gets. In configs and on the command line: `sb`, `perfect`, `none`, `reference`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Condition {
+    /// The amortized Schrödinger bridge Φ_SB (ours).
+    Sb,
+    /// q(s | leader view): privileged, the upper baseline.
+    Perfect,
+    /// Uniform: no perspective-taking.
+    #[serde(rename = "none")]
+    NoBelief,
+    /// The reference rollout b_n: the local model without the bridge.
+    Reference,
+}
+
+impl Condition {
+    /// Every condition.
+    pub const ALL: [Condition; 4] =
+        [Condition::Sb, Condition::Perfect, Condition::NoBelief, Condition::Reference];
+
+    /// The condition's name (`sb`, `perfect`, `none`, `reference`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Condition::Sb => "sb",
+            Condition::Perfect => "perfect",
+            Condition::NoBelief => "none",
+            Condition::Reference => "reference",
+        }
+    }
+
+    /// Whether acting under this condition needs `model`'s weights: the world model (b_0 is in
+    /// every policy input) and the DQN always, the bridge only for `sb`.
+    pub fn needs(self, model: ModelId) -> bool {
+        match model {
+            ModelId::WorldModel | ModelId::Dqn => true,
+            ModelId::Bridge => self == Condition::Sb,
+        }
+    }
+
+    /// The condition's belief provider.
+    pub fn provider(self) -> Box<dyn BeliefProvider> {
+        match self {
+            Condition::Sb => Box::new(Sb),
+            Condition::Perfect => Box::new(Perfect),
+            Condition::NoBelief => Box::new(NoBelief),
+            Condition::Reference => Box::new(Reference),
+        }
+    }
+}
+
+impl std::fmt::Display for Condition {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A condition name that is none of the four.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("unknown belief condition {0:?}: use sb, perfect, none or reference")]
+pub struct UnknownCondition(pub String);
+
+impl std::str::FromStr for Condition {
+    type Err = UnknownCondition;
+    fn from_str(s: &str) -> Result<Condition, UnknownCondition> {
+        Condition::ALL.into_iter().find(|c| c.as_str() == s).ok_or_else(|| UnknownCondition(s.to_string()))
+    }
 }
 
 /// The models a provider may use.
@@ -36,20 +95,16 @@ pub struct Models<'a> {
 /// Why a provider could not answer.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ProviderError {
-    #[error("the `{0}` belief provider needs the privileged leader view, which this batch lacks")]
-    NeedsLeaderView(&'static str),
     #[error("the `sb` belief provider needs bridge weights; none are loaded yet")]
     NeedsBridge,
-    #[error("unknown belief provider {0:?}: use sb, perfect, none or reference")]
-    Unknown(String),
 }
 
 /// A way to estimate the leader's belief.
 pub trait BeliefProvider: Send + Sync {
-    /// The condition's name (`sb`, `perfect`, `none`, `reference`).
-    fn name(&self) -> &'static str;
-    /// b̂_i for the batch: [B, N, K].
-    fn estimate(&self, models: &Models, input: &PerspectiveInput) -> Result<Tensor, ProviderError>;
+    /// The condition it implements.
+    fn condition(&self) -> Condition;
+    /// b̂_i for the batch: [B, N, K]. Only `perfect` reads the privileged `x.leader`.
+    fn estimate(&self, models: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError>;
 }
 
 /// Φ_SB.
@@ -62,30 +117,29 @@ pub struct NoBelief;
 pub struct Reference;
 
 impl BeliefProvider for Sb {
-    fn name(&self) -> &'static str {
-        "sb"
+    fn condition(&self) -> Condition {
+        Condition::Sb
     }
-    fn estimate(&self, m: &Models, x: &PerspectiveInput) -> Result<Tensor, ProviderError> {
+    fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
         let bridge = m.bridge.ok_or(ProviderError::NeedsBridge)?;
-        Ok(perspective_shift(m.world_model, bridge, x.ego, x.plan, x.pose))
+        Ok(perspective_shift(m.world_model, bridge, &x.ego, &x.plan, &x.pose))
     }
 }
 
 impl BeliefProvider for Perfect {
-    fn name(&self) -> &'static str {
-        "perfect"
+    fn condition(&self) -> Condition {
+        Condition::Perfect
     }
-    fn estimate(&self, m: &Models, x: &PerspectiveInput) -> Result<Tensor, ProviderError> {
-        let leader = x.leader.ok_or(ProviderError::NeedsLeaderView("perfect"))?;
-        Ok(tch::no_grad(|| m.world_model.belief(leader)))
+    fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
+        Ok(tch::no_grad(|| m.world_model.belief(&x.leader)))
     }
 }
 
 impl BeliefProvider for NoBelief {
-    fn name(&self) -> &'static str {
-        "none"
+    fn condition(&self) -> Condition {
+        Condition::NoBelief
     }
-    fn estimate(&self, m: &Models, x: &PerspectiveInput) -> Result<Tensor, ProviderError> {
+    fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
         let cfg = &m.world_model.cfg;
         let b = x.ego.size()[0];
         Ok(Tensor::full([b, cfg.n, cfg.k], 1.0 / cfg.k as f64, (Kind::Float, x.ego.device())))
@@ -93,25 +147,14 @@ impl BeliefProvider for NoBelief {
 }
 
 impl BeliefProvider for Reference {
-    fn name(&self) -> &'static str {
-        "reference"
+    fn condition(&self) -> Condition {
+        Condition::Reference
     }
-    fn estimate(&self, m: &Models, x: &PerspectiveInput) -> Result<Tensor, ProviderError> {
+    fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
         Ok(tch::no_grad(|| {
-            let b0 = m.world_model.belief(x.ego);
-            reference_rollout(m.world_model, &b0, x.plan).beliefs.pop().unwrap()
+            let b0 = m.world_model.belief(&x.ego);
+            reference_rollout(m.world_model, &b0, &x.plan).beliefs.pop().unwrap()
         }))
-    }
-}
-
-/// The provider called `name`.
-pub fn provider(name: &str) -> Result<Box<dyn BeliefProvider>, ProviderError> {
-    match name {
-        "sb" => Ok(Box::new(Sb)),
-        "perfect" => Ok(Box::new(Perfect)),
-        "none" => Ok(Box::new(NoBelief)),
-        "reference" => Ok(Box::new(Reference)),
-        other => Err(ProviderError::Unknown(other.to_string())),
     }
 }
 
@@ -125,7 +168,6 @@ mod tests {
     use tch::Device;
 
     const CPU: Device = Device::Cpu;
-    const NAMES: [&str; 4] = ["sb", "perfect", "none", "reference"];
 
     fn wm_config() -> WorldModelConfig {
         WorldModelConfig { hidden: 64, attn_dim: 16, trans_hidden: 32, ..Default::default() }
@@ -136,26 +178,10 @@ mod tests {
     }
 
     /// Ego views, plans, poses and leader views of `b` experience tuples of the default task.
-    struct Data {
-        ego: Tensor,
-        plan: Tensor,
-        pose: Tensor,
-        leader: Tensor,
-    }
-
-    fn data(b: usize, seed: u64) -> Data {
+    fn data(b: usize, seed: u64) -> ObsTensors {
         let r = Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 4 * b, seed, 0.5);
         let idx: Vec<usize> = (0..4 * b).step_by(4).collect();
-        Data {
-            ego: r.batch(&idx, CPU).obs,
-            plan: r.plan_batch(&idx, CPU),
-            pose: r.pose_batch(&idx, CPU),
-            leader: r.leader_batch(&idx, CPU),
-        }
-    }
-
-    fn input(d: &Data) -> PerspectiveInput<'_> {
-        PerspectiveInput { ego: &d.ego, plan: &d.plan, pose: &d.pose, leader: Some(&d.leader) }
+        r.tensors(&idx, CPU)
     }
 
     fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
@@ -172,19 +198,24 @@ mod tests {
     }
 
     #[test]
-    fn providers_by_name() {
-        for name in NAMES {
-            assert_eq!(provider(name).unwrap().name(), name);
+    fn conditions_by_name() {
+        for c in Condition::ALL {
+            assert_eq!(c.as_str().parse::<Condition>(), Ok(c));
+            assert_eq!(c.provider().condition(), c);
+            let toml = toml::to_string(&[("c", c)].into_iter().collect::<std::collections::BTreeMap<_, _>>())
+                .unwrap();
+            assert_eq!(toml.trim(), format!("c = \"{c}\""));
         }
         for bad in ["SB", "exact", ""] {
-            let err = provider(bad).err().expect("an unknown name is an error");
-            assert_eq!(err, ProviderError::Unknown(bad.to_string()));
+            let err = bad.parse::<Condition>().unwrap_err();
             let msg = err.to_string();
             assert!(msg.contains(&format!("{bad:?}")), "{msg}");
-            for name in NAMES {
-                assert!(msg.contains(name), "the message should list {name}: {msg}");
+            for c in Condition::ALL {
+                assert!(msg.contains(c.as_str()), "the message should list {c}: {msg}");
             }
         }
+        assert!(Condition::Sb.needs(ModelId::Bridge) && !Condition::Reference.needs(ModelId::Bridge));
+        assert!(Condition::ALL.iter().all(|c| c.needs(ModelId::WorldModel) && c.needs(ModelId::Dqn)));
     }
 
     #[test]
@@ -194,38 +225,41 @@ mod tests {
         let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
         let br = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
         let d = data(6, 11);
-        let x = input(&d);
+        let x = &d;
         let models = Models { world_model: &wm.model, bridge: Some(&br.bridge) };
-        let est = |name: &str| provider(name).unwrap().estimate(&models, &x).unwrap();
+        let est = |c: Condition| c.provider().estimate(&models, x).unwrap();
 
-        let none = est("none");
+        let none = est(Condition::NoBelief);
         assert_beliefs(&none, 6, "none");
         assert!(none.equal(&Tensor::full([6, 8, 8], 0.125, (Kind::Float, CPU))), "none is not uniform");
 
-        let perfect = est("perfect");
+        let perfect = est(Condition::Perfect);
         assert_beliefs(&perfect, 6, "perfect");
         assert!(max_abs(&perfect, &wm.model.belief(&d.leader)) < 1e-7, "perfect is not q(s | leader view)");
-        let no_leader = PerspectiveInput { leader: None, ..input(&d) };
-        let err = Perfect.estimate(&models, &no_leader).unwrap_err();
-        assert_eq!(err, ProviderError::NeedsLeaderView("perfect"));
-        assert!(err.to_string().contains("leader view"), "{err}");
+        let no_leader = ObsTensors {
+            leader: d.leader.zeros_like(),
+            ego: d.ego.shallow_clone(),
+            plan: d.plan.shallow_clone(),
+            pose: d.pose.shallow_clone(),
+        };
 
-        let reference = est("reference");
+        let reference = est(Condition::Reference);
         assert_beliefs(&reference, 6, "reference");
         let rollout = reference_rollout(&wm.model, &wm.model.belief(&d.ego), &d.plan);
         assert!(max_abs(&reference, rollout.beliefs.last().unwrap()) < 1e-7, "reference is not b_n");
 
-        let sb = est("sb");
+        let sb = est(Condition::Sb);
         assert_beliefs(&sb, 6, "sb");
         let shifted = perspective_shift(&wm.model, &br.bridge, &d.ego, &d.plan, &d.pose);
         assert!(max_abs(&sb, &shifted) < 1e-7, "sb is not the perspective shift");
         let no_bridge = Models { bridge: None, ..models };
-        assert_eq!(Sb.estimate(&no_bridge, &x).unwrap_err(), ProviderError::NeedsBridge);
+        assert_eq!(Sb.estimate(&no_bridge, x).unwrap_err(), ProviderError::NeedsBridge);
         // only `perfect` reads the leader view
-        for name in ["sb", "none", "reference"] {
-            let got = provider(name).unwrap().estimate(&models, &no_leader).unwrap();
-            assert!(got.equal(&est(name)), "{name} changed without the leader view");
+        for c in [Condition::Sb, Condition::NoBelief, Condition::Reference] {
+            let got = c.provider().estimate(&models, &no_leader).unwrap();
+            assert!(got.equal(&est(c)), "{c} changed without the leader view");
         }
+        assert!(!Perfect.estimate(&models, &no_leader).unwrap().equal(&perfect));
 
         // the conditions differ (the equalities above are not between identical tensors)
         assert!(max_abs(&perfect, &reference) > 1e-3 && max_abs(&sb, &reference) > 1e-6);
@@ -236,7 +270,7 @@ mod tests {
         weights::to_bytes(vs, &WeightsMeta::new(model, vs, arch)).unwrap()
     }
 
-    fn potentials(br: &BridgeTrainer, r: &Rollout, d: &Data) -> Potentials {
+    fn potentials(br: &BridgeTrainer, r: &Rollout, d: &ObsTensors) -> Potentials {
         tch::no_grad(|| br.bridge.forward(r, &d.plan, &d.pose))
     }
 

@@ -8,10 +8,11 @@ use std::time::Instant;
 use gridworld::task::PersonFollowingConfig;
 use tch::{Device, Kind, Tensor};
 
-use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, PerspectiveInput, Reference, Sb};
-use crate::bridge::{BridgeBatch, BridgeConfig, BridgeTrainer, reference_rollout};
+use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, Reference, Sb};
+use crate::bridge::{BridgeConfig, BridgeTrainer, reference_rollout};
 use crate::dqn::{Dqn, DqnBatch, DqnConfig};
 use crate::rollouts::Rollouts;
+use crate::tensors::ObsTensors;
 use crate::weights::{WeightsError, arch_hash, load_file};
 use crate::world_model::{WorldModelConfig, WorldModelTrainer};
 
@@ -57,27 +58,17 @@ pub fn run(device: Device, reps: usize, weights: Option<&Path>) -> Result<String
     let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
     let mut out = String::new();
     out += "| decision-time operation | batch 1 (ms) | batch 64 (ms) |\n|---|---:|---:|\n";
-    let batch = |b: usize| -> BridgeBatch {
-        let idx: Vec<usize> = (0..b).collect();
-        BridgeBatch {
-            ego: data.batch(&idx, device).obs,
-            leader: data.leader_batch(&idx, device),
-            plan: data.plan_batch(&idx, device),
-            pose: data.pose_batch(&idx, device),
-        }
-    };
+    let batch = |b: usize| -> ObsTensors { data.tensors(&(0..b).collect::<Vec<_>>(), device) };
     let (b1, b64) = (batch(1), batch(64));
     let providers: [&dyn BeliefProvider; 4] = [&Sb, &Reference, &NoBelief, &Perfect];
     for p in providers {
         let mut row = Vec::new();
         for b in [&b1, &b64] {
-            let input =
-                PerspectiveInput { ego: &b.ego, plan: &b.plan, pose: &b.pose, leader: Some(&b.leader) };
             row.push(median_ms(reps, || {
-                let _ = p.estimate(&models, &input).unwrap().sum(Kind::Float).double_value(&[]);
+                let _ = p.estimate(&models, b).unwrap().sum(Kind::Float).double_value(&[]);
             }));
         }
-        out += &format!("| provider `{}` | {:.3} | {:.3} |\n", p.name(), row[0], row[1]);
+        out += &format!("| provider `{}` | {:.3} | {:.3} |\n", p.condition(), row[0], row[1]);
     }
     // the exact bridge on the same problems: reference kernels + Sinkhorn to the true b_n
     let mut row = Vec::new();

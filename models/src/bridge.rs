@@ -14,6 +14,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::entmax::entmax;
 use crate::sinkhorn::{self, gauge_fixed, path_kl};
+use crate::tensors::{ObsTensors, POSE_DIM};
 use crate::world_model::WorldModel;
 
 /// Every bridge hyperparameter, with its default.
@@ -70,33 +71,6 @@ impl BridgeConfig {
             self.n, self.k, self.horizon, self.num_actions, self.hidden, self.attn_dim, self.alpha, POSE_DIM
         )
     }
-}
-
-/// Width of the relative-pose features (see [`pose_features`]).
-pub const POSE_DIM: i64 = 8;
-
-/// The leader's relative pose as features [B, 8]: view column and row scaled by the view size,
-/// heading one-hot (4), visible flag, age scaled to [0, 1] (capped at 16 steps; never seen = 1).
-pub fn pose_features(
-    vx: &[i16],
-    vy: &[i16],
-    heading: &[u8],
-    visible: &[bool],
-    age: &[u16],
-    view_size: usize,
-) -> Tensor {
-    let vs = view_size as f32;
-    let mut out = Vec::with_capacity(vx.len() * POSE_DIM as usize);
-    for i in 0..vx.len() {
-        out.push(vx[i] as f32 / vs);
-        out.push(vy[i] as f32 / vs);
-        for h in 0..4 {
-            out.push((heading[i] == h) as u8 as f32);
-        }
-        out.push(visible[i] as u8 as f32);
-        out.push((age[i].min(16) as f32) / 16.0);
-    }
-    Tensor::from_slice(&out).view([vx.len() as i64, POSE_DIM])
 }
 
 /// What the bridge reads and tilts: the reference rollout of one batch.
@@ -216,18 +190,6 @@ pub fn factor_kl(p: &Tensor, q: &Tensor) -> Tensor {
     (p * ((p + 1e-10).log() - (q + 1e-10).log())).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
 }
 
-/// One bridge training batch.
-pub struct BridgeBatch {
-    /// [B, vs, vs] follower view ids.
-    pub ego: Tensor,
-    /// [B, vs, vs] leader view ids (privileged: the counterfactual target).
-    pub leader: Tensor,
-    /// [B, n] planned actions.
-    pub plan: Tensor,
-    /// [B, POSE_DIM] relative-pose features.
-    pub pose: Tensor,
-}
-
 /// Losses of one bridge update.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct BridgeStats {
@@ -258,7 +220,7 @@ impl BridgeTrainer {
 
     /// One update with epistemic counterfactuals (SPEC §4 training): KL(b_n ‖ b̂_n) + λ·path KL
     /// + distillation to the exact bridge's gauge-fixed log ψ where the exact solve converged.
-    pub fn train_step(&mut self, wm: &WorldModel, batch: &BridgeBatch) -> BridgeStats {
+    pub fn train_step(&mut self, wm: &WorldModel, batch: &ObsTensors) -> BridgeStats {
         let cfg = self.bridge.cfg.clone();
         let (rollout, bn) = tch::no_grad(|| {
             let b0 = wm.belief(&batch.ego);
@@ -345,13 +307,8 @@ mod tests {
         Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), m, seed, 0.5)
     }
 
-    fn batch(r: &Rollouts, idx: &[usize]) -> BridgeBatch {
-        BridgeBatch {
-            ego: r.batch(idx, CPU).obs,
-            leader: r.leader_batch(idx, CPU),
-            plan: r.plan_batch(idx, CPU),
-            pose: r.pose_batch(idx, CPU),
-        }
+    fn batch(r: &Rollouts, idx: &[usize]) -> ObsTensors {
+        r.tensors(idx, CPU)
     }
 
     fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
@@ -554,31 +511,5 @@ mod tests {
         assert!(err < 1e-6, "perspective_shift differs from tilt(reference_rollout, forward) by {err}");
         // and it is not the untilted reference endpoint
         assert!(max_abs(&got, rollout.beliefs.last().unwrap()) > 1e-6);
-    }
-
-    #[test]
-    fn pose_features_layout() {
-        let f = pose_features(
-            &[-2, 1, 0, 2, 0],
-            &[3, 0, -1, 2, 0],
-            &[0, 3, 1, 2, 1],
-            &[true, false, false, true, false],
-            &[0, 20, u16::MAX, 4, 16],
-            5,
-        );
-        assert_eq!(f.size(), vec![5, POSE_DIM]);
-        assert_eq!(f.kind(), Kind::Float);
-        let got: Vec<f32> = Vec::try_from(f.view([-1])).unwrap();
-        #[rustfmt::skip]
-        let want: [f32; 40] = [
-            -0.4, 0.6,  1., 0., 0., 0.,  1.,  0.0,
-             0.2, 0.0,  0., 0., 0., 1.,  0.,  1.0, // age 20 is capped at 16
-             0.0, -0.2, 0., 1., 0., 0.,  0.,  1.0, // never seen
-             0.4, 0.4,  0., 0., 1., 0.,  1.,  0.25,
-             0.0, 0.0,  0., 1., 0., 0.,  0.,  1.0,
-        ];
-        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            assert!((g - w).abs() < 1e-7, "feature {} of row {}: {g}, want {w}", i % 8, i / 8);
-        }
     }
 }

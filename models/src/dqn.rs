@@ -1,6 +1,6 @@
 //! The policy: double DQN over beliefs (SPEC §5).
 //!
-//! The input is the belief feature vector of [`belief_features`]: the ego belief b_0, the perspective-shifted
+//! The input is the belief feature vector of [`crate::policy::belief_features`]: the ego belief b_0, the perspective-shifted
 //! estimate b̂_i of the leader's belief, the leader's relative heading, a visibility flag and the normalised
 //! observation age. [`QNetwork`] is a plain ReLU MLP; [`Dqn`] owns an online and a target copy of it, an Adam
 //! optimiser and the update counter, and [`Dqn::train_step`] does one double-DQN update on a [`DqnBatch`].
@@ -11,23 +11,16 @@
 //! passes the per-sample discount γ^n (0 steps left after a terminal are folded in by `terminated`);
 //! prioritised replay passes importance weights and reads back [`DqnStats::td_abs`] as new priorities.
 //!
-//! Exploration lives beside the network because actors need nothing else: Ape-X's per-actor
-//! ε_i = ε^{1 + α·i/(N−1)} ([`apex_epsilon`]) and [`epsilon_greedy`] on top of [`Dqn::greedy`].
+//! The features, the action choice and the exploration schedule live in [`crate::policy`].
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
-/// Number of relative-heading classes in the features (MiniGrid's four directions).
-pub const HEADINGS: usize = 4;
-
-/// Observation age that means "never seen" (the actor stores ages as `u16`).
-pub const AGE_NEVER: f64 = u16::MAX as f64;
-
 /// Every DQN hyperparameter, with its default (SPEC §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct DqnConfig {
     /// Feature size D of the input; default `feature_dim(8, 8)` = 134 for the default N = K = 8 belief.
     pub input_dim: usize,
@@ -54,7 +47,7 @@ pub struct DqnConfig {
 impl Default for DqnConfig {
     fn default() -> Self {
         Self {
-            input_dim: feature_dim(8, 8),
+            input_dim: crate::policy::feature_dim(8, 8),
             n_actions: 4,
             hidden: vec![256, 256],
             gamma: 0.9,
@@ -71,7 +64,7 @@ impl Default for DqnConfig {
 impl DqnConfig {
     /// The ε of actor `i` out of `num_actors` under this config's Ape-X schedule.
     pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
-        apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
+        crate::policy::apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
     }
 
     /// The architecture string hashed into weight files.
@@ -241,7 +234,7 @@ impl Dqn {
     pub fn act<R: Rng + ?Sized>(&self, obs: &Tensor, epsilon: f64, rng: &mut R) -> Vec<i64> {
         let greedy = Vec::<i64>::try_from(self.greedy(obs).to_device(Device::Cpu))
             .expect("argmax yields a 1-D i64 tensor");
-        epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
+        crate::policy::epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
     }
 
     /// The double-DQN target, without gradient (SPEC §5):
@@ -324,68 +317,6 @@ impl Dqn {
     fn to_input(&self, x: &Tensor) -> Tensor {
         x.to_device(self.device).to_kind(Kind::Float)
     }
-}
-
-/// Size of the [`belief_features`] vector for an (N, K) belief: 2·N·K + 4 + 1 + 1.
-pub fn feature_dim(n: usize, k: usize) -> usize {
-    2 * n * k + HEADINGS + 2
-}
-
-/// The DQN input of SPEC §5, [B, 2NK + 6] f32 on `b0`'s device, laid out as
-///
-/// | columns            | content                                                              |
-/// |--------------------|----------------------------------------------------------------------|
-/// | `0 .. NK`          | b_0 flattened factor-major (factor j, class c at `j·K + c`)          |
-/// | `NK .. 2NK`        | b̂_i flattened the same way                                           |
-/// | `2NK .. 2NK+4`     | one-hot of the leader's relative heading (0..4)                      |
-/// | `2NK+4`            | 1 if the leader is visible now, else 0                               |
-/// | `2NK+5`            | observation age min(age, cap)/cap; `age ≥ u16::MAX` (never seen) → 1 |
-///
-/// Inputs: `b0`, `bhat` [B, N, K]; `rel_heading` [B] integer; `visible` [B] bool or number; `age` [B]
-/// steps since the leader was last seen (any numeric kind); `age_cap` > 0.
-pub fn belief_features(
-    b0: &Tensor,
-    bhat: &Tensor,
-    rel_heading: &Tensor,
-    visible: &Tensor,
-    age: &Tensor,
-    age_cap: f64,
-) -> Tensor {
-    assert!(age_cap > 0.0, "age_cap must be positive, got {age_cap}");
-    let device = b0.device();
-    let b = b0.size()[0];
-    let b0 = b0.to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
-    let bhat = bhat.to_device(device).to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
-    let heading =
-        rel_heading.to_device(device).to_kind(Kind::Int64).one_hot(HEADINGS as i64).to_kind(Kind::Float); // [B, 4]
-    let visible = visible.to_device(device).to_kind(Kind::Float).reshape([b, 1]); // [B, 1]
-    let age = age.to_device(device).to_kind(Kind::Double).reshape([b, 1]); // [B, 1]
-    let age_norm = age.clamp_max(age_cap) / age_cap; // [B, 1]
-    let age_norm = age_norm.where_self(&age.lt(AGE_NEVER), &age_norm.ones_like()).to_kind(Kind::Float); // [B, 1]
-    Tensor::cat(&[b0, bhat, heading, visible, age_norm], 1) // [B, 2NK + 6]
-}
-
-/// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
-/// (SPEC §5; defaults ε = 0.4, α = 7 in [`DqnConfig`]).
-pub fn apex_epsilon(i: usize, num_actors: usize, eps: f64, alpha: f64) -> f64 {
-    if num_actors <= 1 {
-        return eps;
-    }
-    eps.powf(1.0 + alpha * i as f64 / (num_actors - 1) as f64)
-}
-
-/// ε-greedy: each greedy action is replaced, with probability ε, by one drawn uniformly from 0..A
-/// (which may be the greedy one again).
-pub fn epsilon_greedy<R: Rng + ?Sized>(
-    greedy: &[i64],
-    epsilon: f64,
-    n_actions: usize,
-    rng: &mut R,
-) -> Vec<i64> {
-    greedy
-        .iter()
-        .map(|&a| if rng.random::<f64>() < epsilon { rng.random_range(0..n_actions as i64) } else { a })
-        .collect()
 }
 
 #[cfg(test)]
@@ -571,57 +502,6 @@ mod tests {
         b.weights = Some(Tensor::from_slice(&[1.0f32, 0.0]));
         let weighted = dqn.train_step(&b);
         assert!((weighted.loss - 0.125 / 2.0).abs() < 1e-6, "{}", weighted.loss);
-    }
-
-    #[test]
-    fn apex_epsilons() {
-        let _rng = crate::pyref::torch_rng();
-        assert_eq!(apex_epsilon(0, 8, 0.4, 7.0), 0.4);
-        assert!((apex_epsilon(7, 8, 0.4, 7.0) - 0.4f64.powi(8)).abs() < 1e-15);
-        assert!((apex_epsilon(1, 3, 0.4, 7.0) - 0.4f64.powf(4.5)).abs() < 1e-15);
-        assert_eq!(apex_epsilon(0, 1, 0.4, 7.0), 0.4);
-        assert_eq!(DqnConfig::default().actor_epsilon(3, 4), 0.4f64.powi(8));
-        let eps: Vec<f64> = (0..16).map(|i| apex_epsilon(i, 16, 0.4, 7.0)).collect();
-        assert!(eps.windows(2).all(|w| w[1] < w[0]), "decreasing in i: {eps:?}");
-
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let greedy = vec![2i64; 10_000];
-        assert_eq!(epsilon_greedy(&greedy, 0.0, 4, &mut rng), greedy);
-        let acts = epsilon_greedy(&greedy, 1.0, 4, &mut rng);
-        let counts: Vec<usize> = (0..4).map(|a| acts.iter().filter(|&&x| x == a).count()).collect();
-        assert!(counts.iter().all(|&c| (2200..2800).contains(&c)), "uniform under ε = 1: {counts:?}");
-        let changed = epsilon_greedy(&greedy, 0.4, 4, &mut rng).iter().filter(|&&a| a != 2).count();
-        assert!((2700..3300).contains(&changed), "0.4 · 3/4 of actions change: {changed}");
-    }
-
-    #[test]
-    fn feature_layout() {
-        let _rng = crate::pyref::torch_rng();
-        let (n, k) = (3usize, 2usize);
-        assert_eq!(feature_dim(n, k), 2 * 6 + 6);
-        assert_eq!(feature_dim(8, 8), DqnConfig::default().input_dim);
-        let b0 = Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
-        let bhat = -Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
-        let heading = Tensor::from_slice(&[3i64, 0]);
-        let visible = Tensor::from_slice(&[true, false]);
-        let age = Tensor::from_slice(&[5.0f32, u16::MAX as f32]);
-        let f = belief_features(&b0, &bhat, &heading, &visible, &age, 20.0);
-        assert_eq!(f.size(), vec![2, feature_dim(n, k) as i64]);
-        assert_eq!(f.kind(), Kind::Float);
-        let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
-        #[rustfmt::skip]
-        assert_eq!(rows[0], vec![
-            0., 1., 2., 3., 4., 5., // b0: factor 0 classes 0,1, factor 1, factor 2
-            -0., -1., -2., -3., -4., -5., // b̂
-            0., 0., 0., 1., // heading 3
-            1., // visible
-            0.25, // age 5 / cap 20
-        ]);
-        assert_eq!(rows[1][..6], [6., 7., 8., 9., 10., 11.]);
-        assert_eq!(rows[1][12..], [1., 0., 0., 0., 0., 1.]);
-        // Ages past the cap saturate at 1.
-        let f = belief_features(&b0, &bhat, &heading, &visible, &Tensor::from_slice(&[40i64, 20]), 20.0);
-        assert_eq!(Vec::<f32>::try_from(f.select(1, 17)).unwrap(), vec![1.0, 1.0]);
     }
 
     #[test]

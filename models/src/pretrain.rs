@@ -12,9 +12,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind};
 
-use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, PerspectiveInput, Reference, Sb};
-use crate::bridge::{BridgeBatch, BridgeConfig, BridgeTrainer, factor_kl};
+use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, Reference, Sb};
+use crate::bridge::{BridgeConfig, BridgeTrainer, factor_kl};
 use crate::rollouts::Rollouts;
+use crate::tensors::ObsTensors;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 
 /// What to run.
@@ -79,13 +80,8 @@ pub struct PretrainReport {
     pub seconds_bridge: f64,
 }
 
-fn bridge_batch(r: &Rollouts, idx: &[usize], device: Device) -> BridgeBatch {
-    BridgeBatch {
-        ego: r.batch(idx, device).obs,
-        leader: r.leader_batch(idx, device),
-        plan: r.plan_batch(idx, device),
-        pose: r.pose_batch(idx, device),
-    }
+fn bridge_batch(r: &Rollouts, idx: &[usize], device: Device) -> ObsTensors {
+    r.tensors(idx, device)
 }
 
 /// Trains a world model on `data` for `steps` updates of `batch` random tuples. A fraction of
@@ -213,9 +209,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         let (mut kl, mut acc) = (0.0, 0.0);
         for c in &chunks {
             let b = bridge_batch(&test, c, cfg.device);
-            let input =
-                PerspectiveInput { ego: &b.ego, plan: &b.plan, pose: &b.pose, leader: Some(&b.leader) };
-            let est = p.estimate(&models, &input).expect("all inputs present");
+            let est = p.estimate(&models, &b).expect("the bridge is present");
             let (k, a) = tch::no_grad(|| {
                 let target = wm.model.belief(&b.leader);
                 let k = factor_kl(&target, &est).double_value(&[]);
@@ -225,7 +219,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
             kl += weight(c) * k;
             acc += weight(c) * a;
         }
-        quality.push(ProviderQuality { name: p.name(), kl, leader_view_acc: acc });
+        quality.push(ProviderQuality { name: p.condition().as_str(), kl, leader_view_acc: acc });
     }
     Ok(PretrainReport {
         world_model: eval,

@@ -2,151 +2,91 @@
 //! (the scripted follower, which tracks the leader as the predecessor's expert did), half uniformly
 //! random, as the predecessor paper collected them.
 
-use gridworld::task::{NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower};
+use gridworld::task::{
+    NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower, write_observation,
+};
+use obs::{Observations, Tuples};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
+use crate::tensors::{ObsTensors, object_ids};
 use crate::world_model::ObsBatch;
 
-/// Transitions (o_t, a_t, o_{t+1}) with what the bridge needs at time t: the privileged leader
-/// view, the local plan, and whether the leader was visible.
+/// Experience tuples (o_t, a_t, r, o_{t+1}) of one seeded stream, in the observation record: the
+/// world model reads the follower's views and actions, the bridge the s side (ego view, plan,
+/// relative pose, and the privileged leader view as its target).
 #[derive(Clone, Debug, Default)]
 pub struct Rollouts {
-    pub view_size: usize,
-    pub horizon: usize,
-    /// [M, vs, vs] object ids of the follower's view at t.
-    pub obs: Vec<u8>,
-    /// [M] follower action at t.
-    pub action: Vec<i64>,
-    /// [M, vs, vs] object ids at t + 1.
-    pub next_obs: Vec<u8>,
-    /// [M, vs, vs] object ids of the leader's view at t (the bridge's target).
-    pub leader_obs: Vec<u8>,
-    /// [M, H] the local plan at t.
-    pub plan: Vec<i64>,
-    /// [M] the leader's estimated relative pose at t (SPEC §2): view column, row, heading, age,
-    /// and whether it was visible.
-    pub rel_vx: Vec<i16>,
-    pub rel_vy: Vec<i16>,
-    pub rel_heading: Vec<u8>,
-    pub age: Vec<u16>,
-    pub visible: Vec<bool>,
-}
-
-fn ids(image: &[u8]) -> impl Iterator<Item = u8> + '_ {
-    image.chunks_exact(3).map(|c| c[0])
+    pub data: Tuples,
 }
 
 impl Rollouts {
-    /// Number of transitions.
+    /// Number of tuples.
     pub fn len(&self) -> usize {
-        self.action.len()
+        self.data.len()
     }
 
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
-        self.action.is_empty()
+        self.data.is_empty()
     }
 
-    /// Collects `transitions` transitions from one seeded stream; each episode's follower is the
-    /// expert with probability `expert_frac`, else random (per step).
-    pub fn collect(task: PersonFollowingConfig, transitions: usize, seed: u64, expert_frac: f64) -> Rollouts {
+    /// Collects `tuples` tuples from one seeded stream; each step's follower move is the expert's
+    /// with probability `expert_frac`, else random.
+    pub fn collect(task: PersonFollowingConfig, tuples: usize, seed: u64, expert_frac: f64) -> Rollouts {
         let mut env = PersonFollowing::new(task, seed, 0).expect("valid task config");
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-        let vs = task.view_size;
-        let mut r = Rollouts { view_size: vs, horizon: task.horizon, ..Default::default() };
-        while r.len() < transitions {
+        let mut data = Tuples::zeroed(tuples, task.view_size, task.horizon);
+        let mut first = true;
+        for i in 0..tuples {
             let a = if rng.random_bool(expert_frac) {
                 scripted_follower(&mut env)
             } else {
                 rng.random_range(0..NUM_ACTIONS as u8)
             };
-            let obs: Vec<u8> = ids(env.ego_image()).collect();
-            let leader: Vec<u8> = ids(env.leader_image()).collect();
-            let plan = env.plan().to_vec();
-            let est = env.leader_estimate();
+            write_observation(&mut data.s, i, &env, 0, first);
             let s = env.step(a).expect("valid action");
-            r.obs.extend_from_slice(&obs);
-            r.leader_obs.extend_from_slice(&leader);
-            r.next_obs.extend(ids(env.ego_image()));
-            r.action.push(a as i64);
-            r.plan.extend(plan.iter().map(|&p| p as i64));
-            r.rel_vx.push(est.vx);
-            r.rel_vy.push(est.vy);
-            r.rel_heading.push(est.heading);
-            r.age.push(est.age);
-            r.visible.push(est.visible);
-            if s.terminated || s.truncated {
+            write_observation(&mut data.next, i, &env, 0, false);
+            data.action[i] = a;
+            data.reward[i] = s.reward as f32;
+            data.terminated[i] = s.terminated;
+            first = s.terminated || s.truncated;
+            if first {
                 env.reset();
             }
         }
-        r
+        Rollouts { data }
     }
 
-    fn gather_ids(&self, src: &[u8], idx: &[usize], device: Device) -> Tensor {
-        let cells = self.view_size * self.view_size;
-        let mut out = Vec::with_capacity(idx.len() * cells);
-        for &i in idx {
-            out.extend_from_slice(&src[i * cells..(i + 1) * cells]);
-        }
-        let vs = self.view_size as i64;
-        Tensor::from_slice(&out).view([idx.len() as i64, vs, vs]).to_kind(Kind::Int64).to_device(device)
+    /// The s side of tuples `idx` as model input.
+    pub fn tensors(&self, idx: &[usize], device: Device) -> ObsTensors {
+        ObsTensors::new(&self.data.s.gather(idx), device)
     }
 
-    /// The world-model batch of transitions `idx`.
+    /// The world-model batch of tuples `idx`.
     pub fn batch(&self, idx: &[usize], device: Device) -> ObsBatch {
-        let action: Vec<i64> = idx.iter().map(|&i| self.action[i]).collect();
+        let t = self.data.gather(idx);
         ObsBatch {
-            obs: self.gather_ids(&self.obs, idx, device),
-            action: Tensor::from_slice(&action).to_device(device),
-            next_obs: self.gather_ids(&self.next_obs, idx, device),
+            obs: object_ids(&t.s.ego_image, &t.s, device),
+            action: Tensor::from_slice(&t.action).to_kind(tch::Kind::Int64).to_device(device),
+            next_obs: object_ids(&t.next.ego_image, &t.next, device),
         }
     }
 
-    /// Leader views [B, vs, vs] of transitions `idx`.
-    pub fn leader_batch(&self, idx: &[usize], device: Device) -> Tensor {
-        self.gather_ids(&self.leader_obs, idx, device)
-    }
-
-    /// Accuracy on transitions `idx` of predicting every cell of o_t as that cell's most frequent
+    /// Accuracy on tuples `idx` of predicting every cell of o_t as that cell's most frequent
     /// class over the whole set: what a world model that ignores its latent achieves.
     pub fn constant_accuracy(&self, idx: &[usize]) -> f64 {
-        let cells = self.view_size * self.view_size;
+        let s: &Observations = &self.data.s;
+        let cells = s.cells();
+        let ids: Vec<u8> = Observations::object_ids(&s.ego_image).collect();
         let mut counts = vec![[0usize; 11]; cells];
-        for (i, &id) in self.obs.iter().enumerate() {
+        for (i, &id) in ids.iter().enumerate() {
             counts[i % cells][id as usize] += 1;
         }
         let mode: Vec<u8> = counts.iter().map(|c| (0..11).max_by_key(|&k| c[k]).unwrap() as u8).collect();
         let hits: usize =
-            idx.iter().map(|&i| (0..cells).filter(|&c| self.obs[i * cells + c] == mode[c]).count()).sum();
+            idx.iter().map(|&i| (0..cells).filter(|&c| ids[i * cells + c] == mode[c]).count()).sum();
         hits as f64 / (idx.len() * cells) as f64
-    }
-
-    /// Relative-pose features [B, POSE_DIM] of transitions `idx`.
-    pub fn pose_batch(&self, idx: &[usize], device: Device) -> Tensor {
-        let pick = |v: &[i16]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
-        let heading: Vec<u8> = idx.iter().map(|&i| self.rel_heading[i]).collect();
-        let visible: Vec<bool> = idx.iter().map(|&i| self.visible[i]).collect();
-        let age: Vec<u16> = idx.iter().map(|&i| self.age[i]).collect();
-        crate::bridge::pose_features(
-            &pick(&self.rel_vx),
-            &pick(&self.rel_vy),
-            &heading,
-            &visible,
-            &age,
-            self.view_size,
-        )
-        .to_device(device)
-    }
-
-    /// Plans [B, H] of transitions `idx`.
-    pub fn plan_batch(&self, idx: &[usize], device: Device) -> Tensor {
-        let h = self.horizon;
-        let mut out = Vec::with_capacity(idx.len() * h);
-        for &i in idx {
-            out.extend_from_slice(&self.plan[i * h..(i + 1) * h]);
-        }
-        Tensor::from_slice(&out).view([idx.len() as i64, h as i64]).to_device(device)
     }
 }

@@ -95,21 +95,14 @@ impl Default for WorldModelConfig {
 }
 
 impl WorldModelConfig {
-    /// This configuration with each `KEY=VALUE` applied (keys are the field names; the value is
-    /// read as JSON, else taken as a string). Unknown keys and values of the wrong type are errors.
-    pub fn with_overrides(self, overrides: &[String]) -> Result<WorldModelConfig, String> {
-        let mut value = serde_json::to_value(self).map_err(|e| e.to_string())?;
-        let object = value.as_object_mut().ok_or("the configuration is not a table")?;
-        for o in overrides {
-            let (key, raw) = o.split_once('=').ok_or_else(|| format!("{o:?}: expected KEY=VALUE"))?;
-            if !object.contains_key(key) {
-                let keys: Vec<&str> = object.keys().map(String::as_str).collect();
-                return Err(format!("{o:?}: no setting {key:?} (settings: {})", keys.join(", ")));
-            }
-            let v = serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
-            object.insert(key.to_string(), v);
-        }
-        serde_json::from_value(value).map_err(|e| format!("{}: {e}", overrides.join(" ")))
+    /// This configuration with each `KEY=VALUE` applied (keys are the field names, `tau.start`
+    /// for the nested schedule; values are read as TOML, else taken as a string). Unknown keys and
+    /// values of the wrong type are errors.
+    pub fn with_overrides(
+        self,
+        overrides: &[String],
+    ) -> Result<WorldModelConfig, crate::settings::OverrideError> {
+        crate::settings::with_overrides(&self, overrides)
     }
 
     /// Cells per observation.
@@ -493,10 +486,11 @@ mod tests {
         let c = set(&["trans_weight=0.3", "trans_hidden=128", "hard=true"]).unwrap();
         assert_eq!((c.trans_weight, c.trans_hidden, c.hard), (0.3, 128, true));
         assert_eq!(c.hidden, WorldModelConfig::default().hidden);
-        let e = set(&["trans_wieght=0.3"]).unwrap_err();
-        assert!(e.contains("no setting \"trans_wieght\"") && e.contains("trans_weight"), "{e}");
+        let e = set(&["trans_wieght=0.3"]).unwrap_err().to_string();
+        assert!(e.contains("trans_wieght") && e.contains("no such key") && e.contains("trans_weight"), "{e}");
         assert!(set(&["trans_hidden=wide"]).is_err());
-        assert!(set(&["trans_weight"]).unwrap_err().contains("KEY=VALUE"));
+        assert!(set(&["trans_weight"]).unwrap_err().to_string().contains("key=value"));
+        assert_eq!(set(&["tau.end=0.25"]).unwrap().tau.end, 0.25);
     }
 
     fn small() -> WorldModelConfig {

@@ -8,6 +8,7 @@
 use std::path::Path;
 
 use gridworld::task::PersonFollowingConfig;
+use models::belief::Condition;
 use models::bridge::BridgeConfig;
 use models::dqn::DqnConfig;
 use models::world_model::WorldModelConfig;
@@ -23,7 +24,7 @@ pub struct RunConfig {
     /// sampling derive theirs from it.
     pub seed: u64,
     /// Belief condition of SPEC §4: `sb`, `perfect`, `none` or `reference`.
-    pub belief: String,
+    pub belief: Condition,
     /// The person-following task (PersonFollowing-9x9 by default).
     pub task: PersonFollowingConfig,
     pub actor: ActorConfig,
@@ -39,7 +40,7 @@ impl Default for RunConfig {
         RunConfig {
             run_id: "pf".into(),
             seed: 1,
-            belief: "sb".into(),
+            belief: Condition::Sb,
             task: PersonFollowingConfig::default(),
             actor: ActorConfig::default(),
             learner: LearnerConfig::default(),
@@ -116,6 +117,8 @@ pub struct LearnerConfig {
     pub broadcast_every: u64,
     /// Seconds between checkpoints (60; one more is written at the end).
     pub checkpoint_every_s: f64,
+    /// Checkpoints kept; older ones are deleted after each new one (3).
+    pub checkpoints_kept: usize,
     /// Learner iterations between greedy evaluations on held-out seeds (500; 0 = never); one more
     /// runs when the learner stops.
     pub eval_every: u64,
@@ -155,6 +158,7 @@ impl Default for LearnerConfig {
             dqn_every: 1,
             broadcast_every: 100,
             checkpoint_every_s: 60.0,
+            checkpoints_kept: 3,
             eval_every: 500,
             eval_episodes: 32,
             eval_seed: 1_000_000,
@@ -195,10 +199,8 @@ pub enum ConfigError {
     Read { path: String, source: std::io::Error },
     #[error("config file {path} is not valid TOML: {source}")]
     Parse { path: String, source: toml::de::Error },
-    #[error("override {0:?} is not of the form section.key=value")]
-    Override(String),
-    #[error("override {key}: {why}")]
-    OverridePath { key: String, why: String },
+    #[error(transparent)]
+    Override(#[from] models::settings::OverrideError),
     #[error("invalid configuration: {0}")]
     Invalid(String),
 }
@@ -215,7 +217,7 @@ impl RunConfig {
             merge(&mut tree, file);
         }
         for o in overrides {
-            apply_override(&mut tree, o)?;
+            models::settings::apply_override(&mut tree, o)?;
         }
         let cfg: RunConfig =
             tree.try_into().map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
@@ -233,9 +235,6 @@ impl RunConfig {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         if proto::Keys::new(&self.run_id).is_err() {
             return bad(format!("run_id {:?} must be 1–64 characters of A–Z a–z 0–9 _ -", self.run_id));
-        }
-        if !["sb", "perfect", "none", "reference"].contains(&self.belief.as_str()) {
-            return bad(format!("belief {:?}: use sb, perfect, none or reference", self.belief));
         }
         if let Err(e) = self.task.validate() {
             return bad(format!("task: {e}"));
@@ -255,8 +254,12 @@ impl RunConfig {
             || l.dqn_every == 0
             || l.broadcast_every == 0
             || l.queue == 0
+            || l.checkpoints_kept == 0
         {
-            return bad("learner: the *_every ratios, broadcast_every and queue must be >= 1".into());
+            return bad(
+                "learner: the *_every ratios, broadcast_every, queue and checkpoints_kept must be >= 1"
+                    .into(),
+            );
         }
         if self.world_model.view_size as usize != self.task.view_size
             || self.bridge.horizon as usize != self.task.horizon
@@ -266,7 +269,7 @@ impl RunConfig {
             );
         }
         if self.dqn.input_dim
-            != models::dqn::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
+            != models::policy::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
         {
             return bad("dqn.input_dim must be 2·N·K + 6 of the world model".into());
         }
@@ -289,39 +292,6 @@ fn merge(dst: &mut toml::Value, src: toml::Value) {
         }
         (d, s) => *d = s,
     }
-}
-
-/// Applies `a.b.c=value` to the tree: `value` is parsed as a TOML value, else taken as a string.
-fn apply_override(tree: &mut toml::Value, o: &str) -> Result<(), ConfigError> {
-    let (key, raw) = o.split_once('=').ok_or_else(|| ConfigError::Override(o.into()))?;
-    let key = key.trim();
-    if key.is_empty() {
-        return Err(ConfigError::Override(o.into()));
-    }
-    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
-        .ok()
-        .and_then(|mut t| t.remove("v"))
-        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
-    let parts: Vec<&str> = key.split('.').collect();
-    let mut node = tree;
-    for (i, part) in parts.iter().enumerate() {
-        let table = node.as_table_mut().ok_or_else(|| ConfigError::OverridePath {
-            key: key.into(),
-            why: format!("{} is not a section", parts[..i].join(".")),
-        })?;
-        if i + 1 == parts.len() {
-            if !table.contains_key(*part) {
-                return Err(ConfigError::OverridePath { key: key.into(), why: "no such key".into() });
-            }
-            table.insert(part.to_string(), value);
-            return Ok(());
-        }
-        node = table.get_mut(*part).ok_or_else(|| ConfigError::OverridePath {
-            key: key.into(),
-            why: format!("no section {part}"),
-        })?;
-    }
-    unreachable!("split yields at least one part")
 }
 
 /// The git revision of the source tree, or "unknown" outside a checkout.
@@ -355,14 +325,39 @@ mod tests {
     fn overrides_apply_and_typos_are_errors() {
         let cfg = RunConfig::load(None, &["learner.batch_size=32".into(), "belief=none".into()]).unwrap();
         assert_eq!(cfg.learner.batch_size, 32);
-        assert_eq!(cfg.belief, "none");
+        assert_eq!(cfg.belief, Condition::NoBelief);
         let e = RunConfig::load(None, &["learner.batch_sise=32".into()]).unwrap_err().to_string();
         assert!(e.contains("no such key"), "{e}");
         let e = RunConfig::load(None, &["learner.batch_size=\"x\"".into()]).unwrap_err().to_string();
         assert!(e.contains("invalid"), "{e}");
         let e = RunConfig::load(None, &["belief=sbb".into()]).unwrap_err().to_string();
-        assert!(e.contains("use sb"), "{e}");
+        assert!(e.contains("sbb") && e.contains("reference"), "{e}");
         assert!(matches!(RunConfig::load(None, &["nokey".into()]), Err(ConfigError::Override(_))));
+    }
+
+    #[test]
+    fn an_unknown_key_in_any_section_of_a_file_is_an_error_naming_it() {
+        let dir = std::env::temp_dir().join(format!("mb-config-typo-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let sections = [
+            "",
+            "task",
+            "task.rewards",
+            "actor",
+            "learner",
+            "world_model",
+            "world_model.tau",
+            "bridge",
+            "dqn",
+            "net",
+        ];
+        for section in sections {
+            let path = dir.join("typo.toml");
+            let header = if section.is_empty() { String::new() } else { format!("[{section}]\n") };
+            std::fs::write(&path, format!("{header}lr_typo = 0.5\n")).unwrap();
+            let e = RunConfig::load(Some(&path), &[]).unwrap_err().to_string();
+            assert!(e.contains("lr_typo"), "[{section}]: {e}");
+        }
     }
 
     #[test]

@@ -171,7 +171,8 @@ impl Observations {
 
     /// `self`'s rows followed by `other`'s.
     pub fn concat(&self, other: &Observations) -> Observations {
-        let mut out = Observations::zeroed(self.len() + other.len(), self.view_size as usize, self.horizon as usize);
+        let mut out =
+            Observations::zeroed(self.len() + other.len(), self.view_size as usize, self.horizon as usize);
         for i in 0..self.len() {
             out.copy_row(i, self, i);
         }

@@ -22,8 +22,8 @@
 use wincode::config::{Configuration, PREALLOCATION_SIZE_LIMIT_DISABLED};
 use wincode::{SchemaRead, SchemaWrite};
 
-use crate::messages::{ActorReport, Control, ExperienceBatch, WeightsMessage};
 pub use crate::limits::Limits;
+use crate::messages::{ActorReport, Control, ExperienceBatch, WeightsMessage};
 pub use crate::reject::Reject;
 use crate::validate;
 

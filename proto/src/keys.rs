@@ -255,6 +255,8 @@ mod tests {
         assert_eq!(ctl_target_from_key(&k.stats(5)), None);
         assert_eq!(ctl_target_from_key("mindbridge/r/ctl/05"), None);
         assert_eq!(ctl_target_from_key("mindbridge/r/ctl/5/x"), None);
-        assert!(CtlTarget::All.includes(9) && CtlTarget::Actor(9).includes(9) && !CtlTarget::Actor(8).includes(9));
+        assert!(
+            CtlTarget::All.includes(9) && CtlTarget::Actor(9).includes(9) && !CtlTarget::Actor(8).includes(9)
+        );
     }
 }

@@ -25,7 +25,10 @@ mod reject;
 pub mod sample;
 pub mod validate;
 
-pub use codec::{Message, decode_control, decode_experience, decode_report, decode_weights, encode, encode_into, encoded_len};
+pub use codec::{
+    Message, decode_control, decode_experience, decode_report, decode_weights, encode, encode_into,
+    encoded_len,
+};
 pub use keys::{CTL_ALL, CtlTarget, Keys, actor_from_key, ctl_target_from_key, model_from_key};
 pub use limits::Limits;
 pub use messages::{

@@ -13,8 +13,8 @@ use std::cell::Cell;
 use std::time::Instant;
 
 use proto::{
-    ActorReport, BatchShape, ControlCommand, Limits, Message, ModelId, Reject, WeightsMessage, decode_control,
-    decode_experience, decode_report, decode_weights, encode, sample,
+    ActorReport, BatchShape, ControlCommand, Limits, Message, ModelId, Reject, WeightsMessage,
+    decode_control, decode_experience, decode_report, decode_weights, encode, sample,
 };
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -246,7 +246,13 @@ fn the_counter_sees_allocations() {
 fn prefix_offsets_point_at_the_lengths() {
     let b = sample::experience(sample::REALISTIC, 9);
     let bytes = encode(&b);
-    let lens = [b.run_id.len(), b.obs.episode.len(), b.obs.ego_image.len(), b.obs.direction.len(), b.obs.reward.len()];
+    let lens = [
+        b.run_id.len(),
+        b.obs.episode.len(),
+        b.obs.ego_image.len(),
+        b.obs.direction.len(),
+        b.obs.reward.len(),
+    ];
     for (at, want) in experience_prefixes(&b).into_iter().zip(lens) {
         assert_eq!(u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()), want as u64);
     }
@@ -273,7 +279,11 @@ fn truncations_at_every_length() {
             // A prefix may happen to be a whole message of another type (a weights message cut
             // after its model tag reads as a control message; keys keep the types apart), never
             // of its own.
-            assert_ne!(f.case(&m[..cut]), Some(kind), "a {cut}-byte prefix decodes as the whole message's type");
+            assert_ne!(
+                f.case(&m[..cut]),
+                Some(kind),
+                "a {cut}-byte prefix decodes as the whole message's type"
+            );
         }
     }
     println!("truncations: {} cases", f.cases);

@@ -300,7 +300,7 @@ fn bad_input_is_rejected_counted_and_survived() {
     wrong_schema[0] = 9; // the schema is the first field, u16 little-endian
     put(6, wrong_schema);
     let mut nan = task_batch(run, 6, 2);
-    nan.reward[3] = f32::NAN;
+    nan.obs.reward[3] = f32::NAN;
     put(6, proto::encode(&nan));
     let mut bad_action = task_batch(run, 6, 3);
     bad_action.action[0] = 9;
@@ -354,7 +354,7 @@ fn bad_input_is_rejected_counted_and_survived() {
 }
 
 fn serial_run(dir: &Path) -> (String, String) {
-    let mut args: Vec<String> = vec!["--serial".into(), "--actors".into(), "2".into(), "--run-dir".into()];
+    let mut args: Vec<String> = vec!["--actors".into(), "2".into(), "--run-dir".into()];
     args.push(dir.display().to_string());
     args.extend(small_run("systest-serial"));
     args.extend(["--set".into(), "learner.max_env_steps=1200".into()]);
@@ -364,11 +364,12 @@ fn serial_run(dir: &Path) -> (String, String) {
         "--set".into(),
         "learner.eval_episodes=4".into(),
     ]);
-    let out = std::process::Command::new(bin("learner")).args(&args).output().unwrap();
+    let out = std::process::Command::new(bin("mbserial")).args(&args).output().unwrap();
     assert!(out.status.success(), "serial run failed:\n{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let summary = stdout.lines().find(|l| l.starts_with("SUMMARY ")).expect("summary line").to_string();
-    (summary, std::fs::read_to_string(dir.join("returns.csv")).unwrap())
+    let csvs = ["returns.csv", "eval.csv"].map(|f| std::fs::read_to_string(dir.join(f)).unwrap()).join("\n");
+    (summary, csvs)
 }
 
 #[test]
@@ -382,7 +383,86 @@ fn serial_mode_is_deterministic() {
     let s: serde_json::Value = serde_json::from_str(sa.trim_start_matches("SUMMARY ")).unwrap();
     assert!(s["dqn_updates"].as_u64().unwrap() > 0, "{sa}");
     assert!(s["episodes"].as_u64().unwrap() > 0, "{sa}");
+    assert!(s["last_eval_mean"].as_f64().is_some(), "{sa}");
     assert!(ra.lines().count() > 1);
+    // `learner --serial` points at the new binary instead of running
+    let out = std::process::Command::new(bin("learner")).args(["--serial"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mbserial"));
+}
+
+/// The crate graph of docs/ARCHITECTURE.md (its `crate-graph` block): every workspace crate's
+/// dependencies on other workspace crates must be listed there, and the packages a crate must
+/// never pull in (libtorch, the network) must be absent from its whole dependency tree.
+#[test]
+fn crate_graph_is_the_documented_one() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let doc = std::fs::read_to_string(root.join("docs/ARCHITECTURE.md")).unwrap();
+    let block = doc
+        .split("```text crate-graph\n")
+        .nth(1)
+        .and_then(|rest| rest.split("```").next())
+        .expect("docs/ARCHITECTURE.md has a ```text crate-graph block");
+    // "crate: dep dep ... [| never: pkg pkg ...]"
+    let mut allowed = std::collections::BTreeMap::<String, (Vec<String>, Vec<String>)>::new();
+    for line in block.lines().filter(|l| !l.trim().is_empty()) {
+        let (krate, rest) = line.split_once(':').expect("crate: deps");
+        let (deps, never) = rest.split_once("| never:").unwrap_or((rest, ""));
+        let words = |s: &str| s.split_whitespace().map(String::from).collect::<Vec<_>>();
+        allowed.insert(krate.trim().to_string(), (words(deps), words(never)));
+    }
+    let out = std::process::Command::new(env!("CARGO"))
+        .args(["metadata", "--format-version", "1", "--locked", "--offline"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&out.stderr));
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let name_of = |id: &serde_json::Value| -> String {
+        meta["packages"].as_array().unwrap().iter().find(|p| &p["id"] == id).unwrap()["name"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    let members: Vec<String> = meta["workspace_members"].as_array().unwrap().iter().map(name_of).collect();
+    let nodes = meta["resolve"]["nodes"].as_array().unwrap();
+    let node = |name: &str| nodes.iter().find(|n| name_of(&n["id"]) == name).unwrap();
+    let mut problems = Vec::new();
+    for m in &members {
+        let Some((deps, never)) = allowed.get(m) else {
+            problems.push(format!("{m} is not in the documented graph"));
+            continue;
+        };
+        // direct edges to workspace crates (normal and build dependencies; dev-dependencies are
+        // the tests' business)
+        for d in node(m)["deps"].as_array().unwrap() {
+            let normal = d["dep_kinds"].as_array().unwrap().iter().any(|k| k["kind"] != "dev");
+            let dep = name_of(&d["pkg"]);
+            if normal && members.contains(&dep) && !deps.contains(&dep) {
+                problems.push(format!("{m} → {dep} is not a documented edge"));
+            }
+        }
+        // the whole tree, for what must never be in it
+        let mut seen = std::collections::BTreeSet::new();
+        let mut stack = vec![m.clone()];
+        while let Some(n) = stack.pop() {
+            if !seen.insert(n.clone()) {
+                continue;
+            }
+            for d in node(&n)["deps"].as_array().unwrap() {
+                if d["dep_kinds"].as_array().unwrap().iter().any(|k| k["kind"] != "dev") {
+                    stack.push(name_of(&d["pkg"]));
+                }
+            }
+        }
+        for bad in never {
+            if seen.contains(bad) {
+                problems.push(format!("{m} depends (through its tree) on {bad}, which it must never"));
+            }
+        }
+    }
+    assert!(problems.is_empty(), "the crate graph left docs/ARCHITECTURE.md:\n{}", problems.join("\n"));
+    assert!(members.contains(&"harness".to_string()) && allowed.contains_key("learner"));
 }
 
 /// The real router: `zenohd` 1.10.2 built by `scripts/setup` into the cache.

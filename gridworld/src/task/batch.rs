@@ -6,50 +6,25 @@
 //! consecutive outputs is therefore a real experience tuple unless `is_first` is set at t + 1.
 //! Stream i is seeded with (seed, i), so the same seed gives the same episodes on every machine.
 
+use obs::{Observations, episode_id, flags};
+
 use super::config::PersonFollowingConfig;
 use super::person_following::{EndReason, PersonFollowing, TaskError};
 
-/// Per-stream outputs of one batched step, laid out `[stream][…]` in flat buffers.
+/// Per-stream outputs of one batched step: the observation record the agent (and the experience)
+/// sees, plus what only the simulation knows, row i = stream i.
 #[derive(Clone, Debug)]
 pub struct BatchObs {
     pub num_envs: usize,
-    pub view_size: usize,
-    pub horizon: usize,
-    /// `[B, vs, vs, 3]` follower views, leader removed.
-    pub ego_image: Vec<u8>,
-    /// `[B]` follower global direction.
-    pub direction: Vec<u8>,
-    /// `[B]` leader seen at least once this episode.
-    pub leader_known: Vec<bool>,
-    /// `[B]` leader visible now.
-    pub leader_visible: Vec<bool>,
-    /// `[B]` leader's relative view column / row (odometry-carried when not visible).
-    pub leader_vx: Vec<i16>,
-    pub leader_vy: Vec<i16>,
-    /// `[B]` leader heading relative to the follower's.
-    pub leader_heading: Vec<u8>,
-    /// `[B]` steps since the leader was last seen (`u16::MAX`: never).
-    pub leader_age: Vec<u16>,
-    /// `[B, H]` local planner actions, padded with stay.
-    pub plan: Vec<u8>,
-    /// `[B, vs, vs, 3]` privileged leader views, follower removed.
-    pub leader_image: Vec<u8>,
-    /// `[B, 3]` privileged leader pose (x, y, dir).
-    pub leader_pose: Vec<i32>,
+    /// What each stream shows, one row per stream. Episode ids are [`episode_id`]`(stream,
+    /// episode number)`, the number 1-based; reward and flags are this step's.
+    pub obs: Observations,
     /// `[B, 3]` follower pose (x, y, dir).
     pub follower_pose: Vec<i32>,
-    /// `[B]` reward of this step.
-    pub reward: Vec<f32>,
-    pub terminated: Vec<bool>,
-    pub truncated: Vec<bool>,
-    /// `[B]` this is the first observation of an episode.
-    pub is_first: Vec<bool>,
     /// `[B]` why the episode ended (`Running` while it goes on).
     pub end: Vec<EndReason>,
     /// `[B]` plan distance to the leader.
     pub distance: Vec<u16>,
-    /// `[B]` episode number of the stream (1-based).
-    pub episode: Vec<u64>,
     /// `[B]` return of the episode so far (at its end: the episode's return).
     pub episode_return: Vec<f32>,
 }
@@ -57,67 +32,61 @@ pub struct BatchObs {
 impl BatchObs {
     /// Buffers for `num_envs` streams of `cfg`.
     pub fn new(cfg: &PersonFollowingConfig, num_envs: usize) -> BatchObs {
-        let img = cfg.view_size * cfg.view_size * 3;
         BatchObs {
             num_envs,
-            view_size: cfg.view_size,
-            horizon: cfg.horizon,
-            ego_image: vec![0; num_envs * img],
-            direction: vec![0; num_envs],
-            leader_known: vec![false; num_envs],
-            leader_visible: vec![false; num_envs],
-            leader_vx: vec![0; num_envs],
-            leader_vy: vec![0; num_envs],
-            leader_heading: vec![0; num_envs],
-            leader_age: vec![0; num_envs],
-            plan: vec![0; num_envs * cfg.horizon],
-            leader_image: vec![0; num_envs * img],
-            leader_pose: vec![0; num_envs * 3],
+            obs: Observations::zeroed(num_envs, cfg.view_size, cfg.horizon),
             follower_pose: vec![0; num_envs * 3],
-            reward: vec![0.0; num_envs],
-            terminated: vec![false; num_envs],
-            truncated: vec![false; num_envs],
-            is_first: vec![false; num_envs],
             end: vec![EndReason::Running; num_envs],
             distance: vec![0; num_envs],
-            episode: vec![0; num_envs],
             episode_return: vec![0.0; num_envs],
         }
     }
 
-    /// Bytes in one view image.
-    pub fn image_len(&self) -> usize {
-        self.view_size * self.view_size * 3
+    /// Whether stream `i`'s episode ended on this step (terminated or truncated).
+    pub fn ended(&self, i: usize) -> bool {
+        self.obs.flag(i, flags::TERMINATED | flags::TRUNCATED)
     }
 
     fn write(&mut self, i: usize, env: &PersonFollowing, is_first: bool) {
-        let img = self.image_len();
-        self.ego_image[i * img..(i + 1) * img].copy_from_slice(env.ego_image());
-        self.leader_image[i * img..(i + 1) * img].copy_from_slice(env.leader_image());
+        write_observation(&mut self.obs, i, env, i, is_first);
         let f = env.follower();
-        let l = env.leader();
-        self.direction[i] = f.dir;
         self.follower_pose[i * 3..i * 3 + 3].copy_from_slice(&[f.x, f.y, f.dir as i32]);
-        self.leader_pose[i * 3..i * 3 + 3].copy_from_slice(&[l.x, l.y, l.dir as i32]);
-        let e = env.leader_estimate();
-        self.leader_known[i] = e.known;
-        self.leader_visible[i] = e.visible;
-        self.leader_vx[i] = e.vx;
-        self.leader_vy[i] = e.vy;
-        self.leader_heading[i] = e.heading;
-        self.leader_age[i] = e.age;
-        let h = self.horizon;
-        self.plan[i * h..(i + 1) * h].copy_from_slice(env.plan());
         let s = env.last_step();
-        self.reward[i] = s.reward as f32;
-        self.terminated[i] = s.terminated;
-        self.truncated[i] = s.truncated;
         self.end[i] = s.end;
         self.distance[i] = s.distance;
-        self.is_first[i] = is_first;
-        self.episode[i] = env.episode();
         self.episode_return[i] = env.episode_return() as f32;
     }
+}
+
+/// Writes what `env` (stream `stream` of its batch) shows now into row `row` of `out`; `is_first`
+/// marks the first observation of an episode. The one place a task state becomes a record row.
+pub fn write_observation(
+    out: &mut Observations,
+    row: usize,
+    env: &PersonFollowing,
+    stream: usize,
+    is_first: bool,
+) {
+    let (img, h) = (out.image_len(), out.horizon as usize);
+    let l = env.leader();
+    let e = env.leader_estimate();
+    let s = env.last_step();
+    out.episode[row] = episode_id(stream, env.episode());
+    out.ego_image[row * img..(row + 1) * img].copy_from_slice(env.ego_image());
+    out.direction[row] = env.follower().dir;
+    out.reward[row] = s.reward as f32;
+    out.flags[row] = (s.terminated as u8 * flags::TERMINATED)
+        | (s.truncated as u8 * flags::TRUNCATED)
+        | (is_first as u8 * flags::IS_FIRST)
+        | (e.visible as u8 * flags::VISIBLE)
+        | (e.known as u8 * flags::KNOWN);
+    out.leader.vx[row] = e.vx;
+    out.leader.vy[row] = e.vy;
+    out.leader.heading[row] = e.heading;
+    out.leader.age[row] = e.age;
+    out.plan[row * h..(row + 1) * h].copy_from_slice(env.plan());
+    out.leader_image[row * img..(row + 1) * img].copy_from_slice(env.leader_image());
+    out.leader_pose[row * 3..row * 3 + 3].copy_from_slice(&[l.x, l.y, l.dir as i32]);
 }
 
 /// B person-following streams in lockstep.

@@ -9,7 +9,7 @@ pub mod plan;
 #[cfg(test)]
 mod tests;
 
-pub use batch::{BatchEnv, BatchObs};
+pub use batch::{BatchEnv, BatchObs, write_observation};
 pub use config::{ConfigError, PersonFollowingConfig, RewardConfig};
 pub use person_following::{
     EndReason, LeaderEstimate, NUM_ACTIONS, PersonFollowing, TaskError, TaskStep, scripted_follower,

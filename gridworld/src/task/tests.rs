@@ -8,6 +8,7 @@
 
 use std::collections::{HashMap, HashSet, VecDeque};
 
+use obs::flags;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -1066,26 +1067,20 @@ fn last_seen_pose_follows_the_follower_by_dead_reckoning() {
 /// Names of the `BatchObs` fields in which `a` and `b` differ (rewards compared bit for bit).
 fn obs_diff(a: &BatchObs, b: &BatchObs) -> Vec<&'static str> {
     let bits = |v: &[f32]| v.iter().map(|r| r.to_bits()).collect::<Vec<_>>();
+    let (x, y) = (&a.obs, &b.obs);
     let fields = [
-        ("ego_image", a.ego_image == b.ego_image),
-        ("direction", a.direction == b.direction),
-        ("leader_known", a.leader_known == b.leader_known),
-        ("leader_visible", a.leader_visible == b.leader_visible),
-        ("leader_vx", a.leader_vx == b.leader_vx),
-        ("leader_vy", a.leader_vy == b.leader_vy),
-        ("leader_heading", a.leader_heading == b.leader_heading),
-        ("leader_age", a.leader_age == b.leader_age),
-        ("plan", a.plan == b.plan),
-        ("leader_image", a.leader_image == b.leader_image),
-        ("leader_pose", a.leader_pose == b.leader_pose),
+        ("ego_image", x.ego_image == y.ego_image),
+        ("direction", x.direction == y.direction),
+        ("flags", x.flags == y.flags),
+        ("leader", x.leader == y.leader),
+        ("plan", x.plan == y.plan),
+        ("leader_image", x.leader_image == y.leader_image),
+        ("leader_pose", x.leader_pose == y.leader_pose),
+        ("reward", bits(&x.reward) == bits(&y.reward)),
+        ("episode", x.episode == y.episode),
         ("follower_pose", a.follower_pose == b.follower_pose),
-        ("reward", bits(&a.reward) == bits(&b.reward)),
-        ("terminated", a.terminated == b.terminated),
-        ("truncated", a.truncated == b.truncated),
-        ("is_first", a.is_first == b.is_first),
         ("end", a.end == b.end),
         ("distance", a.distance == b.distance),
-        ("episode", a.episode == b.episode),
         ("episode_return", bits(&a.episode_return) == bits(&b.episode_return)),
     ];
     fields.into_iter().filter(|&(_, same)| !same).map(|(name, _)| name).collect()
@@ -1107,7 +1102,7 @@ fn batch_is_deterministic_per_seed_across_auto_resets() {
     e2.observe(&mut o2);
     e3.observe(&mut o3);
     assert_same_obs(&o1, &o2, "reset");
-    assert!(o1.is_first.iter().all(|&f| f));
+    assert!((0..b).all(|i| o1.obs.flag(i, flags::IS_FIRST)));
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let mut actions = vec![0u8; b];
     let mut resets = 0;
@@ -1119,7 +1114,7 @@ fn batch_is_deterministic_per_seed_across_auto_resets() {
         e3.step(&actions, &mut o3).unwrap();
         assert_same_obs(&o1, &o2, &format!("step {t}"));
         differs |= !obs_diff(&o1, &o3).is_empty();
-        resets += o1.is_first.iter().filter(|&&f| f).count();
+        resets += (0..b).filter(|&i| o1.obs.flag(i, flags::IS_FIRST)).count();
     }
     assert!(resets >= 8, "only {resets} auto-resets in 500 steps");
     assert!(differs, "seeds 11 and 12 gave the same 500 steps");
@@ -1145,27 +1140,26 @@ fn batch_auto_resets_on_the_next_step() {
         actions.iter_mut().for_each(|a| *a = rng.random_range(0..4));
         env.step(&actions, &mut out).unwrap();
         for (i, (env_i, steps_i)) in env.envs().iter().zip(&mut steps).enumerate() {
-            let ended = prev.terminated[i] || prev.truncated[i];
-            if ended {
+            if prev.ended(i) {
                 resets += 1;
                 *steps_i = 0;
-                assert!(out.is_first[i], "stream {i}");
-                assert_eq!(out.reward[i], 0.0);
-                assert!(!out.terminated[i] && !out.truncated[i]);
+                assert!(out.obs.flag(i, flags::IS_FIRST), "stream {i}");
+                assert_eq!(out.obs.reward[i], 0.0);
+                assert!(!out.ended(i));
                 assert_eq!(out.end[i], EndReason::Running);
-                assert_eq!(out.episode[i], prev.episode[i] + 1);
+                assert_eq!(out.obs.episode[i], prev.obs.episode[i] + 1);
                 assert_eq!(out.episode_return[i], 0.0);
                 assert_eq!(&out.follower_pose[i * 3..i * 3 + 3], &[1, 1, 0]);
                 assert_eq!(env_i.step_count(), 0);
             } else {
                 *steps_i += 1;
-                assert!(!out.is_first[i], "stream {i}");
-                assert_eq!(out.episode[i], prev.episode[i]);
+                assert!(!out.obs.flag(i, flags::IS_FIRST), "stream {i}");
+                assert_eq!(out.obs.episode[i], prev.obs.episode[i]);
                 assert_eq!(env_i.step_count(), *steps_i);
-                let want = prev.episode_return[i] + out.reward[i];
+                let want = prev.episode_return[i] + out.obs.reward[i];
                 assert!((out.episode_return[i] - want).abs() < 1e-3, "stream {i}: return");
             }
-            assert_eq!(out.episode[i], env_i.episode());
+            assert_eq!(out.obs.episode[i], obs::episode_id(i, env_i.episode()));
         }
         prev = out.clone();
     }

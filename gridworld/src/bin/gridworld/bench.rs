@@ -80,7 +80,7 @@ pub fn person_following_steps_per_s(envs: usize, seconds: f64) -> f64 {
                 *a = actions[(i * envs + k) & 0xFFFF];
             }
             batch.step(&acts, &mut out).unwrap();
-            black_box(&out.ego_image);
+            black_box(&out.obs.ego_image);
         })
     }
 }

@@ -34,7 +34,7 @@
 //!    stand-in for the learner (models, optimisers and a default-sized replay).
 //!
 //! Usage: `mbbench [--seconds S] [--quick]`; the `actor` binary must sit next to this one
-//! (`cargo build --release -p learner -p actor --bins`).
+//! (`cargo build --release -p harness -p actor --bins`).
 
 use std::net::TcpListener;
 use std::process::{Command, Stdio};
@@ -47,8 +47,10 @@ use clap::Parser;
 use learner::core::Learner;
 use learner::replay::Replay;
 use learner::trainer::Trainers;
+use models::belief::Condition;
 use node::RunConfig;
 use node::net::Join;
+use proto::ModelId;
 use proto::{ExperienceBatch, Keys};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -538,13 +540,13 @@ fn codec_cost(
 
 fn actor_inference(secs: f64) -> anyhow::Result<()> {
     let mut rows = Vec::new();
-    for belief in ["sb", "none"] {
+    for belief in [Condition::Sb, Condition::NoBelief] {
         let mut cfg = base_config();
-        cfg.belief = belief.into();
+        cfg.belief = belief;
         cfg.actor.send_every = 16;
         let trainers = Trainers::new(&cfg, Device::Cpu)?;
         let weights =
-            proto::MODELS.iter().map(|m| trainers.message(m, 1)).collect::<anyhow::Result<Vec<_>>>()?;
+            ModelId::ALL.iter().map(|&m| trainers.message(m, 1)).collect::<anyhow::Result<Vec<_>>>()?;
         for b in [1, 16, 64] {
             eprintln!("[mbbench] 2. actor: belief {belief}, B = {b}");
             cfg.actor.num_envs = b;
@@ -554,7 +556,7 @@ fn actor_inference(secs: f64) -> anyhow::Result<()> {
                     .apply(msg)
                     .with_context(|| format!("loading {} weights into the actor", msg.model))?;
             }
-            if !core.models.ready(&cfg.belief) {
+            if !core.models.ready(cfg.belief) {
                 bail!("the actor's models are not ready after loading all three weights messages");
             }
             for _ in 0..2 {
@@ -565,10 +567,9 @@ fn actor_inference(secs: f64) -> anyhow::Result<()> {
             let t0 = Instant::now();
             while steps < 3 || t0.elapsed().as_secs_f64() < secs {
                 let out = core.step()?;
-                let (inf, sh) =
-                    out.inference.context("the actor acted randomly although its weights are loaded")?;
-                inference += inf;
-                shift += sh;
+                let t = out.timing.context("the actor acted randomly although its weights are loaded")?;
+                inference += t.inference;
+                shift += t.shift;
                 batches += out.batch.is_some() as u64;
                 steps += 1;
             }
@@ -757,7 +758,7 @@ fn run_actor(exe: &std::path::Path, steps: u64, weights: bool) -> anyhow::Result
     let queryable = if weights {
         let trainers = Trainers::new(&cfg, Device::Cpu)?;
         let mut latest = Vec::new();
-        for model in proto::MODELS {
+        for model in ModelId::ALL {
             latest.push((keys.weights_latest(model), proto::encode(&trainers.message(model, 1)?)));
         }
         let q = stand_in

@@ -1,19 +1,19 @@
-//! `--serial`: the learner and N actors in one process and one thread, for debugging and tests.
+//! Serial mode: the learner and N actors in one process and one thread, for debugging and tests.
 //! The same [`ActorCore`] and [`Learner`] as the distributed run, the same wire encoding (every
-//! batch and weights message goes through `proto`'s encoder and decoder), no Zenoh and no clocks:
-//! the budget is counted in environment steps, so a seed gives the same run every time.
+//! batch and weights message goes through `proto`'s encoder and decoder), the same schedule
+//! ([`Learner::housekeeping`] and [`Learner::finish`]: evaluations, checkpoints, episode counting),
+//! no Zenoh and no clock: the budget is counted in environment steps and the schedule's wall time
+//! stays 0 (so its timed items, checkpoints and curve refreshes, happen once, at the end, and the
+//! CSVs carry no times), so a seed gives the same run, byte for byte, every time.
 
 use std::path::Path;
 
 use actor::ActorCore;
+use learner::core::Learner;
+use learner::records::Records;
 use node::RunConfig;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
-
-use crate::checkpoint;
-use crate::core::Learner;
-use crate::eval::evaluate;
-use crate::records::Records;
 
 /// What a serial run ended with (printed as one JSON line).
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -24,7 +24,7 @@ pub struct Summary {
     pub bridge_updates: u64,
     pub dqn_updates: u64,
     pub version: u64,
-    pub episodes: usize,
+    pub episodes: u64,
     pub mean_return: f64,
     pub last_eval_mean: Option<f64>,
     /// SHA-256 of the final DQN weights (variable names and f32 values, in name order).
@@ -38,17 +38,17 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
         "serial mode needs learner.max_env_steps > 0 (its budget)"
     );
     tch::set_num_threads(1);
-    crate::run::write_config(cfg, run_dir)?;
+    learner::run::write_config(cfg, run_dir)?;
     let device = tch::Device::Cpu;
     let mut learner = Learner::new(cfg, device)?;
     let mut records = Records::open(run_dir, &format!("{} - belief {} (serial)", cfg.run_id, cfg.belief))?;
-    let provider = models::belief::provider(&cfg.belief)?;
     let mut actors: Vec<ActorCore> = (0..num_actors.max(1) as u32)
         .map(|i| ActorCore::new(cfg, i, num_actors.max(1), device))
         .collect::<anyhow::Result<_>>()?;
     let limits = proto::Limits::default();
-    let mut returns = Vec::new();
-    let mut last_eval = None;
+    let (mut return_sum, mut last_eval) = (0.0, None);
+    // serial mode's clock (see the module doc)
+    let wall_s = 0.0;
     let deliver = |learner: &mut Learner, actors: &mut [ActorCore]| -> anyhow::Result<()> {
         for msg in learner.broadcast()? {
             let wire = proto::encode(&msg);
@@ -69,30 +69,22 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
                 learner.accept(&wire, Some(a.id)).map_err(|e| anyhow::anyhow!("own batch rejected: {e}"))?;
             }
             for e in a.take_finished() {
-                returns.push(e.episode_return as f64);
-                records.episode(0.0, learner.counters.env_steps, a.id, &e)?;
+                return_sum += e.episode_return as f64;
+                learner.record_episode(&mut records, wall_s, a.id, &e)?;
             }
         }
         let it = learner.iterate()?;
         if it.broadcast {
             deliver(&mut learner, &mut actors)?;
         }
-        let l = &cfg.learner;
-        if it.worked && l.eval_every > 0 && learner.counters.iterations.is_multiple_of(l.eval_every) {
-            let r = evaluate(&learner.trainers, &*provider, cfg, l.eval_episodes)?;
-            records.eval(
-                0.0,
-                learner.counters.env_steps,
-                learner.counters.iterations,
-                learner.counters.version,
-                &r,
-            )?;
+        let done = learner.housekeeping(&mut records, run_dir, wall_s)?;
+        if let Some(r) = done.evaluation {
             last_eval = Some(r.mean_return);
         }
     }
-    learner.counters.episodes = returns.len() as u64;
-    records.refresh()?;
-    checkpoint::save(&learner, run_dir, 0.0, 3)?;
+    if let (Some(r), _) = learner.finish(&mut records, run_dir, wall_s)? {
+        last_eval = Some(r.mean_return);
+    }
     // the tensors only: safetensors metadata is a hash map, its order differs between processes
     let mut hasher = Sha256::new();
     let vars = learner.trainers.dqn.online_vs().variables();
@@ -113,12 +105,8 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
         bridge_updates: c.bridge_updates,
         dqn_updates: c.dqn_updates,
         version: c.version,
-        episodes: returns.len(),
-        mean_return: if returns.is_empty() {
-            f64::NAN
-        } else {
-            returns.iter().sum::<f64>() / returns.len() as f64
-        },
+        episodes: c.episodes,
+        mean_return: if c.episodes == 0 { f64::NAN } else { return_sum / c.episodes as f64 },
         last_eval_mean: last_eval,
         dqn_sha256: format!("{:x}", hasher.finalize()),
     })

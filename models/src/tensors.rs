@@ -1,0 +1,116 @@
+//! The observation record as model input: [`ObsTensors`] is what the bridge trains on and what
+//! every belief provider reads, built from an [`obs::Observations`] in one place.
+
+use obs::{Observations, flags};
+use tch::{Device, Kind, Tensor};
+
+/// Width of the relative-pose features (see [`pose_features`]).
+pub const POSE_DIM: i64 = 8;
+
+/// A batch of observations as tensors on one device.
+pub struct ObsTensors {
+    /// [B, vs, vs] i64 object ids of the follower's view.
+    pub ego: Tensor,
+    /// [B, vs, vs] i64 object ids of the leader's view (privileged: only `perfect` and training
+    /// read it).
+    pub leader: Tensor,
+    /// [B, H] i64 the local planner's actions.
+    pub plan: Tensor,
+    /// [B, POSE_DIM] f32 the leader's relative pose.
+    pub pose: Tensor,
+}
+
+impl ObsTensors {
+    /// Every row of `obs`.
+    pub fn new(obs: &Observations, device: Device) -> ObsTensors {
+        let (b, h) = (obs.len() as i64, obs.horizon as i64);
+        ObsTensors {
+            ego: object_ids(&obs.ego_image, obs, device),
+            leader: object_ids(&obs.leader_image, obs, device),
+            plan: Tensor::from_slice(&obs.plan).view([b, h]).to_kind(Kind::Int64).to_device(device),
+            pose: pose_features(obs).to_device(device),
+        }
+    }
+}
+
+/// Object ids (channel 0) of an image column of `obs`: [B, vs, vs] i64 on `device`.
+pub fn object_ids(image: &[u8], obs: &Observations, device: Device) -> Tensor {
+    let (b, vs) = (obs.len() as i64, obs.view_size as i64);
+    Tensor::from_slice(image).view([b, vs, vs, 3]).select(-1, 0).to_kind(Kind::Int64).to_device(device)
+}
+
+/// The leader's relative pose as features [B, 8] f32 (SPEC §4): view column and row scaled by the
+/// view size, heading one-hot (4), visible flag, age scaled to [0, 1] (capped at 16 steps; never
+/// seen = 1).
+pub fn pose_features(obs: &Observations) -> Tensor {
+    let vs = obs.view_size as f32;
+    let p = &obs.leader;
+    let mut out = Vec::with_capacity(obs.len() * POSE_DIM as usize);
+    for i in 0..obs.len() {
+        out.push(p.vx[i] as f32 / vs);
+        out.push(p.vy[i] as f32 / vs);
+        for h in 0..4 {
+            out.push((p.heading[i] == h) as u8 as f32);
+        }
+        out.push(obs.flag(i, flags::VISIBLE) as u8 as f32);
+        out.push((p.age[i].min(16) as f32) / 16.0);
+    }
+    Tensor::from_slice(&out).view([obs.len() as i64, POSE_DIM])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn columns_become_tensors() {
+        let mut o = Observations::zeroed(2, 3, 2);
+        o.ego_image[..3].copy_from_slice(&[5, 1, 0]); // row 0, cell 0: object 5
+        o.leader_image[27 + 3 * 8] = 8; // row 1, cell 8: object 8
+        o.plan.copy_from_slice(&[0, 1, 2, 3]);
+        o.leader.vx.copy_from_slice(&[3, -6]);
+        o.leader.vy.copy_from_slice(&[0, 1]);
+        o.leader.heading.copy_from_slice(&[2, 0]);
+        o.leader.age.copy_from_slice(&[0, u16::MAX]);
+        o.flags.copy_from_slice(&[flags::VISIBLE | flags::KNOWN, 0]);
+        let t = ObsTensors::new(&o, Device::Cpu);
+        assert_eq!(t.ego.size(), vec![2, 3, 3]);
+        assert_eq!(t.ego.int64_value(&[0, 0, 0]), 5);
+        assert_eq!(t.leader.int64_value(&[1, 2, 2]), 8);
+        assert_eq!(Vec::<i64>::try_from(t.plan.flatten(0, -1)).unwrap(), vec![0, 1, 2, 3]);
+        let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(t.pose.get(i)).unwrap()).collect();
+        assert_eq!(rows[0], vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0]);
+        assert_eq!(rows[1], vec![-2.0, 1.0 / 3.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn pose_features_layout() {
+        let mut o = Observations::zeroed(5, 5, 1);
+        o.leader.vx.copy_from_slice(&[-2, 1, 0, 2, 0]);
+        o.leader.vy.copy_from_slice(&[3, 0, -1, 2, 0]);
+        o.leader.heading.copy_from_slice(&[0, 3, 1, 2, 1]);
+        o.flags.copy_from_slice(&[
+            flags::VISIBLE | flags::KNOWN,
+            flags::KNOWN,
+            0,
+            flags::VISIBLE | flags::KNOWN,
+            flags::KNOWN,
+        ]);
+        o.leader.age.copy_from_slice(&[0, 20, u16::MAX, 4, 16]);
+        let f = pose_features(&o);
+        assert_eq!(f.size(), vec![5, POSE_DIM]);
+        assert_eq!(f.kind(), Kind::Float);
+        let got: Vec<f32> = Vec::try_from(f.view([-1])).unwrap();
+        #[rustfmt::skip]
+        let want: [f32; 40] = [
+            -0.4, 0.6,  1., 0., 0., 0.,  1.,  0.0,
+             0.2, 0.0,  0., 0., 0., 1.,  0.,  1.0, // age 20 is capped at 16
+             0.0, -0.2, 0., 1., 0., 0.,  0.,  1.0, // never seen
+             0.4, 0.4,  0., 0., 1., 0.,  1.,  0.25,
+             0.0, 0.0,  0., 1., 0., 0.,  0.,  1.0,
+        ];
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((g - w).abs() < 1e-7, "feature {} of row {}: {g}, want {w}", i % 8, i / 8);
+        }
+    }
+}

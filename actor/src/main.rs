@@ -6,18 +6,14 @@ use std::path::PathBuf;
 use actor::run::{ActorOptions, run};
 use anyhow::Context;
 use clap::Parser;
-use node::RunConfig;
 use node::net::Join;
 
 #[derive(Parser, Debug)]
 #[command(about = "mindbridge actor: steps environments, acts on the learner's weights, sends experience")]
 struct Args {
-    /// Run config (TOML); defaults for every key not in it. The learner writes RUN_DIR/config.toml.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override a config key, e.g. --set actor.num_envs=64 (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    /// The run's config (the learner writes RUN_DIR/config.toml), overrides, belief condition.
+    #[command(flatten)]
+    run: node::cli::ConfigArgs,
     /// This actor's id (its environments are seeded seed + id).
     #[arg(long, default_value_t = 0)]
     id: u32,
@@ -47,7 +43,7 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     node::logging::init(args.log_json);
-    let cfg = RunConfig::load(args.config.as_deref(), &args.set).context("loading the run config")?;
+    let cfg = args.run.load(&[]).context("loading the run config")?;
     let join = match (&args.zenoh_config, args.connect.is_empty()) {
         (Some(path), _) => Join::File(path.clone()),
         (None, false) => Join::Connect(args.connect.clone()),

@@ -12,15 +12,8 @@ use node::net::Join;
 #[derive(Parser, Debug)]
 #[command(about = "mindbridge learner: trains world model, bridge and DQN from actors' experience")]
 struct Args {
-    /// Run config (TOML); every key not in it keeps its default (see --print-config).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override a config key, e.g. --set learner.max_seconds=60 (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
-    /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
-    #[arg(long)]
-    belief: Option<models::belief::Condition>,
+    #[command(flatten)]
+    run: node::cli::ConfigArgs,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -98,14 +91,8 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     node::logging::init(args.log_json);
-    let mut set = args.set.clone();
-    if let Some(b) = &args.belief {
-        set.push(format!("belief={b}"));
-    }
-    if let Some(l) = &args.listen {
-        set.push(format!("net.listen={l:?}"));
-    }
-    let cfg = RunConfig::load(args.config.as_deref(), &set).context("loading the run config")?;
+    let listen: Vec<String> = args.listen.iter().map(|l| format!("net.listen={l:?}")).collect();
+    let cfg = args.run.load(&listen).context("loading the run config")?;
     if args.print_config {
         print!("{}", cfg.to_toml());
         return Ok(());

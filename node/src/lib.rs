@@ -2,6 +2,7 @@
 //! session set-up, the Prometheus endpoint, logging and shutdown signals. No learning math lives
 //! here (that is `models`) and no message layout (that is `proto`).
 
+pub mod cli;
 pub mod config;
 pub mod logging;
 pub mod metrics;

@@ -135,20 +135,10 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
         return Err(Reject::invalid("view_size", format!("{} is even, views are odd", o.view_size)));
     }
     in_range("horizon", o.horizon, 1, limits.max_horizon)?;
-    // Destructured so that a new column fails to compile here until it is checked.
-    let Observations {
-        view_size: _,
-        horizon: _,
-        episode,
-        ego_image,
-        direction,
-        reward,
-        flags,
-        leader: RelativePose { vx, vy, heading, age },
-        plan,
-        leader_image,
-        leader_pose,
-    } = o;
+    let (episode, ego_image, direction, reward, flags) =
+        (&o.episode, &o.ego_image, &o.direction, &o.reward, &o.flags);
+    let RelativePose { vx, vy, heading, age } = &o.leader;
+    let (plan, leader_image, leader_pose) = (&o.plan, &o.leader_image, &o.leader_pose);
     // Lengths first: everything below indexes by them. With the default limits the products stay
     // below 2^32; with any u16/u8 header they fit a 64-bit usize.
     let img = rows * o.image_len();

@@ -9,20 +9,12 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
-use node::RunConfig;
 
 #[derive(Parser, Debug)]
 #[command(about = "mindbridge serial mode: learner and actors in one deterministic process")]
 struct Args {
-    /// Run config (TOML); every key not in it keeps its default (`learner --print-config`).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override a config key, e.g. --set learner.max_env_steps=20000 (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
-    /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
-    #[arg(long)]
-    belief: Option<models::belief::Condition>,
+    #[command(flatten)]
+    run: node::cli::ConfigArgs,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -37,11 +29,7 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     node::logging::init(args.log_json);
-    let mut set = args.set.clone();
-    if let Some(b) = &args.belief {
-        set.push(format!("belief={b}"));
-    }
-    let cfg = RunConfig::load(args.config.as_deref(), &set).context("loading the run config")?;
+    let cfg = args.run.load(&[]).context("loading the run config")?;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
     let summary = harness::serial::run(&cfg, &run_dir, args.actors.max(1))?;
     println!("SUMMARY {}", serde_json::to_string(&summary)?);

@@ -47,7 +47,7 @@ enum Cmd {
         #[arg(long)]
         constant_lr: bool,
         /// Override a world-model setting, KEY=VALUE (repeatable; keys as in
-        /// `WorldModelConfig`, e.g. `--wm trans_hidden=128`; the value is read as JSON, else as
+        /// `WorldModelConfig`, e.g. `--wm trans_hidden=128` or `--wm tau.end=0.25`; the value is read as TOML, else as
         /// a string).
         #[arg(long = "wm", value_name = "KEY=VALUE")]
         wm_overrides: Vec<String>,

@@ -1,0 +1,34 @@
+//! The command-line flags every binary that loads a run config takes: `--config`, `--set` and
+//! `--belief`, in one `clap` group so the learner, the actor and `mbserial` read them alike.
+
+use std::path::PathBuf;
+
+use models::belief::Condition;
+
+use crate::config::{ConfigError, RunConfig};
+
+/// `--config FILE --set KEY=VALUE… --belief CONDITION`.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct ConfigArgs {
+    /// Run config (TOML); every key not in it keeps its default (`learner --print-config`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override a config key, e.g. --set learner.max_seconds=60 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
+    #[arg(long)]
+    pub belief: Option<Condition>,
+}
+
+impl ConfigArgs {
+    /// The config these flags name, with `extra` overrides applied after `--set`'s.
+    pub fn load(&self, extra: &[String]) -> Result<RunConfig, ConfigError> {
+        let mut set = self.set.clone();
+        if let Some(b) = self.belief {
+            set.push(format!("belief={b}"));
+        }
+        set.extend_from_slice(extra);
+        RunConfig::load(self.config.as_deref(), &set)
+    }
+}

@@ -114,9 +114,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     })?;
     tracing::info!(actor = opts.id, metrics = %format!("http://{metrics_addr}/metrics"), "actor starting");
     if let Some(path) = &opts.metrics_file {
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, metrics_addr.to_string())
-            .and_then(|()| std::fs::rename(&tmp, path))
+        models::fsio::write_atomic(path, metrics_addr.to_string().as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
 

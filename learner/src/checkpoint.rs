@@ -10,6 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use models::fsio;
 use serde::{Deserialize, Serialize};
 
 use crate::core::{Counters, Learner};
@@ -25,17 +26,6 @@ pub struct State {
     pub wall_seconds: f64,
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)
-}
-
 /// Writes a checkpoint of `learner` under `run_dir`; keeps the newest `keep`.
 pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -> anyhow::Result<PathBuf> {
     let root = run_dir.join("checkpoints");
@@ -47,7 +37,7 @@ pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -
     std::fs::create_dir_all(&tmp)?;
     for model in proto::MODELS {
         let (bytes, _) = learner.trainers.export(model, learner.counters.version)?;
-        write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
+        fsio::write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
     }
     let state = State {
         counters: learner.counters.clone(),
@@ -57,10 +47,12 @@ pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -
         config_toml: learner.cfg.to_toml(),
         wall_seconds,
     };
-    write_atomic(&tmp.join("state.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
+    fsio::write_atomic(&tmp.join("state.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::rename(&tmp, &dir).with_context(|| format!("publishing checkpoint {}", dir.display()))?;
-    write_atomic(&root.join("LATEST"), name.as_bytes())?;
+    // The folder's rename is durable before LATEST can name it.
+    fsio::sync_dir(&root).with_context(|| format!("syncing {}", root.display()))?;
+    fsio::write_atomic(&root.join("LATEST"), name.as_bytes())?;
     // prune the oldest
     let mut all: Vec<String> = std::fs::read_dir(&root)?
         .filter_map(|e| e.ok())

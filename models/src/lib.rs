@@ -12,6 +12,7 @@ pub mod bridge;
 pub mod device;
 pub mod dqn;
 pub mod entmax;
+pub mod fsio;
 pub mod gumbel;
 pub mod pretrain;
 pub mod rollouts;

@@ -21,7 +21,6 @@
 //! model exactly as it was, so an actor keeps acting on its last good weights.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, Metadata, SafeTensors, View};
@@ -238,12 +237,15 @@ pub fn from_bytes(
     Ok(parsed.meta)
 }
 
-/// Writes [`to_bytes`] to `path` atomically: a temporary file in the same folder, synced, then renamed
-/// over `path`, so a reader never sees half a file.
+/// Writes [`to_bytes`] to `path` with [`crate::fsio::write_atomic`], so a reader never sees half a file.
 pub fn save_file(vs: &nn::VarStore, meta: &WeightsMeta, path: impl AsRef<Path>) -> Result<(), WeightsError> {
     let path = path.as_ref();
     let bytes = to_bytes(vs, meta).map_err(|e| in_file(path, e))?;
-    write_atomic(path, &bytes)
+    crate::fsio::write_atomic(path, &bytes).map_err(|source| WeightsError::Io {
+        action: "write",
+        path: path.into(),
+        source,
+    })
 }
 
 /// Reads a weights file written by [`save_file`] into `vs`, as [`from_bytes`] does.
@@ -422,35 +424,6 @@ fn hex(bytes: &[u8]) -> String {
 
 fn in_file(path: &Path, e: WeightsError) -> WeightsError {
     WeightsError::File { path: path.into(), source: Box::new(e) }
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WeightsError> {
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let io = |action, source| WeightsError::Io { action, path: path.into(), source };
-    let name = path
-        .file_name()
-        .ok_or_else(|| WeightsError::Invalid(format!("weights path {} names no file", path.display())))?;
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(".{}.tmp.{}.{n}", name.to_string_lossy(), std::process::id()));
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()
-    };
-    if let Err(e) = write() {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io("write", e));
-    }
-    if let Err(e) = std::fs::rename(&tmp, path) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io("rename a temporary file onto", e));
-    }
-    // Make the rename itself durable; not every platform lets a folder be opened and synced.
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
 }
 
 #[cfg(test)]

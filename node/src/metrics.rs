@@ -1,17 +1,20 @@
 //! The Prometheus endpoint every process serves: `GET /metrics` (text exposition format) and
-//! `GET /healthz`. A deliberately small HTTP/1.1 responder on a tokio listener: scrapes are rare
-//! and tiny, and a full HTTP stack would double the build for two routes.
+//! `GET /healthz`, served by axum (HTTP/1.1 only) on the process's tokio runtime.
 //!
 //! Metric names follow Prometheus conventions (SPEC §6): base units, counters end in `_total`,
 //! labels only from bounded sets (model names, rejection reasons).
 
 use std::net::SocketAddr;
 
+use axum::Router;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::IntoResponse;
+use axum::routing::get;
 use prometheus::{
     Encoder, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts,
     Registry, TextEncoder,
 };
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// A registry plus constructors that register as they build (names get the `mindbridge_` prefix).
 #[derive(Clone)]
@@ -87,51 +90,21 @@ pub async fn serve(addr: &str, set: MetricSet) -> anyhow::Result<SocketAddr> {
         anyhow::anyhow!("binding the metrics endpoint {addr}: {e} (pick another --metrics-addr)")
     })?;
     let bound = listener.local_addr()?;
+    let app = Router::new()
+        .route("/metrics", get(metrics))
+        .route("/healthz", get(|| async { "ok\n" }))
+        .fallback(|| async { (StatusCode::NOT_FOUND, "try /metrics or /healthz\n") })
+        .with_state(set);
     tokio::spawn(async move {
-        loop {
-            let Ok((mut stream, _)) = listener.accept().await else { continue };
-            let set = set.clone();
-            tokio::spawn(async move {
-                let mut buf = vec![0u8; 2048];
-                let mut len = 0;
-                // read the request head (we need only the request line), bounded in size and time
-                let read = tokio::time::timeout(std::time::Duration::from_secs(5), async {
-                    while len < buf.len() {
-                        let n = stream.read(&mut buf[len..]).await?;
-                        if n == 0 {
-                            break;
-                        }
-                        len += n;
-                        if buf[..len].windows(4).any(|w| w == b"\r\n\r\n") {
-                            break;
-                        }
-                    }
-                    Ok::<_, std::io::Error>(())
-                })
-                .await;
-                if !matches!(read, Ok(Ok(()))) {
-                    return;
-                }
-                let head = String::from_utf8_lossy(&buf[..len]);
-                let mut parts = head.split_whitespace();
-                let (method, path) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
-                let (status, ctype, body) = match (method, path) {
-                    ("GET", "/metrics") => ("200 OK", "text/plain; version=0.0.4", set.render()),
-                    ("GET", "/healthz") => ("200 OK", "text/plain", b"ok\n".to_vec()),
-                    ("GET", _) => ("404 Not Found", "text/plain", b"try /metrics or /healthz\n".to_vec()),
-                    _ => ("405 Method Not Allowed", "text/plain", b"GET only\n".to_vec()),
-                };
-                let header = format!(
-                    "HTTP/1.1 {status}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-                    body.len()
-                );
-                let _ = stream.write_all(header.as_bytes()).await;
-                let _ = stream.write_all(&body).await;
-                let _ = stream.shutdown().await;
-            });
+        if let Err(e) = axum::serve(listener, app).await {
+            tracing::error!(%bound, "the metrics endpoint stopped: {e}");
         }
     });
     Ok(bound)
+}
+
+async fn metrics(State(set): State<MetricSet>) -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], set.render())
 }
 
 /// Resident set size of this process in bytes (Linux `/proc/self/statm`), 0 where unknown.
@@ -141,4 +114,50 @@ pub fn rss_bytes() -> u64 {
         .ok()
         .and_then(|s| s.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))
         .map_or(0, |pages| pages * page)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    /// A raw HTTP/1.1 GET, as a scraper sends it; returns the status line, headers and body.
+    async fn get(addr: SocketAddr, path: &str) -> (String, String, String) {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+        s.write_all(req.as_bytes()).await.unwrap();
+        let mut text = String::new();
+        s.read_to_string(&mut text).await.unwrap();
+        let (head, body) = text.split_once("\r\n\r\n").expect("a response head");
+        let (status, headers) = head.split_once("\r\n").unwrap_or((head, ""));
+        (status.into(), headers.to_ascii_lowercase(), body.into())
+    }
+
+    #[tokio::test]
+    async fn serves_metrics_and_health_and_404_elsewhere() {
+        let set = MetricSet::new("test");
+        set.counter("probes_total", "Probes").inc_by(3);
+        let addr = serve("127.0.0.1:0", set).await.unwrap();
+        assert_ne!(addr.port(), 0);
+
+        let (status, headers, body) = get(addr, "/metrics").await;
+        assert_eq!(status, "HTTP/1.1 200 OK");
+        assert!(headers.contains("content-type: text/plain; version=0.0.4"), "{headers}");
+        assert!(body.contains("mindbridge_probes_total 3"), "{body}");
+        assert!(body.contains("role=\"test\""), "{body}");
+
+        let (status, _, body) = get(addr, "/healthz").await;
+        assert_eq!((status.as_str(), body.as_str()), ("HTTP/1.1 200 OK", "ok\n"));
+
+        let (status, _, body) = get(addr, "/nope").await;
+        assert_eq!(status, "HTTP/1.1 404 Not Found");
+        assert!(body.contains("/metrics"), "{body}");
+    }
+
+    #[tokio::test]
+    async fn a_taken_port_is_an_error_that_says_what_to_do() {
+        let taken = serve("127.0.0.1:0", MetricSet::new("a")).await.unwrap();
+        let err = serve(&taken.to_string(), MetricSet::new("b")).await.unwrap_err().to_string();
+        assert!(err.contains("--metrics-addr"), "{err}");
+    }
 }

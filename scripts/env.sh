@@ -69,8 +69,18 @@ mb_setup_zenohd() {
         --root "$MINDBRIDGE_CACHE/zenohd" --target-dir "$MINDBRIDGE_CACHE/zenohd-target"
 }
 
+# The learner's charts read their font at run time (learner/src/plot.rs); without it they have no text.
+MB_FONT=/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf
+mb_setup_font() {
+    [ -f "$MB_FONT" ] && return 0
+    mb_log "installing fonts-dejavu-core (the charts' font, $MB_FONT) ..."
+    { apt-get update -qq && apt-get install -y -qq fonts-dejavu-core >/dev/null; } ||
+        mb_log "could not install fonts-dejavu-core: charts will be drawn without text"
+}
+
 mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python
     mb_setup_cargo
+    mb_setup_font
 }

@@ -1,15 +1,24 @@
-//! Line charts rendered straight to PNG, for the learner's training curves.
+//! Line charts of the learner's training curves, drawn with `plotters` to PNG and SVG.
 //!
 //! The learner refreshes "episode return vs env steps" while it trains, so whoever watches a run opens one
-//! file and sees progress, with no Python or plotting stack on the training machine. Hence the module needs
-//! nothing but `png`: an RGB canvas, a hand-drawn bitmap font (5×7 capitals and digits in a 5×9 cell whose
-//! two extra rows hold descenders), "nice" 1/2/5×10^k ticks and 2 px lines. The file is written to a
-//! temporary sibling and renamed, so a viewer that reloads it mid-run never sees half a PNG.
+//! file and sees progress, with no Python or plotting stack on the training machine. plotters draws; this
+//! module only decides what a chart of ours looks like: axes rounded outwards to 1/2/5×10^k ticks with short
+//! k/M/G labels, a grid, a line at y = 0, 2 px lines (dashed on request) and a legend in the emptiest corner.
+//!
+//! Text needs a TrueType font, read once at run time from [`FONT_PATH`] (Debian's `fonts-dejavu-core`,
+//! which `scripts/setup` installs) or from the file `MINDBRIDGE_FONT` names. Without one the charts are
+//! still drawn, without any text, after one warning. PNGs are encoded with the `png` crate from plotters'
+//! RGB buffer (plotters' own encoder would pull in `image`); files are replaced atomically
+//! ([`models::fsio::write_atomic`]), so a viewer that reloads one mid-run never sees half a file.
 
-use std::fs;
 use std::io;
-use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
 
 /// One line of a chart.
 pub struct Series<'a> {
@@ -23,7 +32,8 @@ pub struct Series<'a> {
     pub dashed: bool,
 }
 
-/// Renders `series` into a `width`×`height` RGB PNG at `path`, written atomically (temp file + rename).
+/// Renders `series` into a `width`×`height` chart at `path`, replaced atomically: an SVG document when
+/// `path` ends in `.svg` (text as `<text>` in the viewer's sans-serif font), an RGB PNG otherwise.
 pub fn line_chart(
     path: &Path,
     title: &str,
@@ -33,22 +43,13 @@ pub fn line_chart(
     width: u32,
     height: u32,
 ) -> io::Result<()> {
-    if !(1..=MAX_SIDE).contains(&width) || !(1..=MAX_SIDE).contains(&height) {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!("chart size {width}x{height} is out of range: each side must be 1..={MAX_SIDE} pixels"),
-        ));
-    }
-    let (canvas, _) = render(title, x_label, y_label, series, width, height);
-    let mut png_bytes = Vec::new();
-    let mut encoder = png::Encoder::new(&mut png_bytes, width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder.set_compression(png::Compression::Fast);
-    let mut writer = encoder.write_header()?;
-    writer.write_image_data(&canvas.px)?;
-    writer.finish()?;
-    write_atomically(path, &png_bytes)
+    let chart = Chart { title, x_label, y_label, series, width, height, text: text_available() };
+    let bytes = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")) {
+        chart.render_svg()?.into_bytes()
+    } else {
+        encode_png(&chart.render_rgb()?.0, width, height)?
+    };
+    write(path, &bytes)
 }
 
 /// Running median of `ys` over a trailing window of `window` points (for smoothing noisy returns).
@@ -79,167 +80,350 @@ fn median(ys: &mut [f64]) -> f64 {
     if ys.len() % 2 == 1 { ys[mid] } else { (ys[mid - 1] + ys[mid]) / 2.0 }
 }
 
+/// Where the chart font is read from unless `MINDBRIDGE_FONT` names another TrueType file.
+pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+/// The family the font is registered as, and the one the SVGs ask their viewer for.
+const FAMILY: &str = "sans-serif";
+/// A family that is never registered: text styles use it when there is no font, so that drawing any
+/// text by mistake is an error (which the tests would see) rather than silently using a font.
+const NO_FONT: &str = "mindbridge-no-font";
+
 /// Largest accepted side, so a typo cannot ask for gigabytes of canvas.
 const MAX_SIDE: u32 = 16_384;
 /// Intervals per axis the tick step aims for.
 const TARGET_TICKS: usize = 5;
-/// Dash pattern of dashed series, in pixels along the line: `DASH_ON` drawn out of every `DASH_PERIOD`.
-const DASH_PERIOD: f64 = 12.0;
-const DASH_ON: f64 = 7.0;
+/// Dash pattern of dashed series, in pixels: a dash, then a gap.
+const DASH: u32 = 7;
+const GAP: u32 = 5;
 
-const WHITE: [u8; 3] = [255, 255, 255];
-const INK: [u8; 3] = [25, 25, 25];
-const FRAME: [u8; 3] = [60, 60, 60];
-const GRID: [u8; 3] = [228, 228, 228];
-const ZERO_LINE: [u8; 3] = [175, 175, 175];
-const LEGEND_BORDER: [u8; 3] = [170, 170, 170];
+const INK: RGBColor = RGBColor(25, 25, 25);
+const FRAME: RGBColor = RGBColor(60, 60, 60);
+const GRID: RGBColor = RGBColor(228, 228, 228);
+const ZERO_LINE: RGBColor = RGBColor(175, 175, 175);
+const LEGEND_BORDER: RGBColor = RGBColor(170, 170, 170);
 
-/// An RGB8 image, row-major, top row first.
-struct Canvas {
-    w: i64,
-    h: i64,
-    px: Vec<u8>,
-}
-
-/// An inclusive pixel rectangle.
-#[derive(Clone, Copy, Debug)]
-struct Rect {
-    left: i64,
-    top: i64,
-    right: i64,
-    bottom: i64,
-}
-
-impl Rect {
-    fn contains(&self, x: i64, y: i64) -> bool {
-        (self.left..=self.right).contains(&x) && (self.top..=self.bottom).contains(&y)
-    }
-}
-
-impl Canvas {
-    fn new(w: u32, h: u32) -> Self {
-        Canvas { w: w.into(), h: h.into(), px: WHITE.repeat(w as usize * h as usize) }
-    }
-
-    fn bounds(&self) -> Rect {
-        Rect { left: 0, top: 0, right: self.w - 1, bottom: self.h - 1 }
-    }
-
-    fn get(&self, x: i64, y: i64) -> Option<[u8; 3]> {
-        if !self.bounds().contains(x, y) {
-            return None;
-        }
-        let i = ((y * self.w + x) * 3) as usize;
-        Some([self.px[i], self.px[i + 1], self.px[i + 2]])
-    }
-
-    fn set(&mut self, x: i64, y: i64, rgb: [u8; 3]) {
-        if self.bounds().contains(x, y) {
-            let i = ((y * self.w + x) * 3) as usize;
-            self.px[i..i + 3].copy_from_slice(&rgb);
-        }
-    }
-
-    /// Fills the inclusive rectangle `r`.
-    fn fill(&mut self, r: Rect, rgb: [u8; 3]) {
-        for y in r.top.max(0)..=r.bottom.min(self.h - 1) {
-            for x in r.left.max(0)..=r.right.min(self.w - 1) {
-                self.set(x, y, rgb);
+/// Whether the chart font is registered with plotters; loads it on first use, and warns once if it
+/// cannot be.
+fn text_available() -> bool {
+    static LOADED: OnceLock<bool> = OnceLock::new();
+    *LOADED.get_or_init(|| {
+        let path =
+            std::env::var_os("MINDBRIDGE_FONT").map_or_else(|| PathBuf::from(FONT_PATH), PathBuf::from);
+        match register(&path) {
+            Ok(()) => true,
+            Err(e) => {
+                tracing::warn!("{e}; charts are drawn without text");
+                false
             }
         }
+    })
+}
+
+/// Registers the TrueType file at `path` as [`FAMILY`]. The bytes are leaked: plotters keeps
+/// `&'static` fonts, and this runs once per process.
+fn register(path: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(path).map_err(|e| {
+        format!(
+            "cannot read the chart font {}: {e} (install fonts-dejavu-core, as scripts/setup does, \
+             or set MINDBRIDGE_FONT to a .ttf file)",
+            path.display()
+        )
+    })?;
+    plotters::style::register_font(FAMILY, FontStyle::Normal, Box::leak(bytes.into_boxed_slice())).map_err(
+        |_| format!("{} is not a TrueType font (set MINDBRIDGE_FONT to a .ttf file)", path.display()),
+    )
+}
+
+fn write(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    models::fsio::write_atomic(path, bytes)
+        .map_err(|e| io::Error::new(e.kind(), format!("writing chart {}: {e}", path.display())))
+}
+
+fn encode_png(rgb: &[u8], width: u32, height: u32) -> io::Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()?;
+    Ok(bytes)
+}
+
+fn plotting_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> io::Error {
+    io::Error::other(format!("drawing the chart: {e}"))
+}
+
+/// Everything one chart shows.
+struct Chart<'a> {
+    title: &'a str,
+    x_label: &'a str,
+    y_label: &'a str,
+    series: &'a [Series<'a>],
+    width: u32,
+    height: u32,
+    /// Whether a font is available; without one the chart has no text at all.
+    text: bool,
+}
+
+impl Chart<'_> {
+    fn check_size(&self) -> io::Result<()> {
+        if (1..=MAX_SIDE).contains(&self.width) && (1..=MAX_SIDE).contains(&self.height) {
+            return Ok(());
+        }
+        Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!(
+                "chart size {}x{} is out of range: each side must be 1..={MAX_SIDE} pixels",
+                self.width, self.height
+            ),
+        ))
     }
 
-    fn outline(&mut self, r: Rect, rgb: [u8; 3]) {
-        self.fill(Rect { bottom: r.top, ..r }, rgb);
-        self.fill(Rect { top: r.bottom, ..r }, rgb);
-        self.fill(Rect { right: r.left, ..r }, rgb);
-        self.fill(Rect { left: r.right, ..r }, rgb);
+    /// The chart as RGB8 pixels, row-major, top row first, and where its plot area went.
+    fn render_rgb(&self) -> io::Result<(Vec<u8>, Layout)> {
+        self.check_size()?;
+        let mut rgb = vec![0; self.width as usize * self.height as usize * 3];
+        let root = BitMapBackend::with_buffer(&mut rgb, (self.width, self.height)).into_drawing_area();
+        let layout = self.draw(&root, false).map_err(plotting_error)?;
+        root.present().map_err(plotting_error)?;
+        drop(root);
+        Ok((rgb, layout))
     }
 
-    /// Draws `text` with its cell's top-left corner at `(x, y)`, each font pixel a `scale`² block.
-    fn text(&mut self, x: i64, y: i64, text: &str, scale: i64, rgb: [u8; 3]) {
-        self.glyph_pixels(text, scale, |gx, gy| (x + gx, y + gy), rgb);
+    fn render_svg(&self) -> io::Result<String> {
+        self.check_size()?;
+        let mut svg = String::new();
+        let root = SVGBackend::with_string(&mut svg, (self.width, self.height)).into_drawing_area();
+        self.draw(&root, true).map_err(plotting_error)?;
+        root.present().map_err(plotting_error)?;
+        drop(root);
+        Ok(svg)
     }
 
-    /// Draws `text` turned 90° counter-clockwise (reading upwards), its box's top-left corner at `(x, y)`.
-    fn text_up(&mut self, x: i64, y: i64, text: &str, scale: i64, rgb: [u8; 3]) {
-        let len = text_width(text, scale);
-        self.glyph_pixels(text, scale, |gx, gy| (x + gy, y + len - 1 - gx), rgb);
-    }
+    /// Draws the chart on `root`. `joined_paths`: lines as polylines (for SVG, whose viewers join wide
+    /// lines well) rather than as separate segments.
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+        joined_paths: bool,
+    ) -> Result<Layout, DrawingAreaErrorKind<DB::ErrorType>> {
+        root.fill(&WHITE)?;
+        let points = || self.series.iter().flat_map(|s| s.points.iter()).filter(|p| drawable(**p));
+        let x = nice_ticks(data_range(points().map(|p| p.0)), TARGET_TICKS);
+        let y = nice_ticks(data_range(points().map(|p| p.1)), TARGET_TICKS);
+        let sizes = self.text.then(|| self.decoration(root, &x, &y)).transpose()?.flatten();
+        let family = if sizes.is_some() { FAMILY } else { NO_FONT };
+        let font = sizes.as_ref().map_or(12, |d| d.font);
 
-    fn glyph_pixels(&mut self, text: &str, scale: i64, place: impl Fn(i64, i64) -> (i64, i64), rgb: [u8; 3]) {
-        for (i, c) in text.chars().enumerate() {
-            let origin = i as i64 * GLYPH_ADVANCE * scale;
-            for (row, bits) in glyph(c).iter().enumerate() {
-                for col in 0..GLYPH_W {
-                    if bits & (0x10 >> col) == 0 {
-                        continue;
+        let mut builder = ChartBuilder::on(root);
+        if let Some(d) = &sizes {
+            builder
+                .margin_top(d.pad)
+                .margin_bottom(d.pad)
+                .margin_left(d.pad)
+                .margin_right(d.right)
+                .x_label_area_size(d.x_area)
+                .y_label_area_size(d.y_area);
+            if !self.title.is_empty() {
+                builder.caption(self.title, (FAMILY, d.title).into_font().color(&INK));
+            }
+        }
+        let mut chart = builder.build_cartesian_2d(x, y)?;
+        let label_style = (family, font).into_font().color(&INK);
+        let (x_label, y_label) = (|v: &f64| x.label(*v), |v: &f64| y.label(*v));
+        let mut mesh = chart.configure_mesh();
+        mesh.bold_line_style(GRID)
+            .axis_style(FRAME)
+            .label_style(label_style.clone())
+            .axis_desc_style(label_style.clone())
+            .x_label_formatter(&x_label)
+            .y_label_formatter(&y_label);
+        if sizes.is_some() {
+            mesh.x_desc(self.x_label).y_desc(self.y_label);
+        }
+        mesh.draw()?;
+        if y.lo < 0.0 && y.hi > 0.0 {
+            chart.draw_series(std::iter::once(PathElement::new([(x.lo, 0.0), (x.hi, 0.0)], ZERO_LINE)))?;
+        }
+        chart.draw_series(std::iter::once(Rectangle::new([(x.lo, y.hi), (x.hi, y.lo)], FRAME)))?;
+
+        let stroke = sizes.as_ref().map_or(2, |d| d.stroke);
+        let (px, py) = chart.plotting_area().get_pixel_range();
+        let pixel =
+            |p: (f64, f64)| (x.map(&p.0, (px.start, px.end - 1)), y.map(&p.1, (py.end - 1, py.start)));
+        for s in self.series {
+            let pts = thin(s.points.iter().copied().filter(|&p| drawable(p)), pixel);
+            let style = RGBColor(s.rgb[0], s.rgb[1], s.rgb[2]).stroke_width(stroke);
+            if let [only] = pts[..] {
+                // A lone point (or many on one pixel) has no segment to draw: mark it with a dot.
+                chart.draw_series(std::iter::once(Circle::new(only, 2 * stroke, style.filled())))?;
+            }
+            let drawn = if s.dashed {
+                chart.draw_series(DashedLineSeries::new(pts, DASH * stroke / 2, GAP * stroke / 2, style))?
+            } else if joined_paths {
+                chart.draw_series(LineSeries::new(pts, style))?
+            } else {
+                // plotters rasterises a wide polyline as one polygon whose joins spike far past acute turns
+                // (a noisy return curve is all acute turns); separate segments have no joins.
+                chart.draw_series(pts.windows(2).map(|w| PathElement::new([w[0], w[1]], style)))?
+            };
+            if sizes.is_some() && !s.label.is_empty() {
+                let (w, dashed) = (10 * stroke as i32, s.dashed);
+                drawn.label(s.label).legend(move |(lx, ly)| {
+                    let ends = [(lx, ly), (lx + w, ly)];
+                    if dashed {
+                        DashedPathElement::new(ends, DASH * stroke / 2, GAP * stroke / 2, style).into_dyn()
+                    } else {
+                        PathElement::new(ends, style).into_dyn()
                     }
-                    for dy in 0..scale {
-                        for dx in 0..scale {
-                            let (px, py) = place(origin + col * scale + dx, row as i64 * scale + dy);
-                            self.set(px, py, rgb);
-                        }
-                    }
+                });
+            }
+        }
+        if sizes.is_some() && self.series.iter().any(|s| !s.label.is_empty()) {
+            chart
+                .configure_series_labels()
+                .position(self.emptiest_corner(&x, &y))
+                .legend_area_size(12 * stroke)
+                .margin(font / 2)
+                .background_style(WHITE.mix(0.92))
+                .border_style(LEGEND_BORDER)
+                .label_font(label_style)
+                .draw()?;
+        }
+        Ok(Layout {
+            x,
+            y,
+            px: (px.start, px.end - 1),
+            py: (py.end - 1, py.start),
+            decorated: sizes.is_some(),
+        })
+    }
+
+    /// Sizes of the text and margins for this image, or None when it is too small to hold text.
+    fn decoration<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+        x: &Ticks,
+        y: &Ticks,
+    ) -> Result<Option<Decoration>, DrawingAreaErrorKind<DB::ErrorType>> {
+        let (w, h) = (self.width, self.height);
+        let font = (w / 55).min(h / 32).clamp(10, 48);
+        let style: TextStyle = (FAMILY, font).into();
+        let size = |text: &str| root.estimate_text_size(text, &style);
+        let widest_y =
+            y.labels().iter().map(|l| size(l).map(|s| s.0)).try_fold(0, |m, w| w.map(|w| m.max(w)))?;
+        let last_x = x.labels().last().map_or(Ok(0), |l| size(l).map(|s| s.0))?;
+        let line = size("0")?.1;
+        let (pad, tick) = (font / 2, 5);
+        let desc = |label: &str| if label.is_empty() { 0 } else { line + pad };
+        let d = Decoration {
+            font,
+            title: font * 4 / 3,
+            pad,
+            right: pad.max(last_x / 2 + 2),
+            x_area: 2 * tick + line + pad / 2 + desc(self.x_label),
+            y_area: 2 * tick + widest_y + pad / 2 + desc(self.y_label),
+            stroke: (font / 8).max(2),
+        };
+        let title_h = if self.title.is_empty() { 0 } else { d.title + pad };
+        let plot_w = i64::from(w) - i64::from(pad + d.right + d.y_area);
+        let plot_h = i64::from(h) - i64::from(2 * pad + d.x_area + title_h);
+        Ok((plot_w >= 64 && plot_h >= 48).then_some(d))
+    }
+
+    /// The plot corner whose quarter-sized box holds the fewest line samples, for the legend.
+    fn emptiest_corner(&self, x: &Ticks, y: &Ticks) -> SeriesLabelPosition {
+        let mut counts = [0usize; 4]; // upper left, upper right, lower right, lower left
+        for s in self.series {
+            let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|&p| drawable(p)).collect();
+            let samples = pts.windows(2).flat_map(|w| {
+                (0..4).map(move |k| {
+                    let t = k as f64 / 4.0;
+                    (w[0].0 + t * (w[1].0 - w[0].0), w[0].1 + t * (w[1].1 - w[0].1))
+                })
+            });
+            for (px, py) in samples.chain(pts.last().copied()) {
+                let (fx, fy) = ((px - x.lo) / (x.hi - x.lo), (py - y.lo) / (y.hi - y.lo));
+                let (left, right, top, bottom) = (fx < 0.45, fx > 0.55, fy > 0.7, fy < 0.3);
+                for (i, inside) in
+                    [left && top, right && top, right && bottom, left && bottom].into_iter().enumerate()
+                {
+                    counts[i] += usize::from(inside);
                 }
             }
         }
-    }
-
-    /// A 2×2 pen dot centred on `(x, y)`, kept inside `clip`.
-    fn dot(&mut self, x: f64, y: f64, clip: Rect, rgb: [u8; 3]) {
-        let (ix, iy) = ((x - 0.5).floor() as i64, (y - 0.5).floor() as i64);
-        for (px, py) in [(ix, iy), (ix + 1, iy), (ix, iy + 1), (ix + 1, iy + 1)] {
-            if clip.contains(px, py) {
-                self.set(px, py, rgb);
-            }
-        }
-    }
-
-    /// Draws a 2 px line from `a` to `b` clipped to `clip`. `dash`, when given, is the dash pattern's phase
-    /// (pixels already travelled), carried across the segments of one polyline.
-    fn line(&mut self, a: (f64, f64), b: (f64, f64), clip: Rect, rgb: [u8; 3], dash: Option<&mut f64>) {
-        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-        let len = dx.hypot(dy);
-        let phase = dash.as_deref().copied();
-        if let Some((t0, t1)) = clip_segment(a, b, clip) {
-            let steps = (len * (t1 - t0)).ceil().max(1.0) as usize;
-            for i in 0..=steps {
-                let t = t0 + (t1 - t0) * i as f64 / steps as f64;
-                if phase.is_some_and(|p| (p + t * len) % DASH_PERIOD >= DASH_ON) {
-                    continue;
-                }
-                self.dot(a.0 + dx * t, a.1 + dy * t, clip, rgb);
-            }
-        }
-        if let Some(p) = dash {
-            *p += len;
-        }
+        let corners = [
+            SeriesLabelPosition::UpperLeft,
+            SeriesLabelPosition::UpperRight,
+            SeriesLabelPosition::LowerRight,
+            SeriesLabelPosition::LowerLeft,
+        ];
+        let best = (0..4).min_by_key(|&i| counts[i]).unwrap_or(0);
+        corners[best].clone()
     }
 }
 
-/// Liang–Barsky: the parameter range `t0..=t1` of `a + t (b − a)` that lies inside `r`, if any.
-fn clip_segment(a: (f64, f64), b: (f64, f64), r: Rect) -> Option<(f64, f64)> {
-    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-    let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    let edges = [
-        (-dx, a.0 - r.left as f64),
-        (dx, r.right as f64 - a.0),
-        (-dy, a.1 - r.top as f64),
-        (dy, r.bottom as f64 - a.1),
-    ];
-    for (p, q) in edges {
-        if p == 0.0 {
-            if q < 0.0 {
-                return None;
+/// The points worth drawing when `pixel` places them: of each run of consecutive points in one pixel
+/// column, the first, lowest, highest and last, and never two in a row on one pixel. A long run has
+/// thousands of episodes per column; this keeps the curve's envelope and order at ≤ 4 points a column.
+fn thin(
+    points: impl Iterator<Item = (f64, f64)>,
+    pixel: impl Fn((f64, f64)) -> (i32, i32),
+) -> Vec<(f64, f64)> {
+    let placed: Vec<((f64, f64), (i32, i32))> = points.map(|p| (p, pixel(p))).collect();
+    let mut out: Vec<((f64, f64), (i32, i32))> = Vec::new();
+    for run in placed.chunk_by(|a, b| a.1.0 == b.1.0) {
+        let by_y = |a: &usize, b: &usize| run[*a].0.1.total_cmp(&run[*b].0.1);
+        let lowest = (0..run.len()).min_by(by_y).unwrap_or(0);
+        let highest = (0..run.len()).max_by(by_y).unwrap_or(0);
+        let mut keep = [0, lowest, highest, run.len() - 1];
+        keep.sort_unstable();
+        for i in keep {
+            if out.last().is_none_or(|last| last.1 != run[i].1) {
+                out.push(run[i]);
             }
-        } else if p < 0.0 {
-            t0 = t0.max(q / p);
-        } else {
-            t1 = t1.min(q / p);
         }
     }
-    (t0 <= t1).then_some((t0, t1))
+    out.into_iter().map(|(p, _)| p).collect()
+}
+
+/// Text and margin sizes in pixels.
+struct Decoration {
+    font: u32,
+    title: u32,
+    pad: u32,
+    right: u32,
+    x_area: u32,
+    y_area: u32,
+    stroke: u32,
+}
+
+/// Where the plot area went, to map data to pixels (the tests check lines land where their points are).
+#[derive(Debug)]
+#[cfg_attr(not(test), expect(dead_code, reason = "read by the tests"))]
+struct Layout {
+    x: Ticks,
+    y: Ticks,
+    /// Pixel x of `x.lo` and `x.hi`.
+    px: (i32, i32),
+    /// Pixel y of `y.lo` and `y.hi`.
+    py: (i32, i32),
+    /// False when there is no text: no font, or the image is too small for it.
+    decorated: bool,
+}
+
+impl Layout {
+    #[cfg(test)]
+    fn to_px(&self, (x, y): (f64, f64)) -> (f64, f64) {
+        let fx = (x - self.x.lo) / (self.x.hi - self.x.lo);
+        let fy = (y - self.y.lo) / (self.y.hi - self.y.lo);
+        (
+            f64::from(self.px.0) + fx * f64::from(self.px.1 - self.px.0),
+            f64::from(self.py.0) + fy * f64::from(self.py.1 - self.py.0),
+        )
+    }
 }
 
 /// An axis: its bounds, rounded outwards to multiples of `step`.
@@ -257,34 +441,49 @@ impl Ticks {
         (first..=last).map(|k| k as f64 * self.step).collect()
     }
 
-    /// Tick labels: the values scaled to a k/M/G unit chosen from the axis' magnitude, with as many
+    /// The label of tick value `v`: scaled to a k/M/G unit chosen from the axis' magnitude, with as many
     /// decimals as the step needs.
-    fn labels(&self) -> Vec<String> {
+    fn label(&self, v: f64) -> String {
         let magnitude = self.lo.abs().max(self.hi.abs());
         let (unit, suffix) = [(1e9, "G"), (1e6, "M"), (1e4, "k")]
             .into_iter()
             .find(|&(unit, _)| magnitude >= unit)
             .map_or((1.0, ""), |(unit, suffix)| (if suffix == "k" { 1e3 } else { unit }, suffix));
         let decimals = (-(self.step / unit).log10().floor()).clamp(0.0, 12.0) as usize;
-        let zero = self.step * 1e-6;
-        self.values()
-            .into_iter()
-            .map(
-                |v| {
-                    if v.abs() < zero {
-                        "0".to_string()
-                    } else {
-                        format!("{:.*}{suffix}", decimals, v / unit)
-                    }
-                },
-            )
-            .collect()
+        if v.abs() < self.step * 1e-6 {
+            "0".to_string()
+        } else {
+            format!("{:.*}{suffix}", decimals, v / unit)
+        }
+    }
+
+    fn labels(&self) -> Vec<String> {
+        self.values().into_iter().map(|v| self.label(v)).collect()
+    }
+}
+
+/// An axis as plotters' coordinate: linear from `lo` to `hi`, grid lines and labels at our ticks only.
+impl Ranged for Ticks {
+    type FormatOption = DefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, v: &f64, (from, to): (i32, i32)) -> i32 {
+        let f = (v - self.lo) / (self.hi - self.lo);
+        (f64::from(from) + f * f64::from(to - from)).round() as i32
+    }
+
+    fn key_points<Hint: KeyPointHint>(&self, hint: Hint) -> Vec<f64> {
+        if hint.weight().allow_light_points() { Vec::new() } else { self.values() }
+    }
+
+    fn range(&self) -> std::ops::Range<f64> {
+        self.lo..self.hi
     }
 }
 
 /// Ticks for an axis spanning `lo..=hi` (finite, `lo < hi`): the step of 1, 2 or 5 × 10^k nearest to
 /// span/`target`, and the bounds rounded outwards to it.
-fn nice_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
+fn nice_ticks((lo, hi): (f64, f64), target: usize) -> Ticks {
     const EPS: f64 = 1e-9;
     let raw = (hi - lo) / target.max(1) as f64;
     let magnitude = 10f64.powf(raw.log10().floor());
@@ -298,17 +497,16 @@ fn nice_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
     Ticks { lo: (lo / step + EPS).floor() * step, hi: (hi / step - EPS).ceil() * step, step }
 }
 
-/// Whether a coordinate can be placed on an axis.
-fn drawable(v: f64) -> bool {
-    v.is_finite() && v.abs() <= 1e300
+/// Whether a point can be placed on the axes.
+fn drawable((x, y): (f64, f64)) -> bool {
+    let ok = |v: f64| v.is_finite() && v.abs() <= 1e300;
+    ok(x) && ok(y)
 }
 
-/// The span of the drawable `values`: 0..1 when there are none, ±10 % around the value when they are all
-/// (nearly) equal, so that ticks stay readable and the step never underflows.
+/// The span of the `values` (of drawable points): 0..1 when there are none, ±10 % around the value when
+/// they are all (nearly) equal, so that ticks stay readable and the step never underflows.
 fn data_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|&v| drawable(v))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if lo > hi {
         return (0.0, 1.0);
     }
@@ -321,337 +519,13 @@ fn data_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     }
 }
 
-/// Where everything goes: the plot area in pixels, the axes, and the font scale.
-#[derive(Debug)]
-struct Layout {
-    plot: Rect,
-    x: Ticks,
-    y: Ticks,
-    scale: i64,
-    /// False when the image is too small for text: then the plot fills the image.
-    decorated: bool,
-}
-
-impl Layout {
-    fn new(title: &str, x_label: &str, y_label: &str, series: &[Series], width: u32, height: u32) -> Self {
-        let points =
-            || series.iter().flat_map(|s| s.points.iter()).filter(|p| drawable(p.0) && drawable(p.1));
-        let (x_lo, x_hi) = data_range(points().map(|p| p.0));
-        let (y_lo, y_hi) = data_range(points().map(|p| p.1));
-        let (x, y) = (nice_ticks(x_lo, x_hi, TARGET_TICKS), nice_ticks(y_lo, y_hi, TARGET_TICKS));
-        let (w, h) = (i64::from(width), i64::from(height));
-        let scale = (w / 480).min(h / 320).clamp(1, 4);
-        let (pad, tick, cell) = (8 * scale, 4 * scale, GLYPH_H * scale);
-        let y_labels_w = y.labels().iter().map(|l| text_width(l, scale)).max().unwrap_or(0);
-        let last_x_label_w = x.labels().last().map_or(0, |l| text_width(l, scale));
-        let title_h = if title.is_empty() { 0 } else { GLYPH_H * (scale + 1) + pad };
-        let y_label_w = if y_label.is_empty() { 0 } else { cell + pad };
-        let x_label_h = if x_label.is_empty() { 0 } else { cell + pad };
-        let plot = Rect {
-            left: pad + y_label_w + y_labels_w + 2 * tick,
-            top: pad + title_h,
-            right: w - 1 - pad - last_x_label_w / 2,
-            bottom: h - 1 - (2 * tick + cell + x_label_h + pad),
-        };
-        if plot.right - plot.left < 16 || plot.bottom - plot.top < 16 {
-            let plot = Rect { left: 0, top: 0, right: w - 1, bottom: h - 1 };
-            return Layout { plot, x, y, scale: 1, decorated: false };
-        }
-        Layout { plot, x, y, scale, decorated: true }
-    }
-
-    /// Data coordinates to (sub)pixel coordinates.
-    fn to_px(&self, (x, y): (f64, f64)) -> (f64, f64) {
-        let fx = (x - self.x.lo) / (self.x.hi - self.x.lo);
-        let fy = (y - self.y.lo) / (self.y.hi - self.y.lo);
-        let (p, w, h) =
-            (self.plot, (self.plot.right - self.plot.left) as f64, (self.plot.bottom - self.plot.top) as f64);
-        (p.left as f64 + fx * w, p.bottom as f64 - fy * h)
-    }
-}
-
-fn render(
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
-    width: u32,
-    height: u32,
-) -> (Canvas, Layout) {
-    let layout = Layout::new(title, x_label, y_label, series, width, height);
-    let mut c = Canvas::new(width, height);
-    let (plot, s) = (layout.plot, layout.scale);
-    let (pad, tick, cell) = (8 * s, 4 * s, GLYPH_H * s);
-
-    // Grid, and a darker line at y = 0 when zero lies inside the axis.
-    let xs: Vec<i64> = layout.x.values().iter().map(|&v| layout.to_px((v, 0.0)).0.round() as i64).collect();
-    let ys: Vec<i64> = layout.y.values().iter().map(|&v| layout.to_px((0.0, v)).1.round() as i64).collect();
-    for &x in &xs {
-        c.fill(Rect { left: x, right: x, ..plot }, GRID);
-    }
-    for &y in &ys {
-        c.fill(Rect { top: y, bottom: y, ..plot }, GRID);
-    }
-    if layout.y.lo < 0.0 && layout.y.hi > 0.0 {
-        let y0 = layout.to_px((0.0, 0.0)).1.round() as i64;
-        c.fill(Rect { top: y0, bottom: y0, ..plot }, ZERO_LINE);
-    }
-    c.outline(plot, FRAME);
-
-    for series in series {
-        let pts: Vec<(f64, f64)> = series
-            .points
-            .iter()
-            .filter(|p| drawable(p.0) && drawable(p.1))
-            .map(|&p| layout.to_px(p))
-            .collect();
-        if let [only] = pts[..] {
-            // A lone point has no segment to draw: mark it with a square.
-            let r = 2 * s;
-            let (x, y) = (only.0.round() as i64, only.1.round() as i64);
-            c.fill(Rect { left: x - r, top: y - r, right: x + r, bottom: y + r }, series.rgb);
-        }
-        let mut phase = 0.0;
-        for pair in pts.windows(2) {
-            c.line(pair[0], pair[1], plot, series.rgb, series.dashed.then_some(&mut phase));
-        }
-    }
-
-    if !layout.decorated {
-        return (c, layout);
-    }
-
-    // Ticks and their labels; labels are thinned when they would touch.
-    let x_labels = layout.x.labels();
-    let x_gap = xs.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(i64::MAX);
-    let widest = x_labels.iter().map(|l| text_width(l, s)).max().unwrap_or(0);
-    let every = ((widest + 3 * GLYPH_ADVANCE * s) / x_gap.max(1) + 1) as usize;
-    for (i, (&x, label)) in xs.iter().zip(&x_labels).enumerate() {
-        c.fill(Rect { left: x, right: x, top: plot.bottom + 1, bottom: plot.bottom + tick }, FRAME);
-        if i % every == 0 {
-            c.text(x - text_width(label, s) / 2, plot.bottom + 2 * tick, label, s, INK);
-        }
-    }
-    let y_gap = ys.windows(2).map(|w| w[0] - w[1]).min().unwrap_or(i64::MAX);
-    let every = ((cell + 2 * s) / y_gap.max(1) + 1) as usize;
-    for (i, (&y, label)) in ys.iter().zip(layout.y.labels().iter()).enumerate() {
-        c.fill(Rect { left: plot.left - tick, right: plot.left - 1, top: y, bottom: y }, FRAME);
-        if i % every == 0 {
-            let x = plot.left - 2 * tick - text_width(label, s);
-            c.text(x, y - GLYPH_CAP * s / 2, label, s, INK);
-        }
-    }
-
-    let centre_x = (plot.left + plot.right) / 2;
-    c.text(centre_x - text_width(x_label, s) / 2, c.h - pad - cell, x_label, s, INK);
-    c.text_up(pad, (plot.top + plot.bottom) / 2 - text_width(y_label, s) / 2, y_label, s, INK);
-    c.text(c.w / 2 - text_width(title, s + 1) / 2, pad, title, s + 1, INK);
-    draw_legend(&mut c, &layout, series);
-    (c, layout)
-}
-
-/// The legend, in whichever corner of the plot hides the fewest drawn pixels.
-fn draw_legend(c: &mut Canvas, layout: &Layout, series: &[Series]) {
-    let entries: Vec<&Series> = series.iter().filter(|s| !s.label.is_empty()).collect();
-    if entries.is_empty() {
-        return;
-    }
-    let (plot, s) = (layout.plot, layout.scale);
-    let (inset, sample, row) = (6 * s, 20 * s, (GLYPH_H + 3) * s);
-    let label_w = entries.iter().map(|e| text_width(e.label, s)).max().unwrap_or(0);
-    let (w, h) = (inset + sample + inset + label_w + inset, row * entries.len() as i64 + inset);
-    let at = |left: i64, top: i64| Rect { left, top, right: left + w - 1, bottom: top + h - 1 };
-    let corners = [
-        at(plot.left + inset, plot.top + inset),
-        at(plot.right - inset - w + 1, plot.top + inset),
-        at(plot.right - inset - w + 1, plot.bottom - inset - h + 1),
-        at(plot.left + inset, plot.bottom - inset - h + 1),
-    ];
-    let inked = |r: &Rect| {
-        let mut n = 0;
-        for y in r.top..=r.bottom {
-            for x in r.left..=r.right {
-                n += usize::from(c.get(x, y).is_some_and(|p| p != WHITE && p != GRID && p != ZERO_LINE));
-            }
-        }
-        n
-    };
-    let Some(rect) = corners.iter().min_by_key(|r| inked(r)).copied() else { return };
-    c.fill(rect, WHITE);
-    c.outline(rect, LEGEND_BORDER);
-    let full = c.bounds();
-    for (i, e) in entries.iter().enumerate() {
-        let top = rect.top + inset / 2 + row * i as i64 + s;
-        let mid = (top + GLYPH_CAP * s / 2) as f64 + 0.5;
-        let x0 = (rect.left + inset) as f64;
-        let mut phase = 0.0;
-        c.line((x0, mid), (x0 + sample as f64, mid), full, e.rgb, e.dashed.then_some(&mut phase));
-        c.text(rect.left + inset + sample + inset, top, e.label, s, INK);
-    }
-}
-
-/// Writes `bytes` to a hidden temporary sibling of `path`, then renames it over `path`, so readers see
-/// either the old file or the new one. (No fsync: a chart lost to a power cut is redrawn at the next refresh.)
-fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    static SEQUENCE: AtomicU64 = AtomicU64::new(0);
-    let name = path.file_name().ok_or_else(|| {
-        io::Error::new(io::ErrorKind::InvalidInput, format!("chart path {} names no file", path.display()))
-    })?;
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.{}-{}.tmp",
-        name.to_string_lossy(),
-        std::process::id(),
-        SEQUENCE.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = fs::write(&tmp, bytes).and_then(|()| fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result.map_err(|e| io::Error::new(e.kind(), format!("writing chart {}: {e}", path.display())))
-}
-
-// ---------------------------------------------------------------------------------------------------------
-// The font: 5 columns × 9 rows per glyph, bit 4 the leftmost column. Capitals and digits use rows 0–6,
-// lowercase has its x-height on rows 2–6, and rows 7–8 hold descenders.
-
-const GLYPH_W: i64 = 5;
-const GLYPH_H: i64 = 9;
-/// Height of capitals and digits, for centring labels on a tick.
-const GLYPH_CAP: i64 = 7;
-/// Horizontal distance between glyph origins (one blank column between glyphs).
-const GLYPH_ADVANCE: i64 = 6;
-
-/// Pixel width of `text` at `scale`.
-fn text_width(text: &str, scale: i64) -> i64 {
-    let n = text.chars().count() as i64;
-    if n == 0 { 0 } else { (n * GLYPH_ADVANCE - 1) * scale }
-}
-
-/// The glyph for `c`; characters outside the table draw as a hollow box.
-fn glyph(c: char) -> [u8; 9] {
-    const MISSING: [u8; 9] = [0b11111, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b11111, 0, 0];
-    FONT.iter().find(|(g, _)| *g == c).map_or(MISSING, |&(_, rows)| rows)
-}
-
-#[rustfmt::skip]
-const FONT: &[(char, [u8; 9])] = &[
-    (' ', [0, 0, 0, 0, 0, 0, 0, 0, 0]),
-    ('0', [0b01110, 0b10001, 0b10011, 0b10101, 0b11001, 0b10001, 0b01110, 0, 0]),
-    ('1', [0b00100, 0b01100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110, 0, 0]),
-    ('2', [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0b01000, 0b11111, 0, 0]),
-    ('3', [0b11111, 0b00010, 0b00100, 0b00010, 0b00001, 0b10001, 0b01110, 0, 0]),
-    ('4', [0b00010, 0b00110, 0b01010, 0b10010, 0b11111, 0b00010, 0b00010, 0, 0]),
-    ('5', [0b11111, 0b10000, 0b11110, 0b00001, 0b00001, 0b10001, 0b01110, 0, 0]),
-    ('6', [0b00110, 0b01000, 0b10000, 0b11110, 0b10001, 0b10001, 0b01110, 0, 0]),
-    ('7', [0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b01000, 0b01000, 0, 0]),
-    ('8', [0b01110, 0b10001, 0b10001, 0b01110, 0b10001, 0b10001, 0b01110, 0, 0]),
-    ('9', [0b01110, 0b10001, 0b10001, 0b01111, 0b00001, 0b00010, 0b01100, 0, 0]),
-    ('A', [0b01110, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001, 0, 0]),
-    ('B', [0b11110, 0b10001, 0b10001, 0b11110, 0b10001, 0b10001, 0b11110, 0, 0]),
-    ('C', [0b01110, 0b10001, 0b10000, 0b10000, 0b10000, 0b10001, 0b01110, 0, 0]),
-    ('D', [0b11100, 0b10010, 0b10001, 0b10001, 0b10001, 0b10010, 0b11100, 0, 0]),
-    ('E', [0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b11111, 0, 0]),
-    ('F', [0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b10000, 0, 0]),
-    ('G', [0b01110, 0b10001, 0b10000, 0b10111, 0b10001, 0b10001, 0b01111, 0, 0]),
-    ('H', [0b10001, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001, 0, 0]),
-    ('I', [0b01110, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110, 0, 0]),
-    ('J', [0b00111, 0b00010, 0b00010, 0b00010, 0b00010, 0b10010, 0b01100, 0, 0]),
-    ('K', [0b10001, 0b10010, 0b10100, 0b11000, 0b10100, 0b10010, 0b10001, 0, 0]),
-    ('L', [0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b11111, 0, 0]),
-    ('M', [0b10001, 0b11011, 0b10101, 0b10101, 0b10001, 0b10001, 0b10001, 0, 0]),
-    ('N', [0b10001, 0b10001, 0b11001, 0b10101, 0b10011, 0b10001, 0b10001, 0, 0]),
-    ('O', [0b01110, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110, 0, 0]),
-    ('P', [0b11110, 0b10001, 0b10001, 0b11110, 0b10000, 0b10000, 0b10000, 0, 0]),
-    ('Q', [0b01110, 0b10001, 0b10001, 0b10001, 0b10101, 0b10010, 0b01101, 0, 0]),
-    ('R', [0b11110, 0b10001, 0b10001, 0b11110, 0b10100, 0b10010, 0b10001, 0, 0]),
-    ('S', [0b01111, 0b10000, 0b10000, 0b01110, 0b00001, 0b00001, 0b11110, 0, 0]),
-    ('T', [0b11111, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0, 0]),
-    ('U', [0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110, 0, 0]),
-    ('V', [0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01010, 0b00100, 0, 0]),
-    ('W', [0b10001, 0b10001, 0b10001, 0b10101, 0b10101, 0b10101, 0b01010, 0, 0]),
-    ('X', [0b10001, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001, 0b10001, 0, 0]),
-    ('Y', [0b10001, 0b10001, 0b10001, 0b01010, 0b00100, 0b00100, 0b00100, 0, 0]),
-    ('Z', [0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b10000, 0b11111, 0, 0]),
-    ('a', [0, 0, 0b01110, 0b00001, 0b01111, 0b10001, 0b01111, 0, 0]),
-    ('b', [0b10000, 0b10000, 0b10110, 0b11001, 0b10001, 0b10001, 0b11110, 0, 0]),
-    ('c', [0, 0, 0b01110, 0b10000, 0b10000, 0b10001, 0b01110, 0, 0]),
-    ('d', [0b00001, 0b00001, 0b01101, 0b10011, 0b10001, 0b10001, 0b01111, 0, 0]),
-    ('e', [0, 0, 0b01110, 0b10001, 0b11111, 0b10000, 0b01110, 0, 0]),
-    ('f', [0b00110, 0b01001, 0b01000, 0b11100, 0b01000, 0b01000, 0b01000, 0, 0]),
-    ('g', [0, 0, 0b01111, 0b10001, 0b10001, 0b10001, 0b01111, 0b00001, 0b01110]),
-    ('h', [0b10000, 0b10000, 0b10110, 0b11001, 0b10001, 0b10001, 0b10001, 0, 0]),
-    ('i', [0b00100, 0, 0b01100, 0b00100, 0b00100, 0b00100, 0b01110, 0, 0]),
-    ('j', [0b00010, 0, 0b00110, 0b00010, 0b00010, 0b00010, 0b00010, 0b10010, 0b01100]),
-    ('k', [0b10000, 0b10000, 0b10010, 0b10100, 0b11000, 0b10100, 0b10010, 0, 0]),
-    ('l', [0b01100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110, 0, 0]),
-    ('m', [0, 0, 0b11010, 0b10101, 0b10101, 0b10101, 0b10101, 0, 0]),
-    ('n', [0, 0, 0b10110, 0b11001, 0b10001, 0b10001, 0b10001, 0, 0]),
-    ('o', [0, 0, 0b01110, 0b10001, 0b10001, 0b10001, 0b01110, 0, 0]),
-    ('p', [0, 0, 0b11110, 0b10001, 0b10001, 0b10001, 0b11110, 0b10000, 0b10000]),
-    ('q', [0, 0, 0b01111, 0b10001, 0b10001, 0b10001, 0b01111, 0b00001, 0b00001]),
-    ('r', [0, 0, 0b10110, 0b11001, 0b10000, 0b10000, 0b10000, 0, 0]),
-    ('s', [0, 0, 0b01111, 0b10000, 0b01110, 0b00001, 0b11110, 0, 0]),
-    ('t', [0b01000, 0b01000, 0b11100, 0b01000, 0b01000, 0b01001, 0b00110, 0, 0]),
-    ('u', [0, 0, 0b10001, 0b10001, 0b10001, 0b10011, 0b01101, 0, 0]),
-    ('v', [0, 0, 0b10001, 0b10001, 0b10001, 0b01010, 0b00100, 0, 0]),
-    ('w', [0, 0, 0b10001, 0b10001, 0b10101, 0b10101, 0b01010, 0, 0]),
-    ('x', [0, 0, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001, 0, 0]),
-    ('y', [0, 0, 0b10001, 0b10001, 0b10001, 0b10001, 0b01111, 0b00001, 0b01110]),
-    ('z', [0, 0, 0b11111, 0b00010, 0b00100, 0b01000, 0b11111, 0, 0]),
-    ('.', [0, 0, 0, 0, 0, 0b01100, 0b01100, 0, 0]),
-    (',', [0, 0, 0, 0, 0, 0b01100, 0b01100, 0b00100, 0b01000]),
-    (':', [0, 0b01100, 0b01100, 0, 0b01100, 0b01100, 0, 0, 0]),
-    (';', [0, 0b01100, 0b01100, 0, 0b01100, 0b01100, 0b00100, 0b01000, 0]),
-    ('-', [0, 0, 0, 0b11111, 0, 0, 0, 0, 0]),
-    ('+', [0, 0b00100, 0b00100, 0b11111, 0b00100, 0b00100, 0, 0, 0]),
-    ('=', [0, 0, 0b11111, 0, 0b11111, 0, 0, 0, 0]),
-    ('_', [0, 0, 0, 0, 0, 0, 0, 0b11111, 0]),
-    ('(', [0b00010, 0b00100, 0b01000, 0b01000, 0b01000, 0b00100, 0b00010, 0, 0]),
-    (')', [0b01000, 0b00100, 0b00010, 0b00010, 0b00010, 0b00100, 0b01000, 0, 0]),
-    ('[', [0b01110, 0b01000, 0b01000, 0b01000, 0b01000, 0b01000, 0b01110, 0, 0]),
-    (']', [0b01110, 0b00010, 0b00010, 0b00010, 0b00010, 0b00010, 0b01110, 0, 0]),
-    ('/', [0, 0b00001, 0b00010, 0b00100, 0b01000, 0b10000, 0, 0, 0]),
-    ('%', [0b11000, 0b11001, 0b00010, 0b00100, 0b01000, 0b10011, 0b00011, 0, 0]),
-    ('<', [0b00010, 0b00100, 0b01000, 0b10000, 0b01000, 0b00100, 0b00010, 0, 0]),
-    ('>', [0b01000, 0b00100, 0b00010, 0b00001, 0b00010, 0b00100, 0b01000, 0, 0]),
-    ('*', [0, 0b00100, 0b10101, 0b01110, 0b10101, 0b00100, 0, 0, 0]),
-    ('#', [0b01010, 0b01010, 0b11111, 0b01010, 0b11111, 0b01010, 0b01010, 0, 0]),
-    ('!', [0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0, 0b00100, 0, 0]),
-    ('?', [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0, 0b00100, 0, 0]),
-    ('\'', [0b00100, 0b00100, 0b01000, 0, 0, 0, 0, 0, 0]),
-    ('"', [0b01010, 0b01010, 0, 0, 0, 0, 0, 0, 0]),
-    ('|', [0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0, 0]),
-    ('×', [0, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001, 0, 0, 0]),
-    ('ε', [0, 0, 0b01111, 0b10000, 0b01110, 0b10000, 0b01111, 0, 0]),
-];
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::PathBuf;
-
-    /// A fresh directory under the system temp dir, removed on drop.
-    struct TempDir(PathBuf);
-
-    impl TempDir {
-        fn new(name: &str) -> Self {
-            let dir = std::env::temp_dir().join(format!("mindbridge-plot-{name}-{}", std::process::id()));
-            let _ = fs::remove_dir_all(&dir);
-            fs::create_dir_all(&dir).unwrap();
-            TempDir(dir)
-        }
-    }
-
-    impl Drop for TempDir {
-        fn drop(&mut self) {
-            let _ = fs::remove_dir_all(&self.0);
-        }
-    }
 
     /// Decodes an RGB8 PNG into (width, height, pixels).
     fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
-        let file = io::BufReader::new(fs::File::open(path).unwrap());
+        let file = io::BufReader::new(std::fs::File::open(path).unwrap());
         let mut reader = png::Decoder::new(file).read_info().unwrap();
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut buf).unwrap();
@@ -660,31 +534,63 @@ mod tests {
         (info.width, info.height, buf)
     }
 
+    fn pixel(img: &(u32, u32, Vec<u8>), x: i64, y: i64) -> Option<[u8; 3]> {
+        let (w, h, px) = img;
+        ((0..i64::from(*w)).contains(&x) && (0..i64::from(*h)).contains(&y)).then(|| {
+            let i = ((y * i64::from(*w) + x) * 3) as usize;
+            [px[i], px[i + 1], px[i + 2]]
+        })
+    }
+
     /// Whether a pixel of colour `rgb` lies within `radius` pixels of `(x, y)`.
     fn colour_near(img: &(u32, u32, Vec<u8>), (x, y): (f64, f64), radius: i64, rgb: [u8; 3]) -> bool {
-        let (w, h, px) = img;
         let (cx, cy) = (x.round() as i64, y.round() as i64);
-        (cy - radius..=cy + radius).any(|y| {
-            (cx - radius..=cx + radius).any(|x| {
-                (0..i64::from(*w)).contains(&x) && (0..i64::from(*h)).contains(&y) && {
-                    let i = ((y * i64::from(*w) + x) * 3) as usize;
-                    px[i..i + 3] == rgb
-                }
-            })
-        })
+        (cy - radius..=cy + radius)
+            .any(|y| (cx - radius..=cx + radius).any(|x| pixel(img, x, y) == Some(rgb)))
     }
 
     fn count_colour(img: &(u32, u32, Vec<u8>), rgb: [u8; 3]) -> usize {
         img.2.chunks_exact(3).filter(|p| *p == rgb).count()
     }
 
+    /// Pixels as dark as text (antialiased glyphs are only partly [`INK`]).
+    fn count_dark(img: &(u32, u32, Vec<u8>)) -> usize {
+        img.2.chunks_exact(3).filter(|p| p.iter().all(|&c| c < 90)).count()
+    }
+
     const RED: [u8; 3] = [220, 30, 30];
     const BLUE: [u8; 3] = [30, 60, 220];
 
+    fn chart<'a>(series: &'a [Series<'a>], width: u32, height: u32, text: bool) -> Chart<'a> {
+        assert!(
+            !text || text_available(),
+            "no chart font at {FONT_PATH}: run scripts/setup (fonts-dejavu-core)"
+        );
+        Chart {
+            title: "Episode return",
+            x_label: "env steps",
+            y_label: "return",
+            series,
+            width,
+            height,
+            text,
+        }
+    }
+
+    /// Renders to a PNG in memory and back, as `line_chart` writes it.
+    fn png(c: &Chart) -> ((u32, u32, Vec<u8>), Layout) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
+        let (rgb, layout) = c.render_rgb().unwrap();
+        write(&path, &encode_png(&rgb, c.width, c.height).unwrap()).unwrap();
+        (decode(&path), layout)
+    }
+
     #[test]
-    fn renders_png_of_requested_size_with_series_where_its_points_are() {
-        let dir = TempDir::new("render");
-        let path = dir.0.join("returns.png");
+    fn renders_png_and_svg_with_series_where_their_points_are() {
+        assert!(text_available(), "no chart font at {FONT_PATH}: run scripts/setup (fonts-dejavu-core)");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("returns.png");
         let raw: Vec<(f64, f64)> =
             (0..200).map(|i| (i as f64 * 500.0, (i as f64 / 20.0).sin() * 3.0)).collect();
         let smooth = running_median(&raw, 9);
@@ -692,38 +598,40 @@ mod tests {
             Series { label: "return", points: &raw, rgb: BLUE, dashed: true },
             Series { label: "median(9)", points: &smooth, rgb: RED, dashed: false },
         ];
-        let args = ("Episode return", "env steps", "return");
-        line_chart(&path, args.0, args.1, args.2, &series, 640, 400).unwrap();
+        line_chart(&path, "Episode return", "env steps", "return", &series, 640, 400).unwrap();
         let img = decode(&path);
         assert_eq!((img.0, img.1), (640, 400));
-        let (_, layout) = render(args.0, args.1, args.2, &series, 640, 400);
+        let (rgb, layout) = chart(&series, 640, 400, true).render_rgb().unwrap();
+        assert_eq!(rgb, img.2, "line_chart draws what render_rgb does");
         assert!(layout.decorated);
         for p in [smooth[60], smooth[100], smooth[140]] {
             assert!(colour_near(&img, layout.to_px(p), 2, RED), "no series colour near {p:?}");
         }
-        // Both series, the title and labels are there: non-white pixels of several kinds.
+        // Both series, the title and labels are there.
         assert!(count_colour(&img, BLUE) > 100);
-        assert!(count_colour(&img, INK) > 100);
+        assert!(count_dark(&img) > 300, "too little text: {} dark pixels", count_dark(&img));
+
+        let svg_path = dir.path().join("returns.svg");
+        line_chart(&svg_path, "Episode return", "env steps", "return", &series, 640, 400).unwrap();
+        let svg = std::fs::read_to_string(&svg_path).unwrap();
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{}", &svg[..80]);
+        for text in ["Episode return", "env steps", "median(9)", "20k", "#DC1E1E"] {
+            assert!(svg.contains(text), "the SVG lacks {text:?}");
+        }
         // Written atomically: no temporary file stays behind.
-        let names: Vec<_> = fs::read_dir(&dir.0).unwrap().map(|e| e.unwrap().file_name()).collect();
-        assert_eq!(names, ["returns.png"]);
+        let mut names: Vec<_> =
+            std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        names.sort();
+        assert_eq!(names, ["returns.png", "returns.svg"]);
     }
 
     #[test]
     fn overwrites_an_existing_chart() {
-        let dir = TempDir::new("overwrite");
-        let path = dir.0.join("c.png");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
         let pts = [(0.0, 0.0), (1.0, 1.0)];
-        line_chart(
-            &path,
-            "a",
-            "x",
-            "y",
-            &[Series { label: "", points: &pts, rgb: RED, dashed: false }],
-            300,
-            200,
-        )
-        .unwrap();
+        let series = [Series { label: "", points: &pts, rgb: RED, dashed: false }];
+        line_chart(&path, "a", "x", "y", &series, 300, 200).unwrap();
         line_chart(&path, "b", "x", "y", &[], 320, 240).unwrap();
         let img = decode(&path);
         assert_eq!((img.0, img.1), (320, 240));
@@ -732,8 +640,6 @@ mod tests {
 
     #[test]
     fn degenerate_inputs_still_render() {
-        let dir = TempDir::new("degenerate");
-        let path = dir.0.join("d.png");
         let nan = f64::NAN;
         let cases: [&[(f64, f64)]; 6] = [
             &[],
@@ -743,48 +649,94 @@ mod tests {
             &[(0.0, 1.0), (1.0, nan), (2.0, f64::INFINITY), (3.0, 2.0)],
             &[(0.0, 0.0), (0.0, 0.0)],
         ];
-        for points in cases {
-            let series = [Series { label: "s", points, rgb: RED, dashed: false }];
-            line_chart(&path, "t", "x", "y", &series, 400, 300).unwrap();
-            let img = decode(&path);
-            assert_eq!((img.0, img.1), (400, 300));
-            let (_, layout) = render("t", "x", "y", &series, 400, 300);
-            for &p in points.iter().filter(|p| p.0.is_finite() && p.1.is_finite()) {
-                assert!(colour_near(&img, layout.to_px(p), 2, RED), "{points:?}: nothing drawn at {p:?}");
+        for text in [true, false] {
+            for points in cases {
+                let series = [Series { label: "s", points, rgb: RED, dashed: false }];
+                let (img, layout) = png(&chart(&series, 400, 300, text));
+                assert_eq!((img.0, img.1, layout.decorated), (400, 300, text));
+                for &p in points.iter().filter(|p| p.0.is_finite() && p.1.is_finite()) {
+                    assert!(colour_near(&img, layout.to_px(p), 2, RED), "{points:?}: nothing drawn at {p:?}");
+                }
             }
         }
-        line_chart(&path, "", "", "", &[], 400, 300).unwrap();
         // Too small for text: the curve alone.
         let pts = [(0.0, 0.0), (1.0, 1.0)];
-        line_chart(
-            &path,
-            "tiny",
-            "x",
-            "y",
-            &[Series { label: "s", points: &pts, rgb: RED, dashed: false }],
-            12,
-            9,
-        )
-        .unwrap();
-        assert!(count_colour(&decode(&path), RED) > 0);
+        let series = [Series { label: "s", points: &pts, rgb: RED, dashed: false }];
+        let (img, layout) = png(&chart(&series, 12, 9, true));
+        assert!(!layout.decorated);
+        assert!(count_colour(&img, RED) > 0);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.png");
         assert!(line_chart(&path, "t", "x", "y", &[], 0, 10).is_err());
-        assert!(line_chart(&dir.0.join("missing/d.png"), "t", "x", "y", &[], 10, 10).is_err());
+        assert!(line_chart(&dir.path().join("d.svg"), "t", "x", "y", &[], 10, MAX_SIDE + 1).is_err());
+        assert!(line_chart(&dir.path().join("missing/d.png"), "t", "x", "y", &[], 10, 10).is_err());
+    }
+
+    #[test]
+    fn without_a_font_charts_have_lines_but_no_text() {
+        let err = register(Path::new("/nonexistent/font.ttf")).unwrap_err();
+        assert!(err.contains("fonts-dejavu-core") && err.contains("MINDBRIDGE_FONT"), "{err}");
+        let pts: Vec<(f64, f64)> = (0..50).map(|i| (f64::from(i), f64::from(i % 7))).collect();
+        let series = [Series { label: "s", points: &pts, rgb: BLUE, dashed: false }];
+        let (img, layout) = png(&chart(&series, 640, 400, false));
+        assert!(!layout.decorated);
+        assert!(count_colour(&img, BLUE) > 500);
+        // The plot fills the image; the only dark pixels are its frame, on the image's border.
+        let dark_inside = (1..399)
+            .flat_map(|y| (1..639).map(move |x| (x, y)))
+            .filter(|&(x, y)| pixel(&img, x, y).is_some_and(|p| p.iter().all(|&c| c < 90)))
+            .count();
+        assert_eq!(dark_inside, 0);
+        assert!(count_dark(&img) > 2 * (640 + 400) - 200, "no frame");
+        let svg = chart(&series, 640, 400, false).render_svg().unwrap();
+        assert!(!svg.contains("<text"), "{svg}");
+    }
+
+    #[test]
+    fn dense_noisy_curves_stay_inside_the_plot() {
+        // 20k alternating returns: thousands of acute turns per pixel column.
+        let noisy: Vec<(f64, f64)> = (0..20_000)
+            .map(|i| (f64::from(i) * 15.0, if i % 2 == 0 { -2.0 } else { 110.0 + f64::from(i % 7) }))
+            .collect();
+        let series = [Series { label: "r", points: &noisy, rgb: BLUE, dashed: false }];
+        let (img, layout) = png(&chart(&series, 900, 520, true));
+        let inside = |x: i64, y: i64| {
+            let (left, top) = (i64::from(layout.px.0) - 3, i64::from(layout.py.1) - 3);
+            let (right, bottom) = (i64::from(layout.px.1) + 3, i64::from(layout.py.0) + 3);
+            (left..=right).contains(&x) && (top..=bottom).contains(&y)
+        };
+        let outside = (0..520)
+            .flat_map(|y| (0..900).map(move |x| (x, y)))
+            .filter(|&(x, y)| pixel(&img, x, y) == Some(BLUE) && !inside(x, y))
+            .count();
+        assert_eq!(outside, 0, "the curve spills out of the plot area");
+        assert!(count_colour(&img, BLUE) > 20_000, "the envelope is filled");
+    }
+
+    #[test]
+    fn thinning_keeps_each_columns_extremes_in_order() {
+        let pixel = |p: (f64, f64)| ((p.0 / 10.0).floor() as i32, p.1.round() as i32);
+        let pts = [(0.0, 5.0), (1.0, 9.0), (2.0, 1.0), (3.0, 4.0), (4.0, 6.0), (12.0, 3.0), (13.0, 3.2)];
+        let kept = thin(pts.into_iter(), pixel);
+        assert_eq!(kept, [(0.0, 5.0), (1.0, 9.0), (2.0, 1.0), (4.0, 6.0), (12.0, 3.0)]);
+        assert_eq!(thin([(0.0, 1.0), (0.1, 1.0)].into_iter(), pixel), [(0.0, 1.0)]);
+        assert!(thin(std::iter::empty(), pixel).is_empty());
     }
 
     #[test]
     fn constant_and_near_constant_ranges_are_widened() {
         let pts = [(0.0, 7.0), (10.0, 7.0)];
         let series = [Series { label: "c", points: &pts, rgb: RED, dashed: false }];
-        let (_, layout) = render("", "", "", &series, 400, 300);
+        let (_, layout) = chart(&series, 400, 300, false).render_rgb().unwrap();
         assert!(layout.y.lo < 7.0 && layout.y.hi > 7.0, "{:?}", layout.y);
         assert_eq!(data_range([0.0, 0.0].into_iter()), (-1.0, 1.0));
-        assert_eq!(data_range([f64::NAN].into_iter()), (0.0, 1.0));
+        assert_eq!(data_range(std::iter::empty()), (0.0, 1.0));
         // Equal to 15 digits: treated as constant, so the labels do not need 15 digits either.
         let (lo, hi) = data_range([1e15, 1e15 + 1.0].into_iter());
         assert!(lo < 0.95e15 && hi > 1.05e15, "{lo} {hi}");
         let (lo, hi) = data_range([0.0, 5e-324].into_iter());
         assert!(lo <= -1.0 && hi >= 1.0, "{lo} {hi}");
-        assert!(nice_ticks(lo, hi, TARGET_TICKS).step > 0.0);
+        assert!(nice_ticks((lo, hi), TARGET_TICKS).step > 0.0);
     }
 
     #[test]
@@ -792,18 +744,33 @@ mod tests {
         let pts = [(0.0, 0.5), (1.0, 0.5)];
         let row = |dashed| {
             let series = [Series { label: "", points: &pts, rgb: BLUE, dashed }];
-            let (c, layout) = render("", "", "", &series, 400, 300);
+            let (rgb, layout) = chart(&series, 400, 300, false).render_rgb().unwrap();
+            let img = (400, 300, rgb);
             let y = layout.to_px((0.0, 0.5)).1.round() as i64;
-            (layout.plot.left..=layout.plot.right).filter(|&x| c.get(x, y) == Some(BLUE)).count()
+            (0..400).filter(|&x| pixel(&img, x, y) == Some(BLUE)).count()
         };
         let (solid, dashed) = (row(false), row(true));
-        assert!(solid > 300, "solid line covers {solid} px");
+        assert!(solid > 350, "solid line covers {solid} px");
         assert!(dashed > solid / 2 && dashed < solid * 3 / 4, "dashed {dashed} of solid {solid}");
     }
 
     #[test]
+    fn the_legend_goes_to_the_emptiest_corner() {
+        // A curve rising from the lower left to the upper right leaves the upper left empty.
+        let up: Vec<(f64, f64)> = (0..100).map(|i| (f64::from(i), f64::from(i))).collect();
+        let series = [Series { label: "up", points: &up, rgb: RED, dashed: false }];
+        let c = chart(&series, 400, 300, false);
+        let (x, y) = (nice_ticks((0.0, 99.0), 5), nice_ticks((0.0, 99.0), 5));
+        assert!(matches!(c.emptiest_corner(&x, &y), SeriesLabelPosition::UpperLeft));
+        let down: Vec<(f64, f64)> = up.iter().map(|&(x, y)| (x, 99.0 - y)).collect();
+        let series = [Series { label: "down", points: &down, rgb: RED, dashed: false }];
+        let c = chart(&series, 400, 300, false);
+        assert!(matches!(c.emptiest_corner(&x, &y), SeriesLabelPosition::UpperRight));
+    }
+
+    #[test]
     fn nice_ticks_use_1_2_5_steps_and_round_outwards() {
-        let t = |lo, hi| nice_ticks(lo, hi, 5);
+        let t = |lo, hi| nice_ticks((lo, hi), 5);
         assert_eq!(t(0.0, 97.0), Ticks { lo: 0.0, hi: 100.0, step: 20.0 });
         assert_eq!(t(-3.2, 7.9), Ticks { lo: -4.0, hi: 8.0, step: 2.0 });
         assert_eq!(t(0.0, 1e6), Ticks { lo: 0.0, hi: 1e6, step: 2e5 });
@@ -825,7 +792,7 @@ mod tests {
 
     #[test]
     fn tick_labels_are_short() {
-        let labels = |lo, hi| nice_ticks(lo, hi, 5).labels();
+        let labels = |lo, hi| nice_ticks((lo, hi), 5).labels();
         assert_eq!(labels(0.0, 1.0), ["0", "0.2", "0.4", "0.6", "0.8", "1.0"]);
         assert_eq!(labels(0.0, 1e6), ["0", "0.2M", "0.4M", "0.6M", "0.8M", "1.0M"]);
         assert_eq!(labels(0.0, 3e6), ["0", "0.5M", "1.0M", "1.5M", "2.0M", "2.5M", "3.0M"]);
@@ -857,36 +824,5 @@ mod tests {
         let out = running_median(&pts, 2);
         assert!(out[0].1.is_nan());
         assert_eq!(out[1..].iter().map(|p| p.1).collect::<Vec<_>>(), [2.0, 2.0, 4.0]);
-    }
-
-    #[test]
-    fn font_covers_the_required_characters() {
-        let required = ('0'..='9').chain('A'..='Z').chain('a'..='z').chain(".-+_()/%:,=".chars());
-        for c in required {
-            let g = glyph(c);
-            assert!(FONT.iter().any(|(k, _)| *k == c), "no glyph for {c:?}");
-            assert!(g.iter().any(|&row| row != 0), "blank glyph for {c:?}");
-            assert!(g.iter().all(|&row| row < 1 << GLYPH_W), "glyph {c:?} wider than {GLYPH_W}");
-        }
-        let mut chars: Vec<char> = FONT.iter().map(|(c, _)| *c).collect();
-        let n = chars.len();
-        chars.sort_unstable();
-        chars.dedup();
-        assert_eq!(chars.len(), n, "duplicate glyph");
-        assert_eq!(glyph('\u{2603}'), glyph('\u{2604}'), "unknown characters share the fallback box");
-    }
-
-    #[test]
-    fn text_up_is_text_turned_a_quarter() {
-        let mut flat = Canvas::new(40, 40);
-        let mut up = Canvas::new(40, 40);
-        flat.text(0, 0, "Ab", 1, INK);
-        up.text_up(0, 0, "Ab", 1, INK);
-        let len = text_width("Ab", 1);
-        for y in 0..GLYPH_H {
-            for x in 0..len {
-                assert_eq!(flat.get(x, y), up.get(y, len - 1 - x));
-            }
-        }
     }
 }

@@ -1,20 +1,64 @@
 //! The run directory's result files: `returns.csv` (every episode the actors report),
-//! `eval.csv` (every greedy evaluation) and `returns.png` (the return curve, refreshed while
-//! training). On resume the CSVs are appended to and the curve is rebuilt from them.
+//! `eval.csv` (every greedy evaluation), and `returns.png` and `returns.svg` (the return curve,
+//! refreshed while training). One serde row struct per CSV fixes its columns; on resume the CSVs
+//! are read back by column name, appended to, and the curve is rebuilt from them.
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use proto::EpisodeSummary;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize, Serializer};
 
 use crate::eval::{EvalResult, median};
 use crate::plot::{Series, line_chart, running_median};
 
+/// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
+/// `eval.csv`'s columns, in order.
 const EVAL_HEADER: &str = "wall_s,env_steps,iteration,version,episodes,mean_return,median_return,escort_rate";
+
+/// One row of `returns.csv`: an episode an actor reported. Fields in [`RETURNS_HEADER`] order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct ReturnRow {
+    #[serde(serialize_with = "fixed::<2, _>")]
+    wall_s: f64,
+    env_steps: u64,
+    actor: u32,
+    env: u16,
+    episode: u64,
+    #[serde(rename = "return")]
+    episode_return: f32,
+    length: u32,
+    /// Index into `proto::END_REASONS`.
+    end: u8,
+    dqn_version: u64,
+}
+
+/// One row of `eval.csv`: a greedy evaluation. Fields in [`EVAL_HEADER`] order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct EvalRow {
+    #[serde(serialize_with = "fixed::<2, _>")]
+    wall_s: f64,
+    env_steps: u64,
+    iteration: u64,
+    version: u64,
+    episodes: usize,
+    #[serde(serialize_with = "fixed::<4, _>")]
+    mean_return: f64,
+    #[serde(serialize_with = "fixed::<4, _>")]
+    median_return: f64,
+    #[serde(serialize_with = "fixed::<4, _>")]
+    escort_rate: f64,
+}
+
+/// Writes a float with `N` decimals, as the files always had them.
+fn fixed<const N: usize, S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{:.*}", N, v))
+}
 
 /// Mean of `ys` over a trailing window of `window` points.
 pub fn running_mean(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
@@ -34,43 +78,73 @@ pub fn running_mean(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
 /// Open result files and the points of the curve.
 pub struct Records {
     dir: PathBuf,
-    returns: File,
-    eval: File,
+    returns: csv::Writer<File>,
+    eval: csv::Writer<File>,
     points: Vec<(f64, f64)>,
     eval_points: Vec<(f64, f64)>,
     recent: VecDeque<f64>,
     title: String,
 }
 
-fn open_csv(path: &Path, header: &str) -> anyhow::Result<(File, Vec<Vec<String>>)> {
+/// Opens `path` for appending rows of `header`'s columns, and reads the rows it already holds by
+/// column name (so a file whose columns were reordered still reads). A new or empty file gets the
+/// header; rows that do not parse (a crash can cut the last one short) are skipped with a warning.
+fn open_csv<Row: DeserializeOwned>(
+    path: &Path,
+    header: &str,
+) -> anyhow::Result<(csv::Writer<File>, Vec<Row>)> {
+    let size = match std::fs::metadata(path) {
+        Ok(m) => m.len(),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
     let mut rows = Vec::new();
-    if path.exists() {
-        let f = File::open(path).with_context(|| format!("reading {}", path.display()))?;
-        for line in BufReader::new(f).lines().skip(1) {
-            rows.push(line?.split(',').map(str::to_string).collect());
+    if size > 0 {
+        let mut reader =
+            csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut skipped = 0;
+        for row in reader.deserialize() {
+            match row {
+                Ok(row) => rows.push(row),
+                Err(_) => skipped += 1,
+            }
+        }
+        if skipped > 0 {
+            tracing::warn!(file = %path.display(), skipped, "skipped rows that do not parse");
         }
     }
-    let new = !path.exists();
-    let mut f = OpenOptions::new()
+    let mut file = OpenOptions::new()
         .create(true)
         .append(true)
+        .read(true)
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
-    if new {
-        writeln!(f, "{header}")?;
+    if size > 0 && !ends_with_newline(&mut file, size)? {
+        file.write_all(b"\n")?; // the next row starts on a line of its own
     }
-    Ok((f, rows))
+    let mut writer = csv::WriterBuilder::new().has_headers(false).from_writer(file);
+    if size == 0 {
+        writer.write_record(header.split(','))?;
+        writer.flush()?;
+    }
+    Ok((writer, rows))
+}
+
+fn ends_with_newline(file: &mut File, size: u64) -> io::Result<bool> {
+    let mut last = [0u8];
+    file.seek(SeekFrom::Start(size - 1))?;
+    file.read_exact(&mut last)?;
+    Ok(last[0] == b'\n')
 }
 
 impl Records {
     /// Opens (or reopens, on resume) the files under `dir`.
     pub fn open(dir: &Path, title: &str) -> anyhow::Result<Records> {
-        let (returns, rows) = open_csv(&dir.join("returns.csv"), RETURNS_HEADER)?;
+        let (returns, rows) = open_csv::<ReturnRow>(&dir.join("returns.csv"), RETURNS_HEADER)?;
         let points: Vec<(f64, f64)> =
-            rows.iter().filter_map(|r| Some((r.get(1)?.parse().ok()?, r.get(5)?.parse().ok()?))).collect();
-        let (eval, rows) = open_csv(&dir.join("eval.csv"), EVAL_HEADER)?;
-        let eval_points =
-            rows.iter().filter_map(|r| Some((r.get(1)?.parse().ok()?, r.get(5)?.parse().ok()?))).collect();
+            rows.iter().map(|r| (r.env_steps as f64, r.episode_return.into())).collect();
+        let (eval, rows) = open_csv::<EvalRow>(&dir.join("eval.csv"), EVAL_HEADER)?;
+        let eval_points = rows.iter().map(|r| (r.env_steps as f64, r.mean_return)).collect();
         let recent = points.iter().rev().take(100).map(|p| p.1).collect();
         Ok(Records { dir: dir.into(), returns, eval, points, eval_points, recent, title: title.into() })
     }
@@ -83,11 +157,18 @@ impl Records {
         actor: u32,
         e: &EpisodeSummary,
     ) -> anyhow::Result<()> {
-        writeln!(
-            self.returns,
-            "{wall_s:.2},{env_steps},{actor},{},{},{},{},{},{}",
-            e.env, e.episode, e.episode_return, e.length, e.end, e.behaviour.dqn
-        )?;
+        self.returns.serialize(ReturnRow {
+            wall_s,
+            env_steps,
+            actor,
+            env: e.env,
+            episode: e.episode,
+            episode_return: e.episode_return,
+            length: e.length,
+            end: e.end,
+            dqn_version: e.behaviour.dqn,
+        })?;
+        self.returns.flush()?;
         self.points.push((env_steps as f64, e.episode_return as f64));
         self.recent.push_back(e.episode_return as f64);
         if self.recent.len() > 100 {
@@ -105,11 +186,17 @@ impl Records {
         version: u64,
         r: &EvalResult,
     ) -> anyhow::Result<()> {
-        writeln!(
-            self.eval,
-            "{wall_s:.2},{env_steps},{iteration},{version},{},{:.4},{:.4},{:.4}",
-            r.episodes, r.mean_return, r.median_return, r.escort_rate
-        )?;
+        self.eval.serialize(EvalRow {
+            wall_s,
+            env_steps,
+            iteration,
+            version,
+            episodes: r.episodes,
+            mean_return: r.mean_return,
+            median_return: r.median_return,
+            escort_rate: r.escort_rate,
+        })?;
+        self.eval.flush()?;
         self.eval_points.push((env_steps as f64, r.mean_return));
         Ok(())
     }
@@ -126,7 +213,7 @@ impl Records {
         self.points.len()
     }
 
-    /// Flushes the CSVs and redraws `returns.png`.
+    /// Flushes the CSVs and redraws `returns.png` and `returns.svg`.
     pub fn refresh(&mut self) -> anyhow::Result<()> {
         self.returns.flush()?;
         self.eval.flush()?;
@@ -143,8 +230,136 @@ impl Records {
                 dashed: true,
             },
         ];
-        let path = self.dir.join("returns.png");
-        line_chart(&path, &self.title, "environment steps", "return", &series, 900, 520)
-            .with_context(|| format!("drawing {}", path.display()))
+        for name in ["returns.png", "returns.svg"] {
+            let path = self.dir.join(name);
+            line_chart(&path, &self.title, "environment steps", "return", &series, 900, 520)
+                .with_context(|| format!("drawing {}", path.display()))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(k: u64, ret: f32) -> EpisodeSummary {
+        EpisodeSummary {
+            env: 1,
+            episode: k,
+            episode_return: ret,
+            length: 10 + k as u32,
+            end: 2,
+            behaviour: proto::WeightVersions { world_model: 0, bridge: 0, dqn: 4 },
+        }
+    }
+
+    #[test]
+    fn header_constants_match_the_row_structs() {
+        let mut w = csv::Writer::from_writer(vec![]);
+        w.serialize(ReturnRow {
+            wall_s: 1.234,
+            env_steps: 5,
+            actor: 0,
+            env: 1,
+            episode: 2,
+            episode_return: -0.5,
+            length: 3,
+            end: 4,
+            dqn_version: 6,
+        })
+        .unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(text, format!("{RETURNS_HEADER}\n1.23,5,0,1,2,-0.5,3,4,6\n"));
+        let mut w = csv::Writer::from_writer(vec![]);
+        let r = EvalRow {
+            wall_s: 2.0,
+            env_steps: 7,
+            iteration: 8,
+            version: 9,
+            episodes: 32,
+            mean_return: 1.0 / 3.0,
+            median_return: 0.5,
+            escort_rate: 0.25,
+        };
+        w.serialize(r).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(text, format!("{EVAL_HEADER}\n2.00,7,8,9,32,0.3333,0.5000,0.2500\n"));
+    }
+
+    #[test]
+    fn resume_appends_below_the_header_and_reads_the_rows_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = Records::open(dir.path(), "t").unwrap();
+        r.episode(0.5, 100, 0, &episode(0, 1.5)).unwrap();
+        r.episode(1.0, 200, 1, &episode(1, -2.0)).unwrap();
+        let eval = EvalResult { episodes: 4, mean_return: 3.0, median_return: 2.0, escort_rate: 0.5 };
+        r.eval(1.5, 200, 10, 2, &eval).unwrap();
+        drop(r);
+        let mut r = Records::open(dir.path(), "t").unwrap();
+        assert_eq!(r.points, [(100.0, 1.5), (200.0, -2.0)]);
+        assert_eq!(r.eval_points, [(200.0, 3.0)]);
+        assert_eq!(r.median_recent(), -0.25);
+        r.episode(2.0, 300, 0, &episode(2, 4.0)).unwrap();
+        let text = std::fs::read_to_string(dir.path().join("returns.csv")).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                RETURNS_HEADER,
+                "0.50,100,0,1,0,1.5,10,2,4",
+                "1.00,200,1,1,1,-2.0,11,2,4",
+                "2.00,300,0,1,2,4.0,12,2,4"
+            ]
+        );
+        let eval_text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+        assert_eq!(eval_text, format!("{EVAL_HEADER}\n1.50,200,10,2,4,3.0000,2.0000,0.5000\n"));
+        r.refresh().unwrap();
+        for name in ["returns.png", "returns.svg"] {
+            assert!(std::fs::metadata(dir.path().join(name)).unwrap().len() > 1000, "{name}");
+        }
+    }
+
+    #[test]
+    fn resume_reads_columns_by_name_whatever_their_order() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("returns.csv"),
+            "return,env_steps,dqn_version,end,length,episode,env,actor,wall_s\n\
+             7.5,1000,3,0,20,5,1,0,12.00\n\
+             -1,2000,3,1,9,6,1,0,13.00\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("eval.csv"),
+            "mean_return,escort_rate,median_return,episodes,version,iteration,env_steps,wall_s\n\
+             42.5,0.5,40,32,7,500,1500,12.5\n",
+        )
+        .unwrap();
+        let r = Records::open(dir.path(), "t").unwrap();
+        assert_eq!(r.points, [(1000.0, 7.5), (2000.0, -1.0)]);
+        assert_eq!(r.eval_points, [(1500.0, 42.5)]);
+    }
+
+    #[test]
+    fn a_row_cut_short_by_a_crash_is_skipped_and_the_next_row_starts_a_new_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("returns.csv");
+        std::fs::write(&path, format!("{RETURNS_HEADER}\n0.50,100,0,1,0,1.5,10,2,4\n1.00,200,1")).unwrap();
+        let mut r = Records::open(dir.path(), "t").unwrap();
+        assert_eq!(r.points, [(100.0, 1.5)]);
+        r.episode(2.0, 300, 0, &episode(2, 4.0)).unwrap();
+        drop(r);
+        let r = Records::open(dir.path(), "t").unwrap();
+        assert_eq!(r.points, [(100.0, 1.5), (300.0, 4.0)]);
+    }
+
+    #[test]
+    fn running_mean_over_trailing_window() {
+        let pts: Vec<(f64, f64)> =
+            [1.0, 3.0, 5.0, 7.0].iter().enumerate().map(|(i, &y)| (i as f64, y)).collect();
+        let ys: Vec<f64> = running_mean(&pts, 2).into_iter().map(|p| p.1).collect();
+        assert_eq!(ys, [1.0, 2.0, 4.0, 6.0]);
+        assert_eq!(running_mean(&pts, 0).len(), 4);
     }
 }

@@ -15,6 +15,7 @@ pub mod bridge;
 pub mod device;
 pub mod dqn;
 pub mod entmax;
+pub mod fsio;
 pub mod gumbel;
 pub mod policy;
 pub mod pretrain;

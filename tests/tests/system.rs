@@ -289,7 +289,7 @@ fn bad_input_is_rejected_counted_and_survived() {
     wait_metric(&l.metrics, "mindbridge_experience_received_total", "", 64.0, STARTUP, &l.proc);
     let good = proto::encode(&task_batch(run, 6, 1));
     put(6, b"garbage, not a batch".to_vec()); // its first two bytes read as schema 24935
-    let mut schema_then_garbage = vec![1u8, 0];
+    let mut schema_then_garbage = proto::SCHEMA_VERSION.to_le_bytes().to_vec();
     schema_then_garbage.extend_from_slice(b"then garbage");
     put(6, schema_then_garbage);
     put(6, good[..good.len() / 2].to_vec());
@@ -411,8 +411,14 @@ fn crate_graph_is_the_documented_one() {
         let words = |s: &str| s.split_whitespace().map(String::from).collect::<Vec<_>>();
         allowed.insert(krate.trim().to_string(), (words(deps), words(never)));
     }
+    // the host's dependencies only: the lock file's other-platform crates need not be fetched
+    let rustc = std::process::Command::new("rustc").arg("-vV").output().unwrap();
+    let host = String::from_utf8_lossy(&rustc.stdout)
+        .lines()
+        .find_map(|l| l.strip_prefix("host: ").map(str::to_string))
+        .expect("rustc -vV names the host");
     let out = std::process::Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--locked", "--offline"])
+        .args(["metadata", "--format-version", "1", "--locked", "--filter-platform", &host])
         .current_dir(root)
         .output()
         .unwrap();

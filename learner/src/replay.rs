@@ -46,15 +46,29 @@ impl Replay {
         let t = b.steps as usize;
         let mut n = 0;
         for e in 0..b.num_envs as usize {
-            for k in 0..t {
-                let (i, j) = (b.obs_index(e, k), b.obs_index(e, k + 1));
-                if b.obs.flag(j, flags::IS_FIRST) {
+            // runs of consecutive real tuples (cut where an observation starts an episode), each
+            // copied column by column, split where the ring wraps
+            let mut k = 0;
+            while k < t {
+                if b.obs.flag(b.obs_index(e, k + 1), flags::IS_FIRST) {
+                    k += 1;
                     continue;
                 }
-                self.ring.set(self.head, &b.obs, i, j, b.action[e * t + k]);
-                self.head = (self.head + 1) % self.cap;
-                self.len = (self.len + 1).min(self.cap);
-                n += 1;
+                let mut end = k + 1;
+                while end < t && !b.obs.flag(b.obs_index(e, end + 1), flags::IS_FIRST) {
+                    end += 1;
+                }
+                let mut from = k;
+                while from < end {
+                    let m = (end - from).min(self.cap - self.head);
+                    let actions = &b.action[e * t + from..e * t + from + m];
+                    self.ring.set_run(self.head, &b.obs, b.obs_index(e, from), actions);
+                    self.head = (self.head + m) % self.cap;
+                    self.len = (self.len + m).min(self.cap);
+                    from += m;
+                }
+                n += end - k;
+                k = end;
             }
         }
         self.inserted += n as u64;
@@ -135,6 +149,36 @@ mod tests {
         assert_eq!(s.action.len(), 64);
         assert_eq!(s.s.ego_image.len(), 64 * 27);
         assert!(r.ring.terminated.iter().filter(|&&t| t).count() == 1);
+    }
+
+    #[test]
+    fn runs_insert_the_same_tuples_as_one_by_one() {
+        // several resets and a ring that wraps mid-run
+        let mut b = batch(3, 6, Some((1, 3)));
+        b.obs.flags[2 * 7 + 1] = flags::IS_FIRST;
+        b.obs.flags[2 * 7] = flags::TRUNCATED;
+        for (i, v) in b.obs.leader.vx.iter_mut().enumerate() {
+            *v = i as i16;
+        }
+        let mut r = Replay::new(11, 3, 2);
+        r.insert_batch(&b);
+        let n = r.insert_batch(&b);
+        assert_eq!(n, 18 - 2);
+        let mut want = Tuples::zeroed(11, 3, 2);
+        let mut slot = 0;
+        for _ in 0..2 {
+            for e in 0..3 {
+                for k in 0..6 {
+                    let (i, j) = (b.obs_index(e, k), b.obs_index(e, k + 1));
+                    if !b.obs.flag(j, flags::IS_FIRST) {
+                        want.set(slot % 11, &b.obs, i, j, b.action[e * 6 + k]);
+                        slot += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(r.ring, want);
+        assert_eq!((r.len(), r.head, r.inserted), (11, 32 % 11, 32));
     }
 
     #[test]

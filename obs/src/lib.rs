@@ -127,9 +127,15 @@ impl Observations {
         vs * vs
     }
 
-    /// Copies row `i` of `src` into row `dst` of `self`: the one way rows move between stages.
-    /// Both must have the same view size and horizon.
+    /// Copies row `i` of `src` into row `dst` of `self` (see [`Observations::copy_rows`]).
     pub fn copy_row(&mut self, dst: usize, src: &Observations, i: usize) {
+        self.copy_rows(dst, src, i, 1);
+    }
+
+    /// Copies rows `i..i + n` of `src` into rows `dst..dst + n` of `self`, one slice copy per
+    /// column: the one way rows move between stages. Both must have the same view size and
+    /// horizon.
+    pub fn copy_rows(&mut self, dst: usize, src: &Observations, i: usize, n: usize) {
         debug_assert_eq!((self.view_size, self.horizon), (src.view_size, src.horizon), "row shapes differ");
         let (img, h) = (self.image_len(), self.horizon as usize);
         // Destructured so that a new column fails to compile here until it is copied.
@@ -146,18 +152,23 @@ impl Observations {
             leader_image,
             leader_pose,
         } = self;
-        episode[dst] = src.episode[i];
-        ego_image[dst * img..(dst + 1) * img].copy_from_slice(&src.ego_image[i * img..(i + 1) * img]);
-        direction[dst] = src.direction[i];
-        reward[dst] = src.reward[i];
-        flags[dst] = src.flags[i];
-        vx[dst] = src.leader.vx[i];
-        vy[dst] = src.leader.vy[i];
-        heading[dst] = src.leader.heading[i];
-        age[dst] = src.leader.age[i];
-        plan[dst * h..(dst + 1) * h].copy_from_slice(&src.plan[i * h..(i + 1) * h]);
-        leader_image[dst * img..(dst + 1) * img].copy_from_slice(&src.leader_image[i * img..(i + 1) * img]);
-        leader_pose[dst * 3..(dst + 1) * 3].copy_from_slice(&src.leader_pose[i * 3..(i + 1) * 3]);
+        let (d, r) = (dst..dst + n, i..i + n);
+        let wide = |w: usize| (dst * w..(dst + n) * w, i * w..(i + n) * w);
+        episode[d.clone()].copy_from_slice(&src.episode[r.clone()]);
+        direction[d.clone()].copy_from_slice(&src.direction[r.clone()]);
+        reward[d.clone()].copy_from_slice(&src.reward[r.clone()]);
+        flags[d.clone()].copy_from_slice(&src.flags[r.clone()]);
+        vx[d.clone()].copy_from_slice(&src.leader.vx[r.clone()]);
+        vy[d.clone()].copy_from_slice(&src.leader.vy[r.clone()]);
+        heading[d.clone()].copy_from_slice(&src.leader.heading[r.clone()]);
+        age[d].copy_from_slice(&src.leader.age[r]);
+        let (d, r) = wide(img);
+        ego_image[d.clone()].copy_from_slice(&src.ego_image[r.clone()]);
+        leader_image[d].copy_from_slice(&src.leader_image[r]);
+        let (d, r) = wide(h);
+        plan[d].copy_from_slice(&src.plan[r]);
+        let (d, r) = wide(3);
+        leader_pose[d].copy_from_slice(&src.leader_pose[r]);
     }
 
     /// The rows `idx` of `self`, in that order, as a new record.
@@ -241,6 +252,19 @@ impl Tuples {
         self.terminated[dst] = obs.flag(j, flags::TERMINATED);
     }
 
+    /// Writes tuples `dst..dst + n` from the consecutive rows `i..=i + n` of `obs` (tuple k is
+    /// row i + k → row i + k + 1) and the `n` actions between them, a few slice copies per column.
+    pub fn set_run(&mut self, dst: usize, obs: &Observations, i: usize, actions: &[u8]) {
+        let n = actions.len();
+        self.s.copy_rows(dst, obs, i, n);
+        self.next.copy_rows(dst, obs, i + 1, n);
+        self.action[dst..dst + n].copy_from_slice(actions);
+        self.reward[dst..dst + n].copy_from_slice(&obs.reward[i + 1..i + 1 + n]);
+        for (t, &f) in self.terminated[dst..dst + n].iter_mut().zip(&obs.flags[i + 1..i + 1 + n]) {
+            *t = f & flags::TERMINATED != 0;
+        }
+    }
+
     /// The tuples `idx`, in that order.
     pub fn gather(&self, idx: &[usize]) -> Tuples {
         Tuples {
@@ -302,6 +326,9 @@ mod tests {
         assert_eq!(t.s.gather(&[1]), o.gather(&[1]));
         assert_eq!(t.next.gather(&[1]), o.gather(&[2]));
         assert_eq!(t.gather(&[1, 0]).action, vec![1, 3]);
+        let mut run = Tuples::zeroed(3, 3, 2);
+        run.set_run(1, &o, 0, &[3, 1]);
+        assert_eq!(run.gather(&[1, 2]), t);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! (`gridworld::task::BatchEnv`), an experience batch carries them on the wire
 //! (`proto::ExperienceBatch::obs`, whose byte layout is these fields in order), the learner's
 //! replay stores them, the offline rollouts collect them, and the models turn them into tensors.
-//! Rows move between stages with one routine, [`Observations::copy_row`]; adding a column means
+//! Rows move between stages with one routine, [`Observations::copy_rows`]; adding a column means
 //! the struct, that routine, and the wire validation in `proto` (the compiler points at all three,
 //! since each destructures the struct).
 //!

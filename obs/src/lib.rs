@@ -6,8 +6,8 @@
 //! (`proto::ExperienceBatch::obs`, whose byte layout is these fields in order), the learner's
 //! replay stores them, the offline rollouts collect them, and the models turn them into tensors.
 //! Rows move between stages with one routine, [`Observations::copy_rows`]; adding a column means
-//! the struct, that routine, and the wire validation in `proto` (the compiler points at all three,
-//! since each destructures the struct).
+//! the struct, that routine (which destructures the struct, so the compiler points at it), and
+//! the wire validation in `proto::validate::observations` (the wire codec is derived).
 //!
 //! The crate depends on nothing but `wincode` (for the wire layout), so the simulation, the wire
 //! format and the models can all share it without depending on each other.

@@ -74,18 +74,9 @@ impl ModelSet {
         &self.arch[model]
     }
 
-    /// The version of `model`'s weights in use (0: none yet).
-    pub fn version(&self, model: ModelId) -> u64 {
-        match model {
-            ModelId::WorldModel => self.versions.world_model,
-            ModelId::Bridge => self.versions.bridge,
-            ModelId::Dqn => self.versions.dqn,
-        }
-    }
-
     /// Whether every model `condition` needs has weights.
     pub fn ready(&self, condition: Condition) -> bool {
-        ModelId::ALL.into_iter().all(|m| !condition.needs(m) || self.version(m) > 0)
+        ModelId::ALL.into_iter().all(|m| !condition.needs(m) || self.versions.get(m) > 0)
     }
 
     /// The world model and bridge, as a belief provider reads them.
@@ -100,10 +91,11 @@ impl ModelSet {
         if msg.arch_hash != want {
             return Err(ApplyError::Arch { model, got: msg.arch_hash.clone(), want });
         }
-        let (vs, have) = match model {
-            ModelId::WorldModel => (&mut self.wm_vs, &mut self.versions.world_model),
-            ModelId::Bridge => (&mut self.bridge_vs, &mut self.versions.bridge),
-            ModelId::Dqn => (self.dqn.online_vs_mut(), &mut self.versions.dqn),
+        let have = self.versions.get_mut(model);
+        let vs = match model {
+            ModelId::WorldModel => &mut self.wm_vs,
+            ModelId::Bridge => &mut self.bridge_vs,
+            ModelId::Dqn => self.dqn.online_vs_mut(),
         };
         if msg.version < *have {
             return Err(ApplyError::Stale { model, got: msg.version, have: *have });

@@ -82,7 +82,7 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
             last_eval = Some(r.mean_return);
         }
     }
-    if let (Some(r), _) = learner.finish(&mut records, run_dir, wall_s)? {
+    if let Some(r) = learner.finish(&mut records, run_dir, wall_s)?.evaluation {
         last_eval = Some(r.mean_return);
     }
     // the tensors only: safetensors metadata is a hash map, its order differs between processes

@@ -293,42 +293,42 @@ impl Learner {
         run_dir: &Path,
         wall_s: f64,
     ) -> anyhow::Result<Housekeeping> {
-        let l = self.cfg.learner.clone();
+        let (eval_every, plot_every, checkpoint_every) =
+            (self.cfg.learner.eval_every, self.cfg.learner.plot_every_s, self.cfg.learner.checkpoint_every_s);
         let mut done = Housekeeping::default();
-        if l.eval_every > 0
-            && self.warm()
-            && self.counters.iterations >= self.schedule.eval_iteration + l.eval_every
-        {
+        if self.evaluation_due(eval_every) {
             done.evaluation = Some(self.evaluate(records, wall_s)?);
         }
-        if wall_s - self.schedule.plot_s >= l.plot_every_s {
+        if wall_s - self.schedule.plot_s >= plot_every {
             records.refresh()?;
             self.schedule.plot_s = wall_s;
         }
-        if wall_s - self.schedule.checkpoint_s >= l.checkpoint_every_s {
+        if wall_s - self.schedule.checkpoint_s >= checkpoint_every {
             done.checkpoint = Some(self.checkpoint(run_dir, wall_s)?);
         }
         Ok(done)
     }
 
     /// The end of a run: a last evaluation if iterations ran since the previous one (once warm),
-    /// the curves, a last checkpoint (returned).
+    /// the curves, a last checkpoint (always `Some` in the result).
     pub fn finish(
         &mut self,
         records: &mut Records,
         run_dir: &Path,
         wall_s: f64,
-    ) -> anyhow::Result<(Option<EvalResult>, PathBuf)> {
-        let l = &self.cfg.learner;
-        let eval =
-            if l.eval_every > 0 && self.warm() && self.counters.iterations > self.schedule.eval_iteration {
-                Some(self.evaluate(records, wall_s)?)
-            } else {
-                None
-            };
-        let dir = self.checkpoint(run_dir, wall_s)?;
+    ) -> anyhow::Result<Housekeeping> {
+        let evaluation = if self.evaluation_due(1) { Some(self.evaluate(records, wall_s)?) } else { None };
+        let checkpoint = Some(self.checkpoint(run_dir, wall_s)?);
         records.refresh()?;
-        Ok((eval, dir))
+        Ok(Housekeeping { evaluation, checkpoint })
+    }
+
+    /// Whether evaluations are on (`eval_every` > 0), the world model is warm, and at least `gap`
+    /// iterations ran since the last evaluation.
+    fn evaluation_due(&self, gap: u64) -> bool {
+        self.cfg.learner.eval_every > 0
+            && self.warm()
+            && self.counters.iterations >= self.schedule.eval_iteration + gap
     }
 
     /// Restores counters from a checkpoint sidecar written at wall time `wall_s`.

@@ -171,7 +171,7 @@ mod tests {
                 for k in 0..6 {
                     let (i, j) = (b.obs_index(e, k), b.obs_index(e, k + 1));
                     if !b.obs.flag(j, flags::IS_FIRST) {
-                        want.set(slot % 11, &b.obs, i, j, b.action[e * 6 + k]);
+                        want.set_run(slot % 11, &b.obs, i, &[b.action[e * 6 + k]]);
                         slot += 1;
                     }
                 }

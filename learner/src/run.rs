@@ -57,15 +57,10 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     Ok(path)
 }
 
-/// Logs what the schedule did.
-fn log_housekeeping(done: &Housekeeping) {
+/// Logs what the schedule did (`what` names the evaluation).
+fn log_housekeeping(done: &Housekeeping, what: &str) {
     if let Some(r) = &done.evaluation {
-        tracing::info!(
-            mean = r.mean_return,
-            median = r.median_return,
-            escort = r.escort_rate,
-            "greedy evaluation"
-        );
+        tracing::info!(mean = r.mean_return, median = r.median_return, escort = r.escort_rate, "{what}");
     }
     if let Some(dir) = &done.checkpoint {
         tracing::info!(checkpoint = %dir.display(), "checkpoint written");
@@ -255,7 +250,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         if it.broadcast {
             broadcast(&mut learner)?;
         }
-        log_housekeeping(&learner.housekeeping(&mut records, &run_dir, wall(t0))?);
+        log_housekeeping(&learner.housekeeping(&mut records, &run_dir, wall(t0))?, "greedy evaluation");
         if !it.worked {
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -286,15 +281,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         }
     }
     tracing::info!(reason, "learner stopping");
-    let (eval, dir) = learner.finish(&mut records, &run_dir, wall(t0))?;
-    if let Some(r) = eval {
-        tracing::info!(
-            mean = r.mean_return,
-            median = r.median_return,
-            escort = r.escort_rate,
-            "final greedy evaluation"
-        );
-    }
+    let done = learner.finish(&mut records, &run_dir, wall(t0))?;
+    log_housekeeping(&done, "final greedy evaluation");
+    let dir = done.checkpoint.expect("finish always writes a checkpoint");
     if let Some(mut launcher) = launcher {
         launcher.stop(Duration::from_secs(5));
     }

@@ -7,9 +7,9 @@ use models::belief::{BeliefProvider, Models};
 use models::bridge::{BridgeStats, BridgeTrainer};
 use models::dqn::{Dqn, DqnBatch, DqnStats};
 use models::policy::Policy;
-use models::tensors::{ObsTensors, object_ids};
+use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
-use models::world_model::{ObsBatch, WorldModelStats, WorldModelTrainer};
+use models::world_model::{WorldModelStats, WorldModelTrainer};
 use node::RunConfig;
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
@@ -40,12 +40,7 @@ impl Trainers {
 
     /// One world-model update.
     pub fn wm_step(&mut self, s: &Sample) -> WorldModelStats {
-        let batch = ObsBatch {
-            obs: object_ids(&s.s.ego_image, &s.s, self.device),
-            action: Tensor::from_slice(&s.action).to_kind(Kind::Int64).to_device(self.device),
-            next_obs: object_ids(&s.next.ego_image, &s.next, self.device),
-        };
-        self.wm.train_step(&batch)
+        self.wm.train_step(&world_model_batch(s, self.device))
     }
 
     /// One bridge update on the s side of the sample.

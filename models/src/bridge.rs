@@ -307,10 +307,6 @@ mod tests {
         Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), m, seed, 0.5)
     }
 
-    fn batch(r: &Rollouts, idx: &[usize]) -> ObsTensors {
-        r.tensors(idx, CPU)
-    }
-
     fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
         (a - b).abs().max().double_value(&[])
     }
@@ -342,7 +338,7 @@ mod tests {
         let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
         let r = data(64, 1);
         let idx: Vec<usize> = (0..6).collect();
-        let bb = batch(&r, &idx);
+        let bb = r.tensors(&idx, CPU);
         let rollout = tch::no_grad(|| reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan));
         let (b, n, nf, k) = (6, 8, 8, 8);
         let opts = (Kind::Float, CPU);
@@ -398,7 +394,7 @@ mod tests {
         let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
         let r = data(200, 2);
         let idx: Vec<usize> = (0..200).step_by(25).collect();
-        let bb = batch(&r, &idx);
+        let bb = r.tensors(&idx, CPU);
         let (rollout, bn) = tch::no_grad(|| {
             (reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan), wm.model.belief(&bb.leader))
         });
@@ -448,7 +444,7 @@ mod tests {
         let bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
         let r = data(64, 3);
         let idx: Vec<usize> = (0..5).collect();
-        let bb = batch(&r, &idx);
+        let bb = r.tensors(&idx, CPU);
         // the configured horizon (8) and a shorter plan (3)
         for n in [8, 3] {
             let plan = bb.plan.narrow(1, 0, n);
@@ -475,7 +471,7 @@ mod tests {
         let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
         let r = data(300, 4);
         let idx: Vec<usize> = (0..300).step_by(20).collect();
-        let bb = batch(&r, &idx);
+        let bb = r.tensors(&idx, CPU);
         let mut bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
         let stats: Vec<BridgeStats> = (0..100).map(|_| bridge.train_step(&wm.model, &bb)).collect();
         assert_eq!(bridge.step, 100);
@@ -499,7 +495,7 @@ mod tests {
         let bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
         let r = data(64, 5);
         let idx: Vec<usize> = (10..17).collect();
-        let bb = batch(&r, &idx);
+        let bb = r.tensors(&idx, CPU);
         let got = perspective_shift(&wm.model, &bridge.bridge, &bb.ego, &bb.plan, &bb.pose);
         let rollout = reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan);
         let (_, marginals) = tilt(&rollout, &bridge.bridge.forward(&rollout, &bb.plan, &bb.pose));

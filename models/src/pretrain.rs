@@ -15,7 +15,6 @@ use tch::{Device, Kind};
 use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, Reference, Sb};
 use crate::bridge::{BridgeConfig, BridgeTrainer, factor_kl};
 use crate::rollouts::Rollouts;
-use crate::tensors::ObsTensors;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 
 /// What to run.
@@ -78,10 +77,6 @@ pub struct PretrainReport {
     /// World-model restarts after a collapsed start.
     pub restarts: usize,
     pub seconds_bridge: f64,
-}
-
-fn bridge_batch(r: &Rollouts, idx: &[usize], device: Device) -> ObsTensors {
-    r.tensors(idx, device)
 }
 
 /// Trains a world model on `data` for `steps` updates of `batch` random tuples. A fraction of
@@ -186,7 +181,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     let t1 = std::time::Instant::now();
     let mut bridge = BridgeTrainer::new(&cfg.bridge, cfg.device)?;
     for step in 1..=cfg.bridge_steps {
-        let s = bridge.train_step(&wm.model, &bridge_batch(&train, &sample(train.len()), cfg.device));
+        let s = bridge.train_step(&wm.model, &train.tensors(&sample(train.len()), cfg.device));
         if cfg.log_every > 0 && step % cfg.log_every == 0 {
             eprintln!(
                 "bridge {step:>6}: loss {:.4} endpoint_kl {:.4} path_kl {:.4} distill {:.4} exact converged {:.2}",
@@ -208,7 +203,7 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     for p in providers {
         let (mut kl, mut acc) = (0.0, 0.0);
         for c in &chunks {
-            let b = bridge_batch(&test, c, cfg.device);
+            let b = test.tensors(c, cfg.device);
             let est = p.estimate(&models, &b).expect("the bridge is present");
             let (k, a) = tch::no_grad(|| {
                 let target = wm.model.belief(&b.leader);

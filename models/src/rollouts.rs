@@ -8,9 +8,9 @@ use gridworld::task::{
 use obs::{Observations, Tuples};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::{Device, Tensor};
+use tch::Device;
 
-use crate::tensors::{ObsTensors, object_ids};
+use crate::tensors::{ObsTensors, world_model_batch};
 use crate::world_model::ObsBatch;
 
 /// Experience tuples (o_t, a_t, r, o_{t+1}) of one seeded stream, in the observation record: the
@@ -66,12 +66,7 @@ impl Rollouts {
 
     /// The world-model batch of tuples `idx`.
     pub fn batch(&self, idx: &[usize], device: Device) -> ObsBatch {
-        let t = self.data.gather(idx);
-        ObsBatch {
-            obs: object_ids(&t.s.ego_image, &t.s, device),
-            action: Tensor::from_slice(&t.action).to_kind(tch::Kind::Int64).to_device(device),
-            next_obs: object_ids(&t.next.ego_image, &t.next, device),
-        }
+        world_model_batch(&self.data.gather(idx), device)
     }
 
     /// Accuracy on tuples `idx` of predicting every cell of o_t as that cell's most frequent

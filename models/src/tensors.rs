@@ -1,8 +1,10 @@
 //! The observation record as model input: [`ObsTensors`] is what the bridge trains on and what
 //! every belief provider reads, built from an [`obs::Observations`] in one place.
 
-use obs::{Observations, flags};
+use obs::{Observations, Tuples, flags};
 use tch::{Device, Kind, Tensor};
+
+use crate::world_model::ObsBatch;
 
 /// Width of the relative-pose features (see [`pose_features`]).
 pub const POSE_DIM: i64 = 8;
@@ -30,6 +32,15 @@ impl ObsTensors {
             plan: Tensor::from_slice(&obs.plan).view([b, h]).to_kind(Kind::Int64).to_device(device),
             pose: pose_features(obs).to_device(device),
         }
+    }
+}
+
+/// The world model's batch of `tuples`: (o_t, a_t, o_{t+1}) as follower-view ids and actions.
+pub fn world_model_batch(tuples: &Tuples, device: Device) -> ObsBatch {
+    ObsBatch {
+        obs: object_ids(&tuples.s.ego_image, &tuples.s, device),
+        action: Tensor::from_slice(&tuples.action).to_kind(Kind::Int64).to_device(device),
+        next_obs: object_ids(&tuples.next.ego_image, &tuples.next, device),
     }
 }
 

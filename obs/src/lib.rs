@@ -242,16 +242,6 @@ impl Tuples {
         self.action.is_empty()
     }
 
-    /// Writes tuple `dst` from rows `i` → `j` of `obs` and the action between them; reward and
-    /// termination come from arriving at `j`.
-    pub fn set(&mut self, dst: usize, obs: &Observations, i: usize, j: usize, action: u8) {
-        self.s.copy_row(dst, obs, i);
-        self.next.copy_row(dst, obs, j);
-        self.action[dst] = action;
-        self.reward[dst] = obs.reward[j];
-        self.terminated[dst] = obs.flag(j, flags::TERMINATED);
-    }
-
     /// Writes tuples `dst..dst + n` from the consecutive rows `i..=i + n` of `obs` (tuple k is
     /// row i + k → row i + k + 1) and the `n` actions between them, a few slice copies per column.
     pub fn set_run(&mut self, dst: usize, obs: &Observations, i: usize, actions: &[u8]) {
@@ -319,8 +309,8 @@ mod tests {
         let mut o = numbered(3, 3, 2);
         o.flags[2] = flags::TERMINATED;
         let mut t = Tuples::zeroed(2, 3, 2);
-        t.set(0, &o, 0, 1, 3);
-        t.set(1, &o, 1, 2, 1);
+        t.set_run(0, &o, 0, &[3]);
+        t.set_run(1, &o, 1, &[1]);
         assert_eq!(t.reward, vec![1.5, 2.5]);
         assert_eq!(t.terminated, vec![false, true]);
         assert_eq!(t.s.gather(&[1]), o.gather(&[1]));

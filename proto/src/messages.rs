@@ -26,6 +26,26 @@ pub struct WeightVersions {
     pub dqn: u64,
 }
 
+impl WeightVersions {
+    /// The version of `model`'s weights.
+    pub fn get(&self, model: ModelId) -> u64 {
+        match model {
+            ModelId::WorldModel => self.world_model,
+            ModelId::Bridge => self.bridge,
+            ModelId::Dqn => self.dqn,
+        }
+    }
+
+    /// The version of `model`'s weights, to update.
+    pub fn get_mut(&mut self, model: ModelId) -> &mut u64 {
+        match model {
+            ModelId::WorldModel => &mut self.world_model,
+            ModelId::Bridge => &mut self.bridge,
+            ModelId::Dqn => &mut self.dqn,
+        }
+    }
+}
+
 /// k steps of E environment streams of one actor, struct-of-arrays. Each stream carries T+1 consecutive
 /// observations (T = `steps`) and the T actions taken between them, so every batch is self-contained:
 /// the last observation of batch s is the first of batch s+1. Per-observation arrays are laid out

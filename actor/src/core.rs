@@ -3,10 +3,10 @@
 //! (`run`) and the learner's serial mode both drive this same type, which is what makes serial mode
 //! a faithful debugging twin of the distributed run.
 
-use gridworld::task::{BatchEnv, BatchObs, EndReason};
+use gridworld::task::{BatchEnv, BatchObs};
 use models::belief::BeliefProvider;
 use models::policy::{Policy, Timing};
-use node::RunConfig;
+use node::{Protocol, RunConfig};
 use proto::{BatchShape, EpisodeSummary, ExperienceBatch, WeightVersions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,6 +21,9 @@ pub struct StepOutput {
     /// Time spent in the batched inference, and in the perspective shift within it (None when the
     /// actor acted randomly for lack of weights).
     pub timing: Option<Timing>,
+    /// Whether the environments stepped: under the frozen protocol an actor waits, without
+    /// stepping, until it has the frozen models its beliefs need.
+    pub stepped: bool,
 }
 
 /// An actor's environments, models and pending batch.
@@ -81,11 +84,17 @@ impl ActorCore {
         Ok(core)
     }
 
-    /// Takes one batched step: choose actions, step, record. Returns a batch every `send_every` steps.
+    /// Takes one batched step: choose actions (computing the current observation's beliefs),
+    /// seal the batch if its last observation has them now, step, record. Returns a batch every
+    /// `send_every` steps.
     pub fn step(&mut self) -> anyhow::Result<StepOutput> {
+        if self.cfg.protocol == Protocol::Frozen && !self.models.beliefs_ready(self.cfg.belief) {
+            return Ok(StepOutput { batch: None, timing: None, stepped: false });
+        }
         let timing = self.choose_actions()?;
-        let t = self.filled - 1; // index of the observation the actions were taken at
         let steps = self.cfg.actor.send_every;
+        let batch = if self.filled == steps + 1 { Some(self.finish_batch()) } else { None };
+        let t = self.filled - 1; // index of the observation the actions were taken at
         for e in 0..self.actions.len() {
             self.batch.action[e * steps + t] = self.actions[e];
         }
@@ -93,8 +102,7 @@ impl ActorCore {
         self.env_steps += self.actions.len() as u64;
         self.record_obs();
         self.track_episodes();
-        let batch = if self.filled == steps + 1 { Some(self.finish_batch()) } else { None };
-        Ok(StepOutput { batch, timing })
+        Ok(StepOutput { batch, timing, stepped: true })
     }
 
     /// Episodes finished since the last call.
@@ -107,8 +115,14 @@ impl ActorCore {
         self.models.versions
     }
 
+    /// Actions for the current observations. Uniformly random while the DQN is untrained (no
+    /// weights, or weights from 0 updates: the warm-up explores instead of acting greedily on a
+    /// random network), ε-greedy after. Under the frozen protocol the beliefs are computed and
+    /// stored in the batch either way.
     fn choose_actions(&mut self) -> anyhow::Result<Option<Timing>> {
-        if !self.models.ready(self.cfg.belief) {
+        let frozen = self.cfg.protocol == Protocol::Frozen;
+        let explore = !self.models.ready(self.cfg.belief) || self.models.dqn_updates == 0;
+        if explore && !frozen {
             for a in self.actions.iter_mut() {
                 *a = self.rng.random_range(0..4u8);
             }
@@ -118,10 +132,20 @@ impl ActorCore {
             models: self.models.models(),
             provider: &*self.provider,
             dqn: &self.models.dqn,
-            age_cap: self.cfg.actor.age_cap,
             device: self.device,
         };
-        Ok(Some(policy.act(&self.obs.obs, self.epsilon, &mut self.rng, &mut self.actions)?))
+        let epsilon = if explore { 1.0 } else { self.epsilon };
+        let (timing, beliefs) = policy.act(&self.obs.obs, epsilon, &mut self.rng, &mut self.actions)?;
+        if frozen {
+            let beliefs = Vec::<f32>::try_from(beliefs.to_device(Device::Cpu).flatten(0, -1))?;
+            let (t, d) = (self.filled - 1, self.batch.obs.belief_dim as usize);
+            for (e, row) in beliefs.chunks_exact(d).enumerate() {
+                let i = self.batch.obs_index(e, t);
+                self.batch.obs.belief[i * d..(i + 1) * d].copy_from_slice(row);
+                self.batch.obs.flags[i] |= obs::flags::BELIEFS;
+            }
+        }
+        Ok(Some(timing))
     }
 
     /// Copies the current observation of every stream into slot `filled` of the batch.
@@ -149,7 +173,7 @@ impl ActorCore {
                     episode: o.obs.episode[e],
                     episode_return: o.episode_return[e],
                     length: self.lengths[e],
-                    end: end_code(o.end[e]),
+                    end: o.end[e].code(),
                     behaviour: self.models.versions,
                 });
             }
@@ -171,19 +195,6 @@ impl ActorCore {
     }
 }
 
-/// The `end` code of an episode summary: the index into `proto::END_REASONS`.
-pub fn end_code(end: EndReason) -> u8 {
-    match end {
-        EndReason::Escorted => 0,
-        EndReason::Lost => 1,
-        EndReason::Unescorted => 2,
-        EndReason::FollowerGoal => 3,
-        EndReason::FollowerLava => 4,
-        // a finished episode is never Running
-        EndReason::MaxSteps | EndReason::Running => 5,
-    }
-}
-
 /// An all-zero batch shaped for `cfg`.
 fn empty_batch(cfg: &RunConfig, actor: u32, seq: u64) -> ExperienceBatch {
     let shape = BatchShape {
@@ -191,6 +202,7 @@ fn empty_batch(cfg: &RunConfig, actor: u32, seq: u64) -> ExperienceBatch {
         steps: cfg.actor.send_every as u16,
         view_size: cfg.task.view_size as u8,
         horizon: cfg.task.horizon as u8,
+        belief_dim: cfg.belief_dim() as u16,
     };
     let mut b = ExperienceBatch::zeroed(&cfg.run_id, actor, shape);
     b.seq = seq;

@@ -45,6 +45,8 @@ pub struct ModelSet {
     pub bridge: AmortizedBridge,
     pub dqn: Dqn,
     pub versions: WeightVersions,
+    /// Learner updates behind the loaded DQN weights (0: untrained, the actor explores uniformly).
+    pub dqn_updates: u64,
     arch: PerModel<String>,
 }
 
@@ -66,7 +68,8 @@ impl ModelSet {
             ModelId::Bridge => weights::arch_hash(&bridge_vs, &bridge_cfg.arch()),
             ModelId::Dqn => weights::arch_hash(dqn.online_vs(), &dqn_cfg.arch()),
         });
-        Ok(ModelSet { wm_vs, wm, bridge_vs, bridge, dqn, versions: WeightVersions::default(), arch })
+        let versions = WeightVersions::default();
+        Ok(ModelSet { wm_vs, wm, bridge_vs, bridge, dqn, versions, dqn_updates: 0, arch })
     }
 
     /// Architecture hash of `model` (as in the weights metadata).
@@ -77,6 +80,12 @@ impl ModelSet {
     /// Whether every model `condition` needs has weights.
     pub fn ready(&self, condition: Condition) -> bool {
         ModelId::ALL.into_iter().all(|m| !condition.needs(m) || self.versions.get(m) > 0)
+    }
+
+    /// Whether the beliefs of `condition` can be computed: every model it needs but the DQN has
+    /// weights.
+    pub fn beliefs_ready(&self, condition: Condition) -> bool {
+        ModelId::ALL.into_iter().all(|m| m == ModelId::Dqn || !condition.needs(m) || self.versions.get(m) > 0)
     }
 
     /// The world model and bridge, as a belief provider reads them.
@@ -102,6 +111,9 @@ impl ModelSet {
         }
         let meta = weights::from_bytes(vs, &msg.safetensors, &want)?;
         *have = msg.version;
+        if model == ModelId::Dqn {
+            self.dqn_updates = msg.step;
+        }
         Ok(meta)
     }
 }

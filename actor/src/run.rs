@@ -231,6 +231,11 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             continue;
         }
         let out = core.step()?;
+        if !out.stepped {
+            // frozen protocol: no beliefs without the frozen models; the query above asks again
+            std::thread::sleep(Duration::from_millis(50));
+            continue;
+        }
         steps += 1;
         metrics.env_steps.inc_by(cfg.actor.num_envs as u64);
         if let Some(t) = out.timing {

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use node::RunConfig;
+use node::{Protocol, RunConfig};
 use proto::{EpisodeSummary, ExperienceBatch, ModelId, PerModel, Reject, WeightsMessage};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -61,6 +61,9 @@ pub struct Learner {
     /// Last losses, for the progress line.
     pub last_loss: PerModel<f64>,
     schedule: Schedule,
+    /// Frozen protocol: whether this process has broadcast the frozen world model and bridge
+    /// (once; later broadcasts carry the DQN only, the latest-weights queryable keeps the rest).
+    frozen_sent: bool,
 }
 
 /// When the schedule last did each of its things.
@@ -97,7 +100,7 @@ impl Learner {
         let l = &cfg.learner;
         Ok(Learner {
             trainers: Trainers::new(cfg, device)?,
-            replay: Replay::new(l.replay_capacity, cfg.task.view_size, cfg.task.horizon),
+            replay: Replay::new(l.replay_capacity, cfg.task.view_size, cfg.task.horizon, cfg.belief_dim()),
             limiter: RateLimiter {
                 samples_per_insert: l.samples_per_insert,
                 tolerance: l.spi_tolerance,
@@ -110,8 +113,22 @@ impl Learner {
             last_seq: BTreeMap::new(),
             last_loss: PerModel([f64::NAN; 3]),
             schedule: Schedule::default(),
+            frozen_sent: false,
             cfg: cfg.clone(),
         })
+    }
+
+    /// Phase 1 of the frozen protocol ([`crate::phase1`]): loads (or first trains into
+    /// `run_dir/pretrained/`) the world model and bridge, which stay fixed from then on. Does
+    /// nothing under the joint protocol. Both drivers call it right after [`Learner::new`].
+    pub fn prepare_models(&mut self, run_dir: &Path) -> anyhow::Result<()> {
+        if self.cfg.protocol != Protocol::Frozen {
+            return Ok(());
+        }
+        let dir = crate::phase1::prepare(&self.cfg, run_dir, self.trainers.device)?;
+        self.trainers.load_pretrained(&dir)?;
+        tracing::info!(from = %dir.display(), "world model and bridge frozen");
+        Ok(())
     }
 
     /// Counts a rejection by reason.
@@ -172,6 +189,20 @@ impl Learner {
         }
         let t = self.cfg.task;
         let o = &batch.obs;
+        let want = self.cfg.belief_dim();
+        if o.belief_dim as usize != want {
+            return Err(Reject::invalid(
+                "belief_dim",
+                format!(
+                    "{} but the run ({} protocol) wants {want}: is the actor's config the run's?",
+                    o.belief_dim,
+                    self.cfg.protocol.as_str()
+                ),
+            ));
+        }
+        if want > 0 && let Some(i) = (0..o.len()).find(|&i| !o.flag(i, obs::flags::BELIEFS)) {
+            return Err(Reject::invalid("belief", format!("observation {i} carries no beliefs (frozen protocol)")));
+        }
         if o.view_size as usize != t.view_size || o.horizon as usize != t.horizon {
             return Err(Reject::invalid(
                 "view_size",
@@ -188,7 +219,8 @@ impl Learner {
     pub fn iterate(&mut self) -> anyhow::Result<Iteration> {
         let l = self.cfg.learner.clone();
         let bs = l.batch_size;
-        let warm = self.counters.wm_updates >= l.wm_warmup;
+        let frozen = self.cfg.protocol == Protocol::Frozen;
+        let warm = self.warm();
         let i = self.counters.iterations;
         let dqn_due = warm && i.is_multiple_of(l.dqn_every);
         // the limiter paces the RL consumer; the world-model warm-up only needs min_replay
@@ -198,13 +230,13 @@ impl Learner {
             return Ok(Iteration::default());
         }
         let sample = self.replay.sample(bs, &mut self.rng);
-        if i.is_multiple_of(l.wm_every) {
+        if !frozen && i.is_multiple_of(l.wm_every) {
             let t0 = Instant::now();
             let s = self.trainers.wm_step(&sample);
             self.record_update(ModelId::WorldModel, s.loss, t0);
             self.counters.wm_updates += 1;
         }
-        if warm && i.is_multiple_of(l.bridge_every) {
+        if !frozen && warm && i.is_multiple_of(l.bridge_every) {
             let t0 = Instant::now();
             let s = self.trainers.bridge_step(&sample);
             self.record_update(ModelId::Bridge, s.loss, t0);
@@ -235,15 +267,22 @@ impl Learner {
         self.last_loss[model] = loss;
     }
 
-    /// Bumps the version and returns the weights messages of all three models.
+    /// Bumps the version and returns the weights messages to send: all three models, except
+    /// that under the frozen protocol the world model and bridge go out only in this process's
+    /// first broadcast.
     pub fn broadcast(&mut self) -> anyhow::Result<Vec<WeightsMessage>> {
         self.counters.version += 1;
         let v = self.counters.version;
+        let frozen = self.cfg.protocol == Protocol::Frozen;
         let mut out = Vec::with_capacity(ModelId::ALL.len());
         for model in ModelId::ALL {
+            if frozen && self.frozen_sent && model != ModelId::Dqn {
+                continue;
+            }
             out.push(self.trainers.message(model, v)?);
             self.metrics.version.with_label_values(&[model.as_str()]).set(v as i64);
         }
+        self.frozen_sent = true;
         Ok(out)
     }
 
@@ -262,9 +301,9 @@ impl Learner {
     }
 
     /// Whether the world model has had its warm-up updates (the bridge and the DQN train, and
-    /// evaluations run, only after it).
+    /// evaluations run, only after it); always under the frozen protocol.
     pub fn warm(&self) -> bool {
-        self.counters.wm_updates >= self.cfg.learner.wm_warmup
+        self.cfg.protocol == Protocol::Frozen || self.counters.wm_updates >= self.cfg.learner.wm_warmup
     }
 
     /// One greedy evaluation under the current models, into `eval.csv` and the `eval_return` gauge.

@@ -10,6 +10,7 @@ pub mod core;
 pub mod eval;
 pub mod launch;
 pub mod metrics;
+pub mod phase1;
 pub mod plot;
 pub mod records;
 pub mod replay;

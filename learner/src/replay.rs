@@ -24,9 +24,11 @@ pub struct Replay {
 }
 
 impl Replay {
-    /// Room for `cap` tuples of views `view_size`² and plans of `horizon` actions.
-    pub fn new(cap: usize, view_size: usize, horizon: usize) -> Replay {
-        Replay { cap, len: 0, head: 0, ring: Tuples::zeroed(cap, view_size, horizon), inserted: 0 }
+    /// Room for `cap` tuples of views `view_size`² and plans of `horizon` actions, with beliefs of
+    /// width `belief_dim` per observation (0: none).
+    pub fn new(cap: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Replay {
+        let ring = Tuples::zeroed_with_beliefs(cap, view_size, horizon, belief_dim);
+        Replay { cap, len: 0, head: 0, ring, inserted: 0 }
     }
 
     pub fn len(&self) -> usize {
@@ -39,8 +41,8 @@ impl Replay {
     /// Inserts every real tuple of a validated batch; returns how many.
     pub fn insert_batch(&mut self, b: &ExperienceBatch) -> usize {
         assert_eq!(
-            (b.obs.view_size, b.obs.horizon),
-            (self.ring.s.view_size, self.ring.s.horizon),
+            (b.obs.view_size, b.obs.horizon, b.obs.belief_dim),
+            (self.ring.s.view_size, self.ring.s.horizon, self.ring.s.belief_dim),
             "validated against the run config"
         );
         let t = b.steps as usize;
@@ -114,7 +116,7 @@ mod tests {
     use rand::SeedableRng;
 
     fn batch(e: usize, t: usize, first_at: Option<(usize, usize)>) -> ExperienceBatch {
-        let shape = proto::BatchShape { num_envs: e as u16, steps: t as u16, view_size: 3, horizon: 2 };
+        let shape = proto::BatchShape { num_envs: e as u16, steps: t as u16, view_size: 3, horizon: 2, belief_dim: 0 };
         let mut b = ExperienceBatch::zeroed("r", 0, shape);
         b.obs.ego_image.fill(1);
         b.obs.leader_image.fill(2);
@@ -128,13 +130,14 @@ mod tests {
         if let Some((env, k)) = first_at {
             b.obs.flags[env * (t + 1) + k] = flags::IS_FIRST;
             b.obs.flags[env * (t + 1) + k - 1] = flags::TERMINATED;
+            b.obs.end[env * (t + 1) + k - 1] = obs::end::ESCORTED;
         }
         b
     }
 
     #[test]
     fn tuples_skip_resets_and_take_the_arrival_reward() {
-        let mut r = Replay::new(100, 3, 2);
+        let mut r = Replay::new(100, 3, 2, 0);
         assert_eq!(r.insert_batch(&batch(2, 4, None)), 8);
         // env 1, step 2 → 3 is a reset: 7 tuples
         assert_eq!(r.insert_batch(&batch(2, 4, Some((1, 3)))), 7);
@@ -160,7 +163,7 @@ mod tests {
         for (i, v) in b.obs.leader.vx.iter_mut().enumerate() {
             *v = i as i16;
         }
-        let mut r = Replay::new(11, 3, 2);
+        let mut r = Replay::new(11, 3, 2, 0);
         r.insert_batch(&b);
         let n = r.insert_batch(&b);
         assert_eq!(n, 18 - 2);
@@ -183,7 +186,7 @@ mod tests {
 
     #[test]
     fn ring_overwrites_the_oldest() {
-        let mut r = Replay::new(10, 3, 2);
+        let mut r = Replay::new(10, 3, 2, 0);
         for _ in 0..5 {
             r.insert_batch(&batch(1, 4, None));
         }
@@ -193,7 +196,7 @@ mod tests {
 
     #[test]
     fn limiter_waits_for_inserts() {
-        let mut r = Replay::new(100, 3, 2);
+        let mut r = Replay::new(100, 3, 2, 0);
         let mut l = RateLimiter { samples_per_insert: 2.0, tolerance: 0.0, min_size: 4, drawn: 0 };
         assert!(!l.may_sample(&r, 1));
         r.insert_batch(&batch(1, 4, None)); // 4 tuples → 8 samples allowed

@@ -74,6 +74,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let run_dir = opts.run_dir.clone();
     let config_path = write_config(&cfg, &run_dir)?;
     let mut learner = Learner::new(&cfg, device)?;
+    learner.prepare_models(&run_dir)?;
     let mut wall_before = 0.0;
     if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
         wall_before = checkpoint::restore(&mut learner, &dir)?;

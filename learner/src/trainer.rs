@@ -1,16 +1,18 @@
 //! The three learners the learner process runs (SPEC §3–§5): the world model on (o_t, a_t, o_{t+1}),
-//! the amortized bridge on (ego view, plan, pose → leader view), and the DQN on belief features that
-//! the *current* world model and bridge compute for s and s' (features are never stored: they go
-//! stale as the models learn).
+//! the amortized bridge on (ego view, plan, pose → leader view), and the DQN on belief features.
+//! Under the frozen protocol (SPEC §7) the world model and bridge are fixed, so the beliefs the
+//! actors computed at decision time are exactly the DQN's input: it reads them from the replay and
+//! never recomputes them. Under the joint protocol they would be stale, so the DQN update
+//! recomputes them for s and s' with the current models.
 
 use models::belief::{BeliefProvider, Models};
 use models::bridge::{BridgeStats, BridgeTrainer};
 use models::dqn::{Dqn, DqnBatch, DqnStats};
-use models::policy::Policy;
+use models::policy::{Policy, dqn_input, stored_beliefs};
 use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
 use models::world_model::{WorldModelStats, WorldModelTrainer};
-use node::RunConfig;
+use node::{Protocol, RunConfig};
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
 
@@ -55,20 +57,30 @@ impl Trainers {
             models: Models { world_model: &self.wm.model, bridge: Some(&self.bridge.bridge) },
             provider: &*self.provider,
             dqn: &self.dqn,
-            age_cap: self.cfg.actor.age_cap,
             device: self.device,
         }
     }
 
-    /// One DQN update.
+    /// One DQN update: on the shipped beliefs under the frozen protocol, on beliefs recomputed
+    /// with the current models under the joint one.
     pub fn dqn_step(&mut self, s: &Sample) -> anyhow::Result<DqnStats> {
-        let b = s.len();
-        let (both, _) = self.policy().features(&s.s.concat(&s.next))?; // [2B, D]: s then s'
+        let b = s.len() as i64;
+        let (obs, next_obs) = if self.cfg.protocol == Protocol::Frozen {
+            let stored = |o: &obs::Observations| {
+                stored_beliefs(o, self.device).ok_or_else(|| {
+                    anyhow::anyhow!("frozen protocol: a sampled tuple carries no beliefs (the replay admits none)")
+                })
+            };
+            (dqn_input(&stored(&s.s)?, &s.s), dqn_input(&stored(&s.next)?, &s.next))
+        } else {
+            let (both, _) = self.policy().features(&s.s.concat(&s.next))?; // [2B, D]: s then s'
+            (both.narrow(0, 0, b), both.narrow(0, b, b))
+        };
         let batch = DqnBatch {
-            obs: both.narrow(0, 0, b as i64),
+            obs,
             action: Tensor::from_slice(&s.action).to_kind(Kind::Int64),
             reward: Tensor::from_slice(&s.reward),
-            next_obs: both.narrow(0, b as i64, b as i64),
+            next_obs,
             terminated: Tensor::from_slice(
                 &s.terminated.iter().map(|&t| t as u8 as f32).collect::<Vec<f32>>(),
             ),
@@ -108,6 +120,14 @@ impl Trainers {
             arch_hash: meta.arch,
             safetensors: bytes,
         })
+    }
+
+    /// Loads the frozen world model and bridge of a pre-trained folder ([`crate::phase1`]).
+    pub fn load_pretrained(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
+        for (model, file) in [(ModelId::WorldModel, crate::phase1::FILES[0]), (ModelId::Bridge, crate::phase1::FILES[1])] {
+            self.load(model, &dir.join(file))?;
+        }
+        Ok(())
     }
 
     /// Loads checkpointed weights of `model` (the DQN's target is re-synced to its online net).

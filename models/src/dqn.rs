@@ -1,6 +1,6 @@
 //! The policy: double DQN over beliefs (SPEC §5).
 //!
-//! The input is the belief feature vector of [`crate::policy::belief_features`]: the ego belief b_0, the perspective-shifted
+//! The input is the belief feature vector of [`crate::policy::dqn_input`]: the ego belief b_0, the perspective-shifted
 //! estimate b̂_i of the leader's belief, the leader's relative heading, a visibility flag and the normalised
 //! observation age. [`QNetwork`] is a plain ReLU MLP; [`Dqn`] owns an online and a target copy of it, an Adam
 //! optimiser and the update counter, and [`Dqn::train_step`] does one double-DQN update on a [`DqnBatch`].
@@ -22,7 +22,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DqnConfig {
-    /// Feature size D of the input; default `feature_dim(8, 8)` = 134 for the default N = K = 8 belief.
+    /// Feature size D of the input; default `feature_dim(8, 8)` = 136 for the default N = K = 8 belief.
     pub input_dim: usize,
     /// Number of actions A the Q-network scores (the follower's action set).
     pub n_actions: usize,

@@ -13,6 +13,7 @@ pub mod belief;
 pub mod bench;
 pub mod bridge;
 pub mod device;
+pub mod diagnostics;
 pub mod dqn;
 pub mod entmax;
 pub mod fsio;

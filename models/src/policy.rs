@@ -2,9 +2,12 @@
 //! the learner's DQN targets and its greedy evaluation all go through here, so the three cannot
 //! drift apart:
 //!
-//! 1. [`features`]: b_0 = q(s | ego view) from the world model, b̂ from the run's belief provider,
-//!    and the DQN input of [`belief_features`];
-//! 2. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
+//! 1. [`beliefs`]: b_0 = q(s | ego view) from the world model and b̂ from the run's belief
+//!    provider, one `[B, 2NK]` row each: what actors ship with frozen models (SPEC §7) and the
+//!    learner reads back from the replay ([`stored_beliefs`]);
+//! 2. [`dqn_input`]: those beliefs and the observable pose features, the same for every
+//!    condition (SPEC §5, amended: the conditions differ only in b̂);
+//! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
 //!    Ape-X ε ([`apex_epsilon`]).
 
 use std::time::{Duration, Instant};
@@ -15,36 +18,64 @@ use tch::{Device, Kind, Tensor};
 
 use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::dqn::Dqn;
-use crate::tensors::ObsTensors;
+use crate::tensors::{ObsTensors, POSE_DIM, pose_features};
 
-/// Number of relative-heading classes in the features (MiniGrid's four directions).
-pub const HEADINGS: usize = 4;
-
-/// Observation age that means "never seen" (the actor stores ages as `u16`).
-pub const AGE_NEVER: f64 = u16::MAX as f64;
-
-/// The DQN input of every row of `obs`, [B, 2NK + 6] on `device`, and the time the perspective
-/// shift (the provider's estimate) took.
-pub fn features(
+/// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
+/// and the time the perspective shift (the provider's estimate) took.
+pub fn beliefs(
     models: &Models,
     provider: &dyn BeliefProvider,
     obs: &Observations,
-    age_cap: f64,
     device: Device,
 ) -> Result<(Tensor, Duration), ProviderError> {
     tch::no_grad(|| {
         let x = ObsTensors::new(obs, device);
+        let b = obs.len() as i64;
         let b0 = models.world_model.belief(&x.ego); // [B, N, K]
         let t0 = Instant::now();
         let bhat = provider.estimate(models, &x)?; // [B, N, K]
         let shift = t0.elapsed();
-        let heading = Tensor::from_slice(&obs.leader.heading).to_kind(Kind::Int64); // [B]
-        let visible: Vec<u8> = (0..obs.len()).map(|i| obs.flag(i, flags::VISIBLE) as u8).collect();
-        let visible = Tensor::from_slice(&visible); // [B]
-        let age: Vec<i32> = obs.leader.age.iter().map(|&a| a as i32).collect();
-        let age = Tensor::from_slice(&age); // [B]
-        Ok((belief_features(&b0, &bhat, &heading, &visible, &age, age_cap), shift))
+        let both = Tensor::cat(&[b0.reshape([b, -1]), bhat.to_kind(Kind::Float).reshape([b, -1])], 1);
+        Ok((both, shift))
     })
+}
+
+/// The beliefs the rows of `obs` carry ([`flags::BELIEFS`]), [B, D] on `device`; `None` unless
+/// every row has them.
+pub fn stored_beliefs(obs: &Observations, device: Device) -> Option<Tensor> {
+    let d = obs.belief_dim as i64;
+    let all = (0..obs.len()).all(|i| obs.flag(i, flags::BELIEFS));
+    (d > 0 && all).then(|| Tensor::from_slice(&obs.belief).view([obs.len() as i64, d]).to_device(device))
+}
+
+/// The DQN input of SPEC §5, [B, 2NK + 8] f32 on `beliefs`' device: the beliefs [B, 2NK] of
+/// [`beliefs`], then the observable pose features of `obs` ([`pose_features`]: the leader's
+/// last-seen relative position and heading carried by odometry, visibility, observation age),
+/// which are the same for every condition.
+///
+/// | columns          | content                                                       |
+/// |------------------|---------------------------------------------------------------|
+/// | `0 .. NK`        | b_0 flattened factor-major (factor j, class c at `j·K + c`)   |
+/// | `NK .. 2NK`      | b̂_i flattened the same way                                    |
+/// | `2NK .. 2NK+2`   | leader's relative view column and row, divided by the view size |
+/// | `2NK+2 .. 2NK+6` | one-hot of the leader's relative heading (0..4)               |
+/// | `2NK+6`          | 1 if the leader is visible now, else 0                        |
+/// | `2NK+7`          | observation age min(age, 16)/16; never seen → 1               |
+pub fn dqn_input(beliefs: &Tensor, obs: &Observations) -> Tensor {
+    let pose = pose_features(obs).to_device(beliefs.device());
+    Tensor::cat(&[beliefs.to_kind(Kind::Float), pose], 1)
+}
+
+/// The DQN input of every row of `obs` under the current models (see [`beliefs`] and
+/// [`dqn_input`]), and the perspective shift's time.
+pub fn features(
+    models: &Models,
+    provider: &dyn BeliefProvider,
+    obs: &Observations,
+    device: Device,
+) -> Result<(Tensor, Duration), ProviderError> {
+    let (b, shift) = beliefs(models, provider, obs, device)?;
+    Ok((dqn_input(&b, obs), shift))
 }
 
 /// Greedy actions of `dqn` for features [B, D], as action codes.
@@ -67,15 +98,18 @@ pub struct Policy<'a> {
     pub models: Models<'a>,
     pub provider: &'a dyn BeliefProvider,
     pub dqn: &'a Dqn,
-    /// Cap of the observation age in the features (`actor.age_cap`).
-    pub age_cap: f64,
     pub device: Device,
 }
 
 impl Policy<'_> {
     /// The DQN input of `obs` (see [`features`]).
     pub fn features(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
-        features(&self.models, self.provider, obs, self.age_cap, self.device)
+        features(&self.models, self.provider, obs, self.device)
+    }
+
+    /// The beliefs of `obs` (see [`beliefs`]).
+    pub fn beliefs(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
+        beliefs(&self.models, self.provider, obs, self.device)
     }
 
     /// The greedy action of every row of `obs` (how evaluation acts).
@@ -84,62 +118,34 @@ impl Policy<'_> {
     }
 
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
-    /// (how an actor acts).
+    /// (how an actor acts). Returns the time it took and the beliefs it acted on ([`beliefs`]),
+    /// which the actor ships with the experience.
     pub fn act<R: Rng + ?Sized>(
         &self,
         obs: &Observations,
         epsilon: f64,
         rng: &mut R,
         actions: &mut [u8],
-    ) -> Result<Timing, ProviderError> {
+    ) -> Result<(Timing, Tensor), ProviderError> {
         let t0 = Instant::now();
-        let (f, shift) = self.features(obs)?;
-        let best: Vec<i64> = greedy(self.dqn, &f).into_iter().map(i64::from).collect();
+        let (b, shift) = self.beliefs(obs)?;
+        let best: Vec<i64> = greedy(self.dqn, &dqn_input(&b, obs)).into_iter().map(i64::from).collect();
         let chosen = epsilon_greedy(&best, epsilon, self.dqn.config().n_actions, rng);
         for (a, c) in actions.iter_mut().zip(chosen) {
             *a = c as u8;
         }
-        Ok(Timing { inference: t0.elapsed(), shift })
+        Ok((Timing { inference: t0.elapsed(), shift }, b))
     }
 }
 
-/// Size of the [`belief_features`] vector for an (N, K) belief: 2·N·K + 4 + 1 + 1.
-pub fn feature_dim(n: usize, k: usize) -> usize {
-    2 * n * k + HEADINGS + 2
+/// Width of the [`beliefs`] part of a row for an (N, K) belief: 2·N·K.
+pub fn belief_dim(n: usize, k: usize) -> usize {
+    2 * n * k
 }
 
-/// The DQN input of SPEC §5, [B, 2NK + 6] f32 on `b0`'s device, laid out as
-///
-/// | columns            | content                                                              |
-/// |--------------------|----------------------------------------------------------------------|
-/// | `0 .. NK`          | b_0 flattened factor-major (factor j, class c at `j·K + c`)          |
-/// | `NK .. 2NK`        | b̂_i flattened the same way                                           |
-/// | `2NK .. 2NK+4`     | one-hot of the leader's relative heading (0..4)                      |
-/// | `2NK+4`            | 1 if the leader is visible now, else 0                               |
-/// | `2NK+5`            | observation age min(age, cap)/cap; `age ≥ u16::MAX` (never seen) → 1 |
-///
-/// Inputs: `b0`, `bhat` [B, N, K]; `rel_heading` [B] integer; `visible` [B] bool or number; `age` [B]
-/// steps since the leader was last seen (any numeric kind); `age_cap` > 0.
-pub fn belief_features(
-    b0: &Tensor,
-    bhat: &Tensor,
-    rel_heading: &Tensor,
-    visible: &Tensor,
-    age: &Tensor,
-    age_cap: f64,
-) -> Tensor {
-    assert!(age_cap > 0.0, "age_cap must be positive, got {age_cap}");
-    let device = b0.device();
-    let b = b0.size()[0];
-    let b0 = b0.to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
-    let bhat = bhat.to_device(device).to_kind(Kind::Float).reshape([b, -1]); // [B, NK]
-    let heading =
-        rel_heading.to_device(device).to_kind(Kind::Int64).one_hot(HEADINGS as i64).to_kind(Kind::Float); // [B, 4]
-    let visible = visible.to_device(device).to_kind(Kind::Float).reshape([b, 1]); // [B, 1]
-    let age = age.to_device(device).to_kind(Kind::Double).reshape([b, 1]); // [B, 1]
-    let age_norm = age.clamp_max(age_cap) / age_cap; // [B, 1]
-    let age_norm = age_norm.where_self(&age.lt(AGE_NEVER), &age_norm.ones_like()).to_kind(Kind::Float); // [B, 1]
-    Tensor::cat(&[b0, bhat, heading, visible, age_norm], 1) // [B, 2NK + 6]
+/// Size of the [`dqn_input`] vector for an (N, K) belief: 2·N·K + 8.
+pub fn feature_dim(n: usize, k: usize) -> usize {
+    belief_dim(n, k) + POSE_DIM as usize
 }
 
 /// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
@@ -196,31 +202,34 @@ mod tests {
     #[test]
     fn feature_layout() {
         let _rng = crate::pyref::torch_rng();
-        let (n, k) = (3usize, 2usize);
-        assert_eq!(feature_dim(n, k), 2 * 6 + 6);
+        assert_eq!(feature_dim(3, 2), 2 * 6 + 8);
         assert_eq!(feature_dim(8, 8), DqnConfig::default().input_dim);
-        let b0 = Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
-        let bhat = -Tensor::arange(2 * 6, (Kind::Float, Device::Cpu)).reshape([2, 3, 2]);
-        let heading = Tensor::from_slice(&[3i64, 0]);
-        let visible = Tensor::from_slice(&[true, false]);
-        let age = Tensor::from_slice(&[5.0f32, u16::MAX as f32]);
-        let f = belief_features(&b0, &bhat, &heading, &visible, &age, 20.0);
-        assert_eq!(f.size(), vec![2, feature_dim(n, k) as i64]);
-        assert_eq!(f.kind(), Kind::Float);
+        let mut obs = Observations::zeroed(2, 5, 2);
+        obs.leader.vx[0] = 2;
+        obs.leader.vy[0] = -5;
+        obs.leader.heading[0] = 3;
+        obs.leader.age[0] = 4;
+        obs.flags[0] = flags::VISIBLE | flags::KNOWN;
+        obs.leader.age[1] = u16::MAX;
+        let b = Tensor::arange(2 * 12, (Kind::Float, Device::Cpu)).reshape([2, 12]);
+        let f = dqn_input(&b, &obs);
+        assert_eq!(f.size(), vec![2, feature_dim(3, 2) as i64]);
         let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
+        assert_eq!(rows[0][..12], (0..12).map(|v| v as f32).collect::<Vec<_>>()[..]);
         #[rustfmt::skip]
-        assert_eq!(rows[0], vec![
-            0., 1., 2., 3., 4., 5., // b0: factor 0 classes 0,1, factor 1, factor 2
-            -0., -1., -2., -3., -4., -5., // b̂
+        assert_eq!(rows[0][12..], [
+            0.4, -1.0, // relative position / view size
             0., 0., 0., 1., // heading 3
             1., // visible
-            0.25, // age 5 / cap 20
+            0.25, // age 4 / 16
         ]);
-        assert_eq!(rows[1][..6], [6., 7., 8., 9., 10., 11.]);
-        assert_eq!(rows[1][12..], [1., 0., 0., 0., 0., 1.]);
-        // Ages past the cap saturate at 1.
-        let f = belief_features(&b0, &bhat, &heading, &visible, &Tensor::from_slice(&[40i64, 20]), 20.0);
-        assert_eq!(Vec::<f32>::try_from(f.select(1, 17)).unwrap(), vec![1.0, 1.0]);
+        assert_eq!(rows[1][12..], [0., 0., 1., 0., 0., 0., 0., 1.]); // never seen: age 1
+        // stored beliefs come back only when every row has them
+        let mut stored = Observations::zeroed_with_beliefs(2, 5, 2, 12);
+        stored.belief.copy_from_slice(&Vec::<f32>::try_from(b.flatten(0, -1)).unwrap());
+        assert!(stored_beliefs(&stored, Device::Cpu).is_none());
+        stored.flags.fill(flags::BELIEFS);
+        assert!(stored_beliefs(&stored, Device::Cpu).unwrap().equal(&b));
     }
 
     #[test]
@@ -238,6 +247,7 @@ mod tests {
         )
         .unwrap();
         let dqn = Dqn::new(DqnConfig::default(), Device::Cpu).unwrap();
+        assert_eq!(dqn.config().input_dim, feature_dim(8, 8));
         let r =
             crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 40, 3, 0.5);
         let obs = r.data.s.gather(&(0..40).collect::<Vec<_>>());
@@ -246,18 +256,18 @@ mod tests {
             models: Models { world_model: &wm.model, bridge: None },
             provider: &*provider,
             dqn: &dqn,
-            age_cap: 16.0,
             device: Device::Cpu,
         };
         let (f, _) = p.features(&obs).unwrap();
         assert_eq!(f.size(), vec![40, feature_dim(8, 8) as i64]);
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut a = vec![9u8; 40];
-        p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
+        let (_, b) = p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
         assert_eq!(a, greedy(&dqn, &f));
+        assert!(dqn_input(&b, &obs).equal(&f), "act returns the beliefs it acted on");
         assert_eq!(p.greedy(&obs).unwrap(), a);
         let mut b = vec![9u8; 40];
-        p.act(&obs, 1.0, &mut rng, &mut b).unwrap();
+        let _ = p.act(&obs, 1.0, &mut rng, &mut b).unwrap();
         assert!(b.iter().all(|&x| x < 4) && b != a, "ε = 1 acts uniformly");
     }
 }

@@ -14,6 +14,7 @@ use tch::{Device, Kind};
 
 use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, Reference, Sb};
 use crate::bridge::{BridgeConfig, BridgeTrainer, factor_kl};
+use crate::diagnostics::{self, ChainReport};
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 
@@ -71,6 +72,8 @@ pub struct ProviderQuality {
 pub struct PretrainReport {
     pub world_model: WorldModelEval,
     pub providers: Vec<ProviderQuality>,
+    /// Whether the reference chain transports (on the first 512 held-out problems).
+    pub chain: ChainReport,
     pub wm: WorldModelTrainer,
     pub bridge: BridgeTrainer,
     pub seconds_wm: f64,
@@ -216,9 +219,13 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         }
         quality.push(ProviderQuality { name: p.condition().as_str(), kl, leader_view_acc: acc });
     }
+    let probe = chunks[0];
+    let x = test.tensors(probe, cfg.device);
+    let chain = diagnostics::chain(&wm.model, &x.ego, &x.leader, &x.plan, &test.batch(probe, cfg.device));
     Ok(PretrainReport {
         world_model: eval,
         providers: quality,
+        chain,
         wm,
         bridge,
         seconds_wm,
@@ -244,7 +251,57 @@ impl PretrainReport {
         for p in &self.providers {
             s += &format!("| {} | {:.4} | {:.2} % |\n", p.name, p.kl, 100.0 * p.leader_view_acc);
         }
+        s += &self.chain.table();
         s
+    }
+
+    /// Writes `report.md` (the quality table) and the two models' weights,
+    /// `world_model.safetensors` and `bridge.safetensors`, into `out`; returns the files written.
+    pub fn save(&self, out: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::weights::WeightsError> {
+        use crate::weights::{WeightsError, WeightsMeta, save_file};
+        let io = |action: &'static str, path: &std::path::Path| {
+            let path = path.to_path_buf();
+            move |source| WeightsError::Io { action, path, source }
+        };
+        std::fs::create_dir_all(out).map_err(io("create", out))?;
+        let md = out.join("report.md");
+        crate::fsio::write_atomic(&md, self.table().as_bytes()).map_err(io("write", &md))?;
+        let mut written = vec![md];
+        for (name, vs, arch, step) in [
+            ("world_model", &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),
+            ("bridge", &self.bridge.vs, self.bridge.bridge.cfg.arch(), self.bridge.step),
+        ] {
+            let mut meta = WeightsMeta::new(name, vs, &arch);
+            meta.step = step;
+            meta.config = Some(arch.clone());
+            let path = out.join(format!("{name}.safetensors"));
+            save_file(vs, &meta, &path)?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+
+    /// Whether the report meets the quality goals of SPEC §7's phase 1: reconstruction ≥ 99 %,
+    /// next step ≥ 95 % held out, and KL sb < reference < none. The unmet goals, if any.
+    pub fn unmet_goals(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let wm = &self.world_model;
+        if wm.recon_acc < 0.99 {
+            out.push(format!("reconstruction {:.2} % < 99 %", 100.0 * wm.recon_acc));
+        }
+        if wm.next_acc < 0.95 {
+            out.push(format!("next step {:.2} % < 95 %", 100.0 * wm.next_acc));
+        }
+        let kl = |name: &str| self.providers.iter().find(|p| p.name == name).map_or(f64::NAN, |p| p.kl);
+        if !(kl("sb") < kl("reference") && kl("reference") < kl("none")) {
+            out.push(format!(
+                "KL sb {:.4} < reference {:.4} < none {:.4} does not hold",
+                kl("sb"),
+                kl("reference"),
+                kl("none")
+            ));
+        }
+        out
     }
 }
 

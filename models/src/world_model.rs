@@ -40,6 +40,12 @@ pub struct WorldModelConfig {
     pub trans_hidden: i64,
     /// α of the transition's entmax attention (1.5).
     pub alpha: f64,
+    /// A per-factor skip term in Ṫ's logits, `logits_j += W_j·s_j` (true): each factor's next value
+    /// has a direct path from its own previous value, so the chain can remember (SPEC §3, amended;
+    /// without it the 8-step kernel products are rank one, docs/DECISIONS.md).
+    pub skip: bool,
+    /// W_j's initial value λ·I (2.0: at initialisation a factor stays with probability ≈ 0.5).
+    pub skip_init: f64,
     /// Follower actions (4).
     pub num_actions: i64,
     /// Weight β of the KL of q(c|o) and q(s|c) to uniform priors (1e-3).
@@ -79,6 +85,8 @@ impl Default for WorldModelConfig {
             attn_dim: 64,
             trans_hidden: 64,
             alpha: 1.5,
+            skip: true,
+            skip_init: 2.0,
             num_actions: 4,
             beta: 1e-3,
             trans_weight: 1.0,
@@ -113,7 +121,7 @@ impl WorldModelConfig {
     /// The architecture string hashed into weight files.
     pub fn arch(&self) -> String {
         format!(
-            "world_model v1 vs={} C={} F={} N={} K={} hidden={} attn={} trans_hidden={} alpha={} A={}",
+            "world_model v2 vs={} C={} F={} N={} K={} hidden={} attn={} trans_hidden={} alpha={} A={} skip={} tau_end={}",
             self.view_size,
             self.c,
             self.f,
@@ -123,7 +131,9 @@ impl WorldModelConfig {
             self.attn_dim,
             self.trans_hidden,
             self.alpha,
-            self.num_actions
+            self.num_actions,
+            self.skip,
+            self.tau.end
         )
     }
 }
@@ -148,10 +158,14 @@ pub struct TransitionModel {
     key: nn::Linear,
     value: nn::Linear,
     out: nn::Sequential,
+    /// W [N, K, K] of the skip term, when on.
+    skip: Option<Tensor>,
     n: i64,
     k: i64,
     d: i64,
     alpha: f64,
+    /// Temperature of the beliefs Ṫ's predictions are turned into (the final training τ).
+    tau: f64,
 }
 
 impl TransitionModel {
@@ -166,11 +180,22 @@ impl TransitionModel {
             key: nn::linear(&p / "key", d, d, Default::default()),
             value: nn::linear(&p / "value", d, d, Default::default()),
             out: mlp(&p / "out", 2 * d, cfg.trans_hidden, cfg.k),
+            skip: cfg.skip.then(|| {
+                let eye = Tensor::eye(cfg.k, (Kind::Float, p.device())) * cfg.skip_init;
+                p.var_copy("skip", &eye.unsqueeze(0).repeat([cfg.n, 1, 1]))
+            }),
             n: cfg.n,
             k: cfg.k,
             d,
             alpha: cfg.alpha,
+            tau: cfg.tau.end,
         }
+    }
+
+    /// The belief of Ṫ's prediction from its logits [..., K]: the tempered, uniform-mixed softmax
+    /// the training samples and the encoder's beliefs are (see [`belief_of_logits`]).
+    pub fn predicted(&self, logits: &Tensor) -> Tensor {
+        belief_of_logits(logits, self.tau)
     }
 
     /// Next-state logits and the attention matrix (the learned 2DBN parents; column N is the
@@ -186,13 +211,20 @@ impl TransitionModel {
         let scores = q.matmul(&keys.transpose(1, 2)) / (self.d as f64).sqrt(); // [B, N, N+1]
         let attn = entmax(&scores, self.alpha, -1); // [B, N, N+1], exact zeros
         let ctx = attn.matmul(&values); // [B, N, d]
-        let logits = self.out.forward(&Tensor::cat(&[q, ctx], -1)); // [B, N, K]
+        let mut logits = self.out.forward(&Tensor::cat(&[q, ctx], -1)); // [B, N, K]
+        if let Some(w) = &self.skip {
+            // Σ_x s_j(x)·W_j[x, ·]. The input is detached: through the skip path alone the
+            // transition loss would pull the code towards a constant (which "persists" perfectly;
+            // measured: short runs collapsed), so only W learns from it.
+            logits += s.detach().unsqueeze(-2).matmul(&w.unsqueeze(0)).squeeze_dim(-2);
+        }
         (logits, attn)
     }
 
-    /// Mean-field reference kernels (SPEC §4): `K[b, j, x, y]` = Ṫ's next-state marginal of
-    /// factor j when factor j is x and every other factor is at the belief `belief[b]`.
-    /// `belief`: [B, N, K]; `a`: [B]. Returns [B, N, K, K], rows summing to one.
+    /// Mean-field reference kernels (SPEC §4): `K[b, j, x, y]` = Ṫ's predicted belief of factor j
+    /// (as [`TransitionModel::predicted`]) when factor j is x and every other factor is at the
+    /// belief `belief[b]`. `belief`: [B, N, K]; `a`: [B]. Returns [B, N, K, K], rows summing to one.
+    /// With the skip term, row x of factor j adds W_j[x, ·] to its logits.
     ///
     /// Only query j's output is needed for factor j, and replacing input factor j changes only key
     /// and value j, so this evaluates B·N·K query outputs instead of B·N·K full Ṫ outputs.
@@ -222,7 +254,11 @@ impl TransitionModel {
         let ctx = off.view([b, n * k, n + 1]).matmul(&values).view([b, n, k, d])
             + (&attn * &diag).sum_dim_intlist(-1, true, Kind::Float) * rep_values.unsqueeze(0); // [B, N, K, d]
         let q = self.queries.view([1, n, 1, d]).expand([b, n, k, d], false);
-        self.out.forward(&Tensor::cat(&[q, ctx], -1)).softmax(-1, Kind::Float) // [B, N, K, K]
+        let mut logits = self.out.forward(&Tensor::cat(&[q, ctx], -1)); // [B, N, K, K]
+        if let Some(w) = &self.skip {
+            logits += w.unsqueeze(0);
+        }
+        self.predicted(&logits) // [B, N, K, K]
     }
 
     /// [`TransitionModel::kernels`] the slow, literal way: one full transition per (b, j, x); the
@@ -238,7 +274,7 @@ impl TransitionModel {
         let inputs: Tensor = &base * (1.0 - &factor) + onehot * &factor; // [B, N, K, N, K]
         let acts = a.view([b, 1]).expand([b, n * k], false).reshape([-1]);
         let (logits, _) = self.forward(&inputs.reshape([b * n * k, n, k]), &acts);
-        let next = logits.softmax(-1, Kind::Float).view([b, n, k, n, k]); // [B, j, x, N, K]
+        let next = self.predicted(&logits).view([b, n, k, n, k]); // [B, j, x, N, K]
         // take factor j's own marginal: [B, N, K, K]
         let idx = Tensor::arange(n, (Kind::Int64, belief.device()))
             .view([1, n, 1, 1, 1])
@@ -311,23 +347,20 @@ impl WorldModel {
         self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_CLASSES])
     }
 
-    /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities
-    /// (the observation factors coded as in training at the final temperature, without noise).
+    /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities. It is
+    /// the quantity Ṫ and the decoder were trained on: both coding stages as the training samples
+    /// at the final temperature τ_end, with their uniform mix and without noise
+    /// ([`belief_of_logits`]). The reference rollout, the bridge, its target b_n = q(s|leader view)
+    /// and the DQN all consume this, and the next-step accuracy is measured on it.
     pub fn belief(&self, ids: &Tensor) -> Tensor {
-        let c = sample(&self.obs_logits(ids), self.cfg.tau.end, self.cfg.hard, false);
-        self.state_logits(&c).softmax(-1, Kind::Float)
+        let tau = self.cfg.tau.end;
+        let c = sample(&self.obs_logits(ids), tau, self.cfg.hard, false);
+        belief_of_logits(&self.state_logits(&c), tau)
     }
 
-    /// The code the decoder and Ṫ read for a belief [B, N, K]: the belief sharpened to the final
-    /// training temperature with the training samples' uniform mix (one-hot with `hard`), so that
-    /// evaluation sees inputs shaped like the training samples.
-    pub fn code(&self, belief: &Tensor) -> Tensor {
-        sample(&(belief + 1e-10).log(), self.cfg.tau.end, self.cfg.hard, false)
-    }
-
-    /// Decoded object ids of a belief [B, N, K] → [B, cells] (per-cell argmax of p(o | code)).
+    /// Decoded object ids of a belief [B, N, K] → [B, cells] (per-cell argmax of p(o | b)).
     pub fn decode_mode(&self, belief: &Tensor) -> Tensor {
-        self.decode(&self.code(belief)).argmax(-1, false)
+        self.decode(belief).argmax(-1, false)
     }
 }
 
@@ -377,6 +410,12 @@ fn weighted_ce(logits: &Tensor, ids: &Tensor, power: f64) -> Tensor {
 /// Share of the uniform distribution mixed into training samples ("unimix", as DreamerV3): it keeps
 /// the softmaxes out of saturation, where their gradients vanish and the code collapses.
 const UNIMIX: f64 = 0.01;
+
+/// The belief of logits [..., K] at temperature `tau`: softmax(logits/τ) with the training
+/// samples' uniform mix, what [`sample`] gives without noise and without straight-through.
+pub fn belief_of_logits(logits: &Tensor, tau: f64) -> Tensor {
+    sample(logits, tau, false, false)
+}
 
 /// A relaxed categorical sample along the last dim: Gumbel-softmax with `noise`, else the
 /// tempered softmax itself; straight-through one-hot with `hard`.
@@ -461,9 +500,10 @@ impl WorldModelTrainer {
             let b = batch.obs.size()[0];
             let belief = m.belief(&batch.obs);
             let recon = m.decode_mode(&belief).eq_tensor(&batch.obs.reshape([b, -1]));
-            let (t_logits, _) = m.transition.forward(&m.code(&belief), &batch.action);
-            let next =
-                m.decode_mode(&t_logits.softmax(-1, Kind::Float)).eq_tensor(&batch.next_obs.reshape([b, -1]));
+            let (t_logits, _) = m.transition.forward(&belief, &batch.action);
+            let next = m
+                .decode_mode(&m.transition.predicted(&t_logits))
+                .eq_tensor(&batch.next_obs.reshape([b, -1]));
             WorldModelEval {
                 recon_acc: recon.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
                 next_acc: next.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
@@ -516,7 +556,7 @@ mod tests {
         let input = belief.get(1).copy();
         input.get(2).copy_(&Tensor::eye(8, (Kind::Float, Device::Cpu)).get(5));
         let (logits, attn) = tch::no_grad(|| tm.forward(&input.unsqueeze(0), &a.get(1).unsqueeze(0)));
-        let want = logits.get(0).get(2).softmax(-1, Kind::Float);
+        let want = tm.predicted(&logits.get(0).get(2));
         assert!((fast.get(1).get(2).get(5) - want).abs().max().double_value(&[]) < 1e-5);
         // attention rows are distributions over the N factors and the action
         assert_eq!(attn.size(), vec![1, 8, 9]);

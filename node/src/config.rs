@@ -25,6 +25,12 @@ pub struct RunConfig {
     pub seed: u64,
     /// Belief condition of SPEC §4: `sb`, `perfect`, `none` or `reference`.
     pub belief: Condition,
+    /// Training protocol (SPEC §7): `frozen` (the paper's: phase 1 pre-trains the world model and
+    /// the bridge offline, they are frozen and broadcast once, phase 2 trains the DQN on the
+    /// beliefs the actors ship) or `joint` (all three trained online together, an ablation).
+    pub protocol: Protocol,
+    /// Phase 1 of the `frozen` protocol, when `learner.pretrained` names no output to load.
+    pub pretrain: PhaseOneConfig,
     /// The person-following task (PersonFollowing-9x9 by default).
     pub task: PersonFollowingConfig,
     pub actor: ActorConfig,
@@ -41,6 +47,8 @@ impl Default for RunConfig {
             run_id: "pf".into(),
             seed: 1,
             belief: Condition::Sb,
+            protocol: Protocol::Frozen,
+            pretrain: PhaseOneConfig::default(),
             task: PersonFollowingConfig::default(),
             actor: ActorConfig::default(),
             learner: LearnerConfig::default(),
@@ -48,6 +56,56 @@ impl Default for RunConfig {
             bridge: BridgeConfig::default(),
             dqn: DqnConfig::default(),
             net: NetConfig::default(),
+        }
+    }
+}
+
+/// The training protocol (SPEC §7).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// The paper's: pre-trained, frozen world model and bridge; the DQN learns from shipped beliefs.
+    Frozen,
+    /// World model, bridge and DQN trained online together (an ablation).
+    Joint,
+}
+
+impl Protocol {
+    /// `frozen` or `joint`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Frozen => "frozen",
+            Protocol::Joint => "joint",
+        }
+    }
+}
+
+/// Phase 1 of the frozen protocol as the learner runs it: `models pretrain`'s pipeline (the
+/// scripted/random exploration mix, the world model then the bridge, the held-out quality report)
+/// with these sizes. The defaults are `models pretrain`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhaseOneConfig {
+    /// Training and held-out exploration tuples (40 000 and 8 000).
+    pub tuples: usize,
+    pub held_out: usize,
+    /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
+    pub expert_frac: f64,
+    /// World-model and bridge updates (20 000 and 2 000) of `batch` tuples (64).
+    pub wm_steps: usize,
+    pub bridge_steps: usize,
+    pub batch: usize,
+}
+
+impl Default for PhaseOneConfig {
+    fn default() -> Self {
+        PhaseOneConfig {
+            tuples: 40_000,
+            held_out: 8_000,
+            expert_frac: 0.5,
+            wm_steps: 20_000,
+            bridge_steps: 2_000,
+            batch: 64,
         }
     }
 }
@@ -67,8 +125,6 @@ pub struct ActorConfig {
     pub stats_every_s: f64,
     /// Seconds between latest-weights queries while some model has no weights yet (2).
     pub weights_query_every_s: f64,
-    /// Cap of the observation age in the DQN features (16 steps).
-    pub age_cap: f64,
     /// libtorch intra-op threads (1, SPEC §6).
     pub threads: usize,
     /// `cpu`, `cuda`, `cuda:N` or `auto`.
@@ -83,7 +139,6 @@ impl Default for ActorConfig {
             steps_per_second: 8.0,
             stats_every_s: 2.0,
             weights_query_every_s: 2.0,
-            age_cap: 16.0,
             threads: 1,
             device: "cpu".into(),
         }
@@ -96,6 +151,10 @@ impl Default for ActorConfig {
 pub struct LearnerConfig {
     /// Replay capacity in experience tuples; the oldest are overwritten (200 000).
     pub replay_capacity: usize,
+    /// A `models pretrain` output folder (`world_model.safetensors`, `bridge.safetensors`) that the
+    /// frozen protocol loads instead of running phase 1 itself (empty: run phase 1 into
+    /// `RUN/pretrained/`, or load that folder when it is already there).
+    pub pretrained: String,
     /// Tuples in replay before the first update (2 000).
     pub min_replay: usize,
     /// Samples per update of each model (64).
@@ -148,6 +207,7 @@ impl Default for LearnerConfig {
     fn default() -> Self {
         LearnerConfig {
             replay_capacity: 200_000,
+            pretrained: String::new(),
             min_replay: 2_000,
             batch_size: 64,
             samples_per_insert: 8.0,
@@ -271,9 +331,22 @@ impl RunConfig {
         if self.dqn.input_dim
             != models::policy::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
         {
-            return bad("dqn.input_dim must be 2·N·K + 6 of the world model".into());
+            return bad("dqn.input_dim must be 2·N·K + 8 of the world model".into());
         }
         Ok(())
+    }
+}
+
+impl RunConfig {
+    /// Width of the beliefs each observation carries in this run: 2·N·K under the frozen protocol
+    /// (the actors ship them), 0 under the joint one.
+    pub fn belief_dim(&self) -> usize {
+        match self.protocol {
+            Protocol::Frozen => {
+                models::policy::belief_dim(self.world_model.n as usize, self.world_model.k as usize)
+            }
+            Protocol::Joint => 0,
+        }
     }
 }
 

@@ -9,4 +9,4 @@ pub mod metrics;
 pub mod net;
 pub mod shutdown;
 
-pub use config::RunConfig;
+pub use config::{Protocol, RunConfig};

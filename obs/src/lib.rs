@@ -26,8 +26,45 @@ pub mod flags {
     pub const VISIBLE: u8 = 8;
     /// The leader has been seen at least once this episode (the leader estimate means something).
     pub const KNOWN: u8 = 16;
+    /// The row's [`Observations::belief`] holds the actor's decision-time beliefs (b_0, b̂).
+    pub const BELIEFS: u8 = 32;
     /// Every defined bit; any other bit set makes a record invalid.
-    pub const ALL: u8 = 31;
+    pub const ALL: u8 = 63;
+}
+
+/// Why an episode ended, one code per observation in [`Observations::end`] (and in the episode
+/// summaries actors report). SPEC §2 (amended): every ending but the time limit is terminal, so a
+/// consumer asks [`end::is_terminal`] and never reads `TRUNCATED` for it.
+pub mod end {
+    /// The episode goes on (every observation but an episode's last).
+    pub const RUNNING: u8 = 0;
+    /// The leader reached the goal while the close follower saw it.
+    pub const ESCORTED: u8 = 1;
+    /// The follower was far for `lost_limit` steps in a row (reported `truncated`, as the
+    /// predecessor labels it, but nothing continues after it: terminal).
+    pub const LOST: u8 = 2;
+    /// The leader reached the goal while the follower was far (`truncated`, terminal as `LOST`).
+    pub const UNESCORTED: u8 = 3;
+    /// The follower itself stepped on the goal (MiniGrid rule).
+    pub const FOLLOWER_GOAL: u8 = 4;
+    /// The follower stepped into lava (MiniGrid rule).
+    pub const FOLLOWER_LAVA: u8 = 5;
+    /// `max_steps` reached: the only ending that bootstraps.
+    pub const MAX_STEPS: u8 = 6;
+    /// The names of the codes, indexed by code.
+    pub const NAMES: [&str; 7] =
+        ["running", "escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"];
+
+    /// Whether arriving at an observation with this code ended the episode for good (no bootstrap
+    /// in a TD target): every ending except the time limit.
+    pub fn is_terminal(code: u8) -> bool {
+        code != RUNNING && code != MAX_STEPS
+    }
+
+    /// Whether `code` is one of the codes above.
+    pub fn is_valid(code: u8) -> bool {
+        (code as usize) < NAMES.len()
+    }
 }
 
 /// Bits of an episode id above the stream's episode number: id = stream << 40 | episode.
@@ -70,6 +107,9 @@ pub struct Observations {
     pub reward: Vec<f32>,
     /// `[n]` bits of [`flags`].
     pub flags: Vec<u8>,
+    /// `[n]` why arriving at the observation ended the episode ([`end`] codes; `RUNNING` while it
+    /// goes on).
+    pub end: Vec<u8>,
     /// `[n]` the leader's estimated relative pose.
     pub leader: RelativePose,
     /// `[n, H]` local planner's follower actions, 0..4 (padded with stay).
@@ -78,12 +118,23 @@ pub struct Observations {
     pub leader_image: Vec<u8>,
     /// `[n, 3]` privileged: leader pose (x, y, dir).
     pub leader_pose: Vec<i32>,
+    /// Width D of a row of [`Observations::belief`] (0: the record carries no beliefs).
+    pub belief_dim: u16,
+    /// `[n, D]` the actor's decision-time beliefs of the row, b_0 then b̂ flattened (`D` = 2·N·K),
+    /// valid where [`flags::BELIEFS`] is set: with frozen models these are exactly the DQN's
+    /// belief input, so the learner never recomputes them (SPEC §7).
+    pub belief: Vec<f32>,
 }
 
 impl Observations {
     /// `rows` all-zero rows (episode 0, no flags) for views of side `view_size` and plans of
     /// `horizon` actions.
     pub fn zeroed(rows: usize, view_size: usize, horizon: usize) -> Observations {
+        Observations::zeroed_with_beliefs(rows, view_size, horizon, 0)
+    }
+
+    /// [`Observations::zeroed`] with room for beliefs of width `belief_dim` per row.
+    pub fn zeroed_with_beliefs(rows: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Observations {
         let img = view_size * view_size * 3;
         Observations {
             view_size: view_size as u8,
@@ -93,6 +144,7 @@ impl Observations {
             direction: vec![0; rows],
             reward: vec![0.0; rows],
             flags: vec![0; rows],
+            end: vec![0; rows],
             leader: RelativePose {
                 vx: vec![0; rows],
                 vy: vec![0; rows],
@@ -102,6 +154,8 @@ impl Observations {
             plan: vec![0; rows * horizon],
             leader_image: vec![0; rows * img],
             leader_pose: vec![0; rows * 3],
+            belief_dim: belief_dim as u16,
+            belief: vec![0.0; rows * belief_dim],
         }
     }
 
@@ -134,10 +188,17 @@ impl Observations {
 
     /// Copies rows `i..i + n` of `src` into rows `dst..dst + n` of `self`, one slice copy per
     /// column: the one way rows move between stages. Both must have the same view size and
-    /// horizon.
+    /// horizon, and the same belief width unless `src` carries no beliefs (then the destination
+    /// rows' beliefs are zeroed: an environment's rows get theirs from the actor's decision).
     pub fn copy_rows(&mut self, dst: usize, src: &Observations, i: usize, n: usize) {
-        debug_assert_eq!((self.view_size, self.horizon), (src.view_size, src.horizon), "row shapes differ");
-        let (img, h) = (self.image_len(), self.horizon as usize);
+        assert_eq!((self.view_size, self.horizon), (src.view_size, src.horizon), "row shapes differ");
+        assert!(
+            src.belief_dim == self.belief_dim || src.belief_dim == 0,
+            "belief widths differ: {} into {}",
+            src.belief_dim,
+            self.belief_dim
+        );
+        let (img, h, bd) = (self.image_len(), self.horizon as usize, self.belief_dim as usize);
         // Destructured so that a new column fails to compile here until it is copied.
         let Observations {
             view_size: _,
@@ -147,10 +208,13 @@ impl Observations {
             direction,
             reward,
             flags,
+            end,
             leader: RelativePose { vx, vy, heading, age },
             plan,
             leader_image,
             leader_pose,
+            belief_dim: _,
+            belief,
         } = self;
         let (d, r) = (dst..dst + n, i..i + n);
         let wide = |w: usize| (dst * w..(dst + n) * w, i * w..(i + n) * w);
@@ -158,6 +222,7 @@ impl Observations {
         direction[d.clone()].copy_from_slice(&src.direction[r.clone()]);
         reward[d.clone()].copy_from_slice(&src.reward[r.clone()]);
         flags[d.clone()].copy_from_slice(&src.flags[r.clone()]);
+        end[d.clone()].copy_from_slice(&src.end[r.clone()]);
         vx[d.clone()].copy_from_slice(&src.leader.vx[r.clone()]);
         vy[d.clone()].copy_from_slice(&src.leader.vy[r.clone()]);
         heading[d.clone()].copy_from_slice(&src.leader.heading[r.clone()]);
@@ -169,11 +234,17 @@ impl Observations {
         plan[d].copy_from_slice(&src.plan[r]);
         let (d, r) = wide(3);
         leader_pose[d].copy_from_slice(&src.leader_pose[r]);
+        let (d, r) = wide(bd);
+        if src.belief_dim == 0 {
+            belief[d].fill(0.0);
+        } else {
+            belief[d].copy_from_slice(&src.belief[r]);
+        }
     }
 
     /// The rows `idx` of `self`, in that order, as a new record.
     pub fn gather(&self, idx: &[usize]) -> Observations {
-        let mut out = Observations::zeroed(idx.len(), self.view_size as usize, self.horizon as usize);
+        let mut out = self.zeroed_like(idx.len());
         for (dst, &i) in idx.iter().enumerate() {
             out.copy_row(dst, self, i);
         }
@@ -182,8 +253,7 @@ impl Observations {
 
     /// `self`'s rows followed by `other`'s.
     pub fn concat(&self, other: &Observations) -> Observations {
-        let mut out =
-            Observations::zeroed(self.len() + other.len(), self.view_size as usize, self.horizon as usize);
+        let mut out = self.zeroed_like(self.len() + other.len());
         for i in 0..self.len() {
             out.copy_row(i, self, i);
         }
@@ -191,6 +261,22 @@ impl Observations {
             out.copy_row(self.len() + i, other, i);
         }
         out
+    }
+
+    /// `rows` all-zero rows shaped as `self`'s (view size, horizon, belief width).
+    pub fn zeroed_like(&self, rows: usize) -> Observations {
+        Observations::zeroed_with_beliefs(
+            rows,
+            self.view_size as usize,
+            self.horizon as usize,
+            self.belief_dim as usize,
+        )
+    }
+
+    /// Row `i`'s beliefs (empty when the record carries none).
+    pub fn belief_row(&self, i: usize) -> &[f32] {
+        let d = self.belief_dim as usize;
+        &self.belief[i * d..(i + 1) * d]
     }
 
     /// Whether `bit` (one of [`flags`]) is set in row `i`.
@@ -216,16 +302,22 @@ pub struct Tuples {
     pub action: Vec<u8>,
     /// `[n]` reward of arriving at s'.
     pub reward: Vec<f32>,
-    /// `[n]` whether arriving at s' terminated the episode (no bootstrap).
+    /// `[n]` whether arriving at s' ended the episode for good (no bootstrap): every ending
+    /// but the time limit ([`end::is_terminal`] of s'’s end code).
     pub terminated: Vec<bool>,
 }
 
 impl Tuples {
     /// `rows` all-zero tuples.
     pub fn zeroed(rows: usize, view_size: usize, horizon: usize) -> Tuples {
+        Tuples::zeroed_with_beliefs(rows, view_size, horizon, 0)
+    }
+
+    /// [`Tuples::zeroed`] with room for beliefs of width `belief_dim` on both sides.
+    pub fn zeroed_with_beliefs(rows: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Tuples {
         Tuples {
-            s: Observations::zeroed(rows, view_size, horizon),
-            next: Observations::zeroed(rows, view_size, horizon),
+            s: Observations::zeroed_with_beliefs(rows, view_size, horizon, belief_dim),
+            next: Observations::zeroed_with_beliefs(rows, view_size, horizon, belief_dim),
             action: vec![0; rows],
             reward: vec![0.0; rows],
             terminated: vec![false; rows],
@@ -250,8 +342,8 @@ impl Tuples {
         self.next.copy_rows(dst, obs, i + 1, n);
         self.action[dst..dst + n].copy_from_slice(actions);
         self.reward[dst..dst + n].copy_from_slice(&obs.reward[i + 1..i + 1 + n]);
-        for (t, &f) in self.terminated[dst..dst + n].iter_mut().zip(&obs.flags[i + 1..i + 1 + n]) {
-            *t = f & flags::TERMINATED != 0;
+        for (t, &e) in self.terminated[dst..dst + n].iter_mut().zip(&obs.end[i + 1..i + 1 + n]) {
+            *t = end::is_terminal(e);
         }
     }
 
@@ -281,6 +373,7 @@ mod tests {
             o.direction[r] = x;
             o.reward[r] = r as f32 + 0.5;
             o.flags[r] = x;
+            o.end[r] = x % 7;
             o.leader.vx[r] = -(x as i16);
             o.leader.vy[r] = 2 * x as i16;
             o.leader.heading[r] = x + 1;
@@ -294,8 +387,10 @@ mod tests {
 
     #[test]
     fn copy_row_moves_every_column() {
-        let src = numbered(4, 3, 2);
-        let mut dst = Observations::zeroed(4, 3, 2);
+        let mut src = numbered(4, 3, 2);
+        src.belief_dim = 2;
+        src.belief = (0..8).map(|v| v as f32).collect();
+        let mut dst = src.zeroed_like(4);
         for r in 0..4 {
             dst.copy_row(3 - r, &src, r);
         }
@@ -308,6 +403,8 @@ mod tests {
     fn tuples_take_reward_and_termination_from_the_arrival() {
         let mut o = numbered(3, 3, 2);
         o.flags[2] = flags::TERMINATED;
+        o.end[1] = end::MAX_STEPS; // the time limit bootstraps
+        o.end[2] = end::LOST; // a task-rule ending does not, though the env calls it truncated
         let mut t = Tuples::zeroed(2, 3, 2);
         t.set_run(0, &o, 0, &[3]);
         t.set_run(1, &o, 1, &[1]);

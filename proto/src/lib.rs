@@ -41,5 +41,6 @@ pub use reject::{Reject, RejectReason};
 
 /// Version of the wire schema. Bump it on any change to a message's fields, their order or types;
 /// receivers reject every other version ([`Reject::WrongSchema`]). 2: `WeightsMessage::model` is a
-/// [`ModelId`] variant index instead of a string.
-pub const SCHEMA_VERSION: u16 = 2;
+/// [`ModelId`] variant index instead of a string. 3: observations carry an `end` code column and
+/// optional per-row beliefs (`belief_dim`, `belief`).
+pub const SCHEMA_VERSION: u16 = 3;

@@ -25,6 +25,8 @@ pub struct Limits {
     pub max_string: usize,
     /// Most finished-episode summaries in one stats report.
     pub max_finished: usize,
+    /// Widest belief row an observation may carry (2·N·K; 128 at the defaults).
+    pub max_belief_dim: u16,
 }
 
 impl Default for Limits {
@@ -40,6 +42,7 @@ impl Default for Limits {
             max_abs_reward: 1e4,
             max_string: 128,
             max_finished: 4096,
+            max_belief_dim: 4096,
         }
     }
 }

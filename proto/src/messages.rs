@@ -91,6 +91,8 @@ pub struct BatchShape {
     pub view_size: u8,
     /// H, plan length.
     pub horizon: u8,
+    /// D, width of each observation's beliefs (0: none carried).
+    pub belief_dim: u16,
 }
 
 impl ExperienceBatch {
@@ -106,7 +108,12 @@ impl ExperienceBatch {
             behaviour: WeightVersions::default(),
             num_envs: shape.num_envs,
             steps: shape.steps,
-            obs: Observations::zeroed(rows, shape.view_size as usize, shape.horizon as usize),
+            obs: Observations::zeroed_with_beliefs(
+                rows,
+                shape.view_size as usize,
+                shape.horizon as usize,
+                shape.belief_dim as usize,
+            ),
             action: vec![0; shape.num_envs as usize * shape.steps as usize],
         }
     }
@@ -118,6 +125,7 @@ impl ExperienceBatch {
             steps: self.steps,
             view_size: self.obs.view_size,
             horizon: self.obs.horizon,
+            belief_dim: self.obs.belief_dim,
         }
     }
 
@@ -158,12 +166,9 @@ pub struct WeightsMessage {
     pub safetensors: Vec<u8>,
 }
 
-/// Why an episode ended, as the `end` code of [`EpisodeSummary`]: `END_REASONS[end]`.
-///
-/// The codes follow `gridworld`'s `EndReason` order without `Running`: 0 escorted, 1 lost,
-/// 2 unescorted, 3 follower_goal, 4 follower_lava, 5 max_steps.
-pub const END_REASONS: [&str; 6] =
-    ["escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"];
+/// Why an episode ended, as the `end` code of [`EpisodeSummary`] and of the observation record:
+/// `END_REASONS[end]` ([`obs::end`]; 0 `running` never ends an episode).
+pub const END_REASONS: [&str; 7] = obs::end::NAMES;
 
 /// One finished episode, as an actor saw it.
 #[derive(Clone, Copy, Debug, PartialEq, SchemaWrite, SchemaRead)]
@@ -176,7 +181,7 @@ pub struct EpisodeSummary {
     pub episode_return: f32,
     /// Number of steps, >= 1.
     pub length: u32,
-    /// End reason code 0..=5, see [`END_REASONS`].
+    /// End reason code 1..=6 ([`obs::end`], names in [`END_REASONS`]).
     pub end: u8,
     /// Weight versions in use when the episode ended.
     pub behaviour: WeightVersions,

@@ -67,8 +67,14 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
             } else {
                 o.reward[i] = rng.unit();
                 match rng.below(10) {
-                    0 => f |= flags::TERMINATED,
-                    1 => f |= flags::TRUNCATED,
+                    0 => {
+                        f |= flags::TERMINATED;
+                        o.end[i] = obs::end::ESCORTED;
+                    }
+                    1 => {
+                        f |= flags::TRUNCATED;
+                        o.end[i] = [obs::end::LOST, obs::end::MAX_STEPS][rng.below(2) as usize];
+                    }
                     _ => {}
                 }
             }
@@ -86,6 +92,13 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
                 }
             }
             o.flags[i] = f;
+            if o.belief_dim > 0 {
+                o.flags[i] |= flags::BELIEFS;
+                let d = o.belief_dim as usize;
+                for p in &mut o.belief[i * d..(i + 1) * d] {
+                    *p = rng.unit().abs().min(1.0);
+                }
+            }
             o.direction[i] = rng.below(4) as u8;
             o.leader.heading[i] = rng.below(4) as u8;
             o.leader.vx[i] = rng.below(17) as i16 - 8;
@@ -165,7 +178,7 @@ pub fn stats(finished: usize, seed: u64) -> ActorReport {
             episode: rng.next(),
             episode_return: 10.0 * rng.unit(),
             length: 1 + rng.below(500) as u32,
-            end: rng.below(END_REASONS.len() as u64) as u8,
+            end: 1 + rng.below(END_REASONS.len() as u64 - 1) as u8,
             behaviour: versions(&mut rng),
         })
         .collect();
@@ -188,7 +201,7 @@ pub fn control(command: ControlCommand) -> Control {
 }
 
 /// The shape the tests call realistic: 16 streams, 16 steps, 5×5 views, 8-step plans.
-pub const REALISTIC: BatchShape = BatchShape { num_envs: 16, steps: 16, view_size: 5, horizon: 8 };
+pub const REALISTIC: BatchShape = BatchShape { num_envs: 16, steps: 16, view_size: 5, horizon: 8, belief_dim: 0 };
 
 /// The smallest legal shape: 1 stream, 1 step, 3×3 views, 1-step plans.
-pub const TINY: BatchShape = BatchShape { num_envs: 1, steps: 1, view_size: 3, horizon: 1 };
+pub const TINY: BatchShape = BatchShape { num_envs: 1, steps: 1, view_size: 3, horizon: 1, belief_dim: 0 };

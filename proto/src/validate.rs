@@ -8,7 +8,7 @@
 //! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
 //! the field.
 
-use obs::{Observations, RelativePose, flags};
+use obs::{Observations, RelativePose, end, flags};
 
 use crate::SCHEMA_VERSION;
 pub use crate::keys::run_id;
@@ -135,8 +135,9 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
         return Err(Reject::invalid("view_size", format!("{} is even, views are odd", o.view_size)));
     }
     in_range("horizon", o.horizon, 1, limits.max_horizon)?;
-    let (episode, ego_image, direction, reward, flags) =
-        (&o.episode, &o.ego_image, &o.direction, &o.reward, &o.flags);
+    in_range("belief_dim", o.belief_dim, 0, limits.max_belief_dim)?;
+    let (episode, ego_image, direction, reward, flags, ends) =
+        (&o.episode, &o.ego_image, &o.direction, &o.reward, &o.flags, &o.end);
     let RelativePose { vx, vy, heading, age } = &o.leader;
     let (plan, leader_image, leader_pose) = (&o.plan, &o.leader_image, &o.leader_pose);
     // Lengths first: everything below indexes by them. With the default limits the products stay
@@ -148,6 +149,7 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     length("direction", direction.len(), rows, shape)?;
     length("reward", reward.len(), rows, shape)?;
     length("flags", flags.len(), rows, shape)?;
+    length("end", ends.len(), rows, shape)?;
     length("leader_vx", vx.len(), rows, shape)?;
     length("leader_vy", vy.len(), rows, shape)?;
     length("leader_heading", heading.len(), rows, shape)?;
@@ -155,6 +157,7 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     length("plan", plan.len(), rows * o.horizon as usize, &format!("{shape}*H"))?;
     length("leader_image", leader_image.len(), img, &img_shape)?;
     length("leader_pose", leader_pose.len(), rows * 3, &format!("{shape}*3"))?;
+    length("belief", o.belief.len(), rows * o.belief_dim as usize, &format!("{shape}*belief_dim"))?;
 
     image("ego_image", ego_image)?;
     image("leader_image", leader_image)?;
@@ -163,6 +166,30 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     below("plan", plan, NUM_ACTIONS)?;
     if let Some(i) = flags.iter().position(|&f| f & !flags::ALL != 0) {
         return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", flags[i])));
+    }
+    let ended = flags::TERMINATED | flags::TRUNCATED;
+    if let Some(i) = ends.iter().position(|&e| !end::is_valid(e)) {
+        return Err(Reject::invalid("end", format!("[{i}] = {}, want < {}", ends[i], end::NAMES.len())));
+    }
+    if let Some(i) = ends.iter().zip(flags).position(|(&e, &f)| (e != end::RUNNING) != (f & ended != 0)) {
+        return Err(Reject::invalid(
+            "end",
+            format!(
+                "[{i}] = {} ({}) but the flags say the episode {}",
+                ends[i],
+                end::NAMES[ends[i] as usize],
+                if flags[i] & ended != 0 { "ended" } else { "goes on" }
+            ),
+        ));
+    }
+    if o.belief_dim == 0
+        && let Some(i) = flags.iter().position(|&f| f & flags::BELIEFS != 0)
+    {
+        return Err(Reject::invalid("flags", format!("[{i}] sets BELIEFS but the record has belief_dim 0")));
+    }
+    finite("belief", &o.belief)?;
+    if let Some(i) = o.belief.iter().position(|&p| !(0.0..=1.0).contains(&p)) {
+        return Err(Reject::invalid("belief", format!("[{i}] = {}, want a probability in [0, 1]", o.belief[i])));
     }
     finite("reward", reward)?;
     if let Some(i) = reward.iter().position(|r| r.abs() > limits.max_abs_reward) {
@@ -320,8 +347,8 @@ fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> 
         ));
     }
     let codes = crate::messages::END_REASONS.len();
-    if s.end as usize >= codes {
-        return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want < {codes}", s.end)));
+    if s.end == obs::end::RUNNING || s.end as usize >= codes {
+        return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want 1..{codes}", s.end)));
     }
     Ok(())
 }

@@ -167,22 +167,26 @@ fn huge_values(len: usize) -> [u64; HUGE] {
 fn experience_prefixes(b: &proto::ExperienceBatch) -> Vec<usize> {
     let mut at = vec![2];
     let mut pos = 2 + 8 + b.run_id.len() + 4 + 8 + 24 + 2 + 2 + 1 + 1;
+    // (elements, bytes each, header bytes before the prefix)
     let vectors = [
-        (b.obs.episode.len(), 8),
-        (b.obs.ego_image.len(), 1),
-        (b.obs.direction.len(), 1),
-        (b.obs.reward.len(), 4),
-        (b.obs.flags.len(), 1),
-        (b.obs.leader.vx.len(), 2),
-        (b.obs.leader.vy.len(), 2),
-        (b.obs.leader.heading.len(), 1),
-        (b.obs.leader.age.len(), 2),
-        (b.obs.plan.len(), 1),
-        (b.obs.leader_image.len(), 1),
-        (b.obs.leader_pose.len(), 4),
-        (b.action.len(), 1),
+        (b.obs.episode.len(), 8, 0),
+        (b.obs.ego_image.len(), 1, 0),
+        (b.obs.direction.len(), 1, 0),
+        (b.obs.reward.len(), 4, 0),
+        (b.obs.flags.len(), 1, 0),
+        (b.obs.end.len(), 1, 0),
+        (b.obs.leader.vx.len(), 2, 0),
+        (b.obs.leader.vy.len(), 2, 0),
+        (b.obs.leader.heading.len(), 1, 0),
+        (b.obs.leader.age.len(), 2, 0),
+        (b.obs.plan.len(), 1, 0),
+        (b.obs.leader_image.len(), 1, 0),
+        (b.obs.leader_pose.len(), 4, 0),
+        (b.obs.belief.len(), 4, 2), // after the u16 belief_dim
+        (b.action.len(), 1, 0),
     ];
-    for (n, size) in vectors {
+    for (n, size, header) in vectors {
+        pos += header;
         at.push(pos);
         pos += 8 + n * size;
     }
@@ -212,7 +216,7 @@ struct Corpus {
 }
 
 fn corpus() -> Corpus {
-    let small = BatchShape { num_envs: 2, steps: 3, view_size: 3, horizon: 2 };
+    let small = BatchShape { num_envs: 2, steps: 3, view_size: 3, horizon: 2, belief_dim: 0 };
     let batches = [sample::experience(sample::TINY, 1), sample::experience(small, 2)];
     let weights = sample::weights(ModelId::WorldModel, 64, 3);
     let reports = [sample::hello(4), sample::stats(3, 5)];

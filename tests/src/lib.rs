@@ -170,6 +170,11 @@ pub fn small_run(run_id: &str) -> Vec<String> {
         "world_model.hidden=64".into(),
         "bridge.hidden=32".into(),
         "dqn.hidden=[64, 64]".into(),
+        // phase 1 of the frozen protocol, tiny: the pipeline, not the quality
+        "pretrain.tuples=600".into(),
+        "pretrain.held_out=200".into(),
+        "pretrain.wm_steps=60".into(),
+        "pretrain.bridge_steps=20".into(),
     ]
     .into_iter()
     .flat_map(|s| ["--set".to_string(), s])

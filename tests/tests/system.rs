@@ -256,7 +256,7 @@ fn raw_client(port: u16) -> zenoh::Session {
 }
 
 fn task_batch(run: &str, actor: u32, seed: u64) -> proto::ExperienceBatch {
-    let shape = proto::BatchShape { num_envs: 4, steps: 4, view_size: 5, horizon: 8 };
+    let shape = proto::BatchShape { num_envs: 4, steps: 4, view_size: 5, horizon: 8, belief_dim: 0 };
     let mut b = proto::sample::experience(shape, seed);
     b.run_id = run.into();
     b.actor_id = actor;

@@ -80,6 +80,7 @@ pub fn write_observation(
         | (is_first as u8 * flags::IS_FIRST)
         | (e.visible as u8 * flags::VISIBLE)
         | (e.known as u8 * flags::KNOWN);
+    out.end[row] = if is_first { obs::end::RUNNING } else { s.end.code() };
     out.leader.vx[row] = e.vx;
     out.leader.vy[row] = e.vy;
     out.leader.heading[row] = e.heading;

@@ -44,6 +44,21 @@ pub enum EndReason {
     MaxSteps,
 }
 
+impl EndReason {
+    /// Its code in the observation record ([`obs::end`]).
+    pub fn code(self) -> u8 {
+        match self {
+            EndReason::Running => obs::end::RUNNING,
+            EndReason::Escorted => obs::end::ESCORTED,
+            EndReason::Lost => obs::end::LOST,
+            EndReason::Unescorted => obs::end::UNESCORTED,
+            EndReason::FollowerGoal => obs::end::FOLLOWER_GOAL,
+            EndReason::FollowerLava => obs::end::FOLLOWER_LAVA,
+            EndReason::MaxSteps => obs::end::MAX_STEPS,
+        }
+    }
+}
+
 /// What the follower knows of the leader: its relative pose when visible, else the last seen
 /// one carried along by the follower's own odometry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -144,8 +144,10 @@ fn machine_facts(secs: f64, quick: bool) {
 
 /// The run config every part starts from: the defaults (PersonFollowing-9x9, 5 × 5 views, 8-step
 /// plans, belief `sb`).
+/// The benches' run: the joint protocol's data path (observations without shipped beliefs, the
+/// DQN recomputing them), as these tables have always measured it.
 fn base_config() -> RunConfig {
-    RunConfig::default()
+    RunConfig { protocol: node::Protocol::Joint, ..RunConfig::default() }
 }
 
 /// `n` real experience batches of E × T from an actor acting randomly (no weights loaded).
@@ -495,7 +497,7 @@ fn codec_cost(
     seq: &mut u64,
 ) -> anyhow::Result<Costs> {
     let (cfg, limits) = (&learner.cfg, proto::Limits::default());
-    let mut replay = Replay::new(cfg.learner.replay_capacity, cfg.task.view_size, cfg.task.horizon);
+    let mut replay = Replay::new(cfg.learner.replay_capacity, cfg.task.view_size, cfg.task.horizon, 0);
     // fill the ring once, so that the timed inserts write to touched pages as a running learner does
     while replay.inserted < cfg.learner.replay_capacity as u64 {
         replay.insert_batch(&batches[0]);

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use models::pretrain::{PretrainConfig, run};
-use models::weights::{WeightsMeta, save_file};
 
 #[derive(Parser)]
 #[command(name = "models", about = "mindbridge's learning core: pre-training and benchmarks")]
@@ -105,25 +104,16 @@ fn main() -> Result<()> {
                 ..PretrainConfig::default()
             };
             let report = run(&cfg).context("pre-training")?;
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let table = report.table();
-            println!("{table}");
+            println!("{}", report.table());
             println!(
                 "world model: {} updates in {:.0} s; bridge: {} updates in {:.0} s; device {:?}",
                 wm_steps, report.seconds_wm, bridge_steps, report.seconds_bridge, device
             );
-            let md = out.join("report.md");
-            std::fs::write(&md, &table).with_context(|| format!("writing {}", md.display()))?;
-            for (name, vs, arch, step) in [
-                ("world_model", &report.wm.vs, report.wm.model.cfg.arch(), report.wm.step),
-                ("bridge", &report.bridge.vs, report.bridge.bridge.cfg.arch(), report.bridge.step),
-            ] {
-                let mut meta = WeightsMeta::new(name, vs, &arch);
-                meta.step = step;
-                meta.config = Some(arch.clone());
-                let path = out.join(format!("{name}.safetensors"));
-                save_file(vs, &meta, &path).with_context(|| format!("saving {}", path.display()))?;
+            for path in report.save(&out).with_context(|| format!("saving into {}", out.display()))? {
                 println!("wrote {}", path.display());
+            }
+            for goal in report.unmet_goals() {
+                println!("quality goal not met: {goal}");
             }
             if report.restarts > 0 {
                 println!("the world model restarted {} time(s) after a collapsed start", report.restarts);

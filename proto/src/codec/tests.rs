@@ -32,7 +32,7 @@ fn every_message_round_trips_at_realistic_sizes() {
 fn tiny_and_maximal_shapes_round_trip() {
     let b = sample::experience(sample::TINY, 1);
     assert_eq!(decode_experience(&encode(&b), &limits()), Ok(b));
-    let big = crate::BatchShape { num_envs: 64, steps: 64, view_size: 15, horizon: 32 };
+    let big = crate::BatchShape { num_envs: 64, steps: 64, view_size: 15, horizon: 32, belief_dim: 0 };
     let b = sample::experience(big, 2);
     assert_eq!(decode_experience(&encode(&b), &limits()), Ok(b));
 }
@@ -54,7 +54,7 @@ fn layout_is_bincode_legacy() {
     let c = Control { schema: SCHEMA_VERSION, run_id: "ab".into(), command: ControlCommand::Resume };
     #[rustfmt::skip]
     let want = [
-        0x02, 0x00,                                     // schema: u16 2
+        0x03, 0x00,                                     // schema: u16 3
         0x02, 0, 0, 0, 0, 0, 0, 0, b'a', b'b',          // run_id: u64 length 2, bytes
         0x02, 0x00, 0x00, 0x00,                         // command: u32 variant 2 (Resume)
     ];
@@ -79,7 +79,7 @@ fn layout_is_bincode_legacy() {
         }],
     };
     let mut want = vec![1, 0, 0, 0]; // variant 1 (Stats)
-    want.extend([2, 0]); // schema
+    want.extend([3, 0]); // schema
     want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
     want.extend([4, 3, 2, 1]); // actor_id
     for v in [5u64, 6, 7, 8, 9, 10] {

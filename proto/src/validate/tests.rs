@@ -10,7 +10,7 @@ fn limits() -> Limits {
 }
 
 fn batch() -> ExperienceBatch {
-    sample::experience(BatchShape { num_envs: 3, steps: 6, view_size: 5, horizon: 4 }, 11)
+    sample::experience(BatchShape { num_envs: 3, steps: 6, view_size: 5, horizon: 4, belief_dim: 0 }, 11)
 }
 
 /// The field an invalid batch is rejected for.
@@ -29,6 +29,7 @@ fn samples_are_valid() {
             steps: 1 + seed as u16 % 9,
             view_size: 3,
             horizon: 2,
+            belief_dim: [0, 6][seed as usize % 2],
         };
         experience(&sample::experience(shape, seed), &limits()).unwrap();
     }
@@ -64,12 +65,14 @@ fn header_ranges() {
 
 #[test]
 fn every_array_length_is_checked() {
-    let cases: [Case<ExperienceBatch>; 13] = [
+    let cases: [Case<ExperienceBatch>; 15] = [
         ("episode", |b| b.obs.episode.truncate(b.obs.episode.len() - 1)),
         ("ego_image", |b| b.obs.ego_image.push(0)),
         ("direction", |b| b.obs.direction.truncate(b.obs.direction.len() - 1)),
         ("reward", |b| b.obs.reward.push(0.0)),
         ("flags", |b| b.obs.flags.truncate(b.obs.flags.len() - 1)),
+        ("end", |b| b.obs.end.push(0)),
+        ("belief", |b| b.obs.belief.push(0.5)),
         ("leader_vx", |b| b.obs.leader.vx.truncate(b.obs.leader.vx.len() - 1)),
         ("leader_vy", |b| b.obs.leader.vy.clear()),
         ("leader_heading", |b| b.obs.leader.heading.push(0)),
@@ -92,7 +95,7 @@ fn every_array_length_is_checked() {
 
 #[test]
 fn value_tables() {
-    let cases: [Case<ExperienceBatch>; 15] = [
+    let cases: [Case<ExperienceBatch>; 18] = [
         ("ego_image", |b| b.obs.ego_image[0] = 11),
         ("ego_image", |b| b.obs.ego_image[4] = 6),
         ("ego_image", |b| b.obs.ego_image[8] = 3),
@@ -101,7 +104,10 @@ fn value_tables() {
         ("leader_heading", |b| b.obs.leader.heading[0] = 200),
         ("plan", |b| b.obs.plan[5] = 4),
         ("action", |b| b.action[1] = 4),
-        ("flags", |b| b.obs.flags[3] |= 32),
+        ("flags", |b| b.obs.flags[3] |= 64),
+        ("flags", |b| b.obs.flags[3] |= obs::flags::BELIEFS), // without belief_dim
+        ("end", |b| b.obs.end[1] = 7),
+        ("end", |b| b.obs.end[1] = if b.obs.end[1] == 0 { obs::end::LOST } else { 0 }),
         ("reward", |b| b.obs.reward[4] = f32::INFINITY),
         ("reward", |b| b.obs.reward[4] = 1e5),
         ("leader_pose", |b| b.obs.leader_pose[0] = -1),
@@ -125,11 +131,29 @@ fn value_tables() {
 }
 
 #[test]
+fn beliefs_are_probabilities() {
+    let shape = BatchShape { num_envs: 2, steps: 3, view_size: 3, horizon: 2, belief_dim: 4 };
+    let b = sample::experience(shape, 3);
+    assert!(experience(&b, &limits()).is_ok());
+    let mut bad = b.clone();
+    bad.obs.belief[5] = f32::NAN;
+    assert_eq!(experience(&bad, &limits()), Err(Reject::NonFinite { field: "belief", index: 5 }));
+    for v in [-0.1, 1.5] {
+        let mut bad = b.clone();
+        bad.obs.belief[2] = v;
+        assert_eq!(field_of(&bad), "belief");
+    }
+    let mut bad = b.clone();
+    bad.obs.belief_dim = 5000;
+    assert_eq!(field_of(&bad), "belief_dim");
+}
+
+#[test]
 fn stream_bookkeeping() {
     let t1 = 7;
     // An episode id that changes without IS_FIRST.
     let mut b =
-        ExperienceBatch::zeroed("r", 0, BatchShape { num_envs: 2, steps: 6, view_size: 3, horizon: 1 });
+        ExperienceBatch::zeroed("r", 0, BatchShape { num_envs: 2, steps: 6, view_size: 3, horizon: 1, belief_dim: 0 });
     b.obs.episode[t1 + 3] = 9;
     assert_eq!(field_of(&b), "episode");
     // IS_FIRST without a new id.
@@ -139,6 +163,7 @@ fn stream_bookkeeping() {
     // IS_FIRST at t = 0 needs nothing before it; a proper restart passes.
     b.obs.flags[0] = flags::IS_FIRST;
     b.obs.flags[1] = flags::TERMINATED;
+    b.obs.end[1] = obs::end::ESCORTED;
     b.obs.episode[2..t1].fill(1);
     assert!(experience(&b, &limits()).is_ok());
     // An end not followed by IS_FIRST.
@@ -147,7 +172,9 @@ fn stream_bookkeeping() {
     // IS_FIRST and an end on one observation; VISIBLE without KNOWN.
     let mut b = ExperienceBatch::zeroed("r", 0, b.shape());
     b.obs.flags[t1] = flags::IS_FIRST | flags::TRUNCATED;
+    b.obs.end[t1] = obs::end::MAX_STEPS;
     assert_eq!(field_of(&b), "flags");
+    b.obs.end[t1] = 0;
     b.obs.flags[t1] = flags::VISIBLE;
     assert_eq!(field_of(&b), "flags");
     b.obs.flags[t1] = flags::VISIBLE | flags::KNOWN;
@@ -217,7 +244,7 @@ fn report_rules() {
         ("finished.env", |r| stats_mut(r).1[0].env = 1024),
         ("finished.episode_return", |r| stats_mut(r).1[1].episode_return = f32::NEG_INFINITY),
         ("finished.length", |r| stats_mut(r).1[2].length = 0),
-        ("finished.end", |r| stats_mut(r).1[3].end = 6),
+        ("finished.end", |r| stats_mut(r).1[3].end = 7),
     ];
     for (name, break_it) in cases {
         let mut r = sample::stats(4, 9);
@@ -229,9 +256,9 @@ fn report_rules() {
     assert_eq!(field_of_report(&r, &Limits { max_finished: 4, ..l }), "finished");
     let mut r = sample::stats(1, 1);
     if let ActorReport::Stats { schema, .. } = &mut r {
-        *schema = 3;
+        *schema = SCHEMA_VERSION + 1;
     }
-    assert_eq!(report(&r, &l), Err(Reject::WrongSchema { got: 3, want: SCHEMA_VERSION }));
+    assert_eq!(report(&r, &l), Err(Reject::WrongSchema { got: SCHEMA_VERSION + 1, want: SCHEMA_VERSION }));
 }
 
 fn field_of_report(r: &ActorReport, l: &Limits) -> &'static str {

@@ -272,7 +272,7 @@ impl Learner {
         let r = evaluate(&self.trainers, &self.cfg, self.cfg.learner.eval_episodes)?;
         self.metrics.eval_return.set(r.mean_return);
         let c = &self.counters;
-        records.eval(wall_s, c.env_steps, c.iterations, c.version, &r)?;
+        records.eval(wall_s, c.env_steps, c.iterations, c.dqn_updates, c.version, &r)?;
         self.schedule.eval_iteration = c.iterations;
         Ok(r)
     }

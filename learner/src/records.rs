@@ -1,7 +1,9 @@
 //! The run directory's result files: `returns.csv` (every episode the actors report),
 //! `eval.csv` (every greedy evaluation), and `returns.png` and `returns.svg` (the return curve,
 //! refreshed while training). One serde row struct per CSV fixes its columns; on resume the CSVs
-//! are read back by column name, appended to, and the curve is rebuilt from them.
+//! are read back by column name, appended to, and the curve is rebuilt from them. A file whose
+//! columns are not this version's (an `eval.csv` from before `dqn_updates`, say) is refused rather
+//! than appended to, since its rows could not be read back beside the new ones.
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
@@ -18,8 +20,9 @@ use crate::plot::{Series, line_chart, running_median};
 
 /// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
-/// `eval.csv`'s columns, in order.
-const EVAL_HEADER: &str = "wall_s,env_steps,iteration,version,episodes,mean_return,median_return,escort_rate";
+/// `eval.csv`'s columns, in order (`harness`'s `mbexperiment summarize` reads them by name too).
+const EVAL_HEADER: &str =
+    "wall_s,env_steps,iteration,dqn_updates,version,episodes,mean_return,median_return,escort_rate";
 
 /// One row of `returns.csv`: an episode an actor reported. Fields in [`RETURNS_HEADER`] order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,21 +41,32 @@ struct ReturnRow {
     dqn_version: u64,
 }
 
-/// One row of `eval.csv`: a greedy evaluation. Fields in [`EVAL_HEADER`] order.
+/// One row of `eval.csv`: a greedy evaluation. Fields in [`EVAL_HEADER`] order; [`read_eval`]
+/// reads a run's rows back.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct EvalRow {
+pub struct EvalRow {
+    /// Seconds of the run, across resumes, when the evaluation was recorded.
     #[serde(serialize_with = "fixed::<2, _>")]
-    wall_s: f64,
-    env_steps: u64,
-    iteration: u64,
-    version: u64,
-    episodes: usize,
+    pub wall_s: f64,
+    /// Environment steps the learner had accepted.
+    pub env_steps: u64,
+    /// Learner iterations done.
+    pub iteration: u64,
+    /// DQN updates done.
+    pub dqn_updates: u64,
+    /// Weight version broadcast last.
+    pub version: u64,
+    /// Greedy episodes the evaluation ran.
+    pub episodes: usize,
+    /// Mean return over those episodes.
     #[serde(serialize_with = "fixed::<4, _>")]
-    mean_return: f64,
+    pub mean_return: f64,
+    /// Median return over those episodes.
     #[serde(serialize_with = "fixed::<4, _>")]
-    median_return: f64,
+    pub median_return: f64,
+    /// Fraction of those episodes in which the leader was escorted.
     #[serde(serialize_with = "fixed::<4, _>")]
-    escort_rate: f64,
+    pub escort_rate: f64,
 }
 
 /// Writes a float with `N` decimals, as the files always had them.
@@ -86,31 +100,79 @@ pub struct Records {
     title: String,
 }
 
+/// The rows of a CSV file read by column name.
+pub struct CsvRows<Row> {
+    /// The rows that parse, in file order.
+    pub rows: Vec<Row>,
+    /// Lines that do not parse (a crash can cut the last one short).
+    pub skipped: usize,
+}
+
+/// Reads a run's `eval.csv` by column name; an error when it cannot be read or its columns are
+/// not [`EvalRow`]'s.
+pub fn read_eval(path: &Path) -> anyhow::Result<CsvRows<EvalRow>> {
+    read_csv(path, EVAL_HEADER).map(|(rows, _)| rows)
+}
+
+/// Reads the rows of the non-empty file at `path` by column name, after checking that its header
+/// names exactly `header`'s columns, in any order. Also says whether they are in `header`'s order.
+fn read_csv<Row: DeserializeOwned>(path: &Path, header: &str) -> anyhow::Result<(CsvRows<Row>, bool)> {
+    let mut reader = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let found = reader.headers().with_context(|| format!("reading the header of {}", path.display()))?;
+    let ours: Vec<&str> = header.split(',').collect();
+    let missing: Vec<&str> = ours.iter().copied().filter(|c| !found.iter().any(|f| f == *c)).collect();
+    let unknown: Vec<&str> = found.iter().filter(|f| !ours.contains(f)).collect();
+    if !missing.is_empty() || !unknown.is_empty() || found.len() != ours.len() {
+        anyhow::bail!(
+            "{} has the columns {:?}, not this version's {header:?} (missing {missing:?}, unknown \
+             {unknown:?}): it was written by another version of the learner. Move it aside to \
+             start a new one, or use a new run directory",
+            path.display(),
+            found.iter().collect::<Vec<_>>().join(","),
+        );
+    }
+    let in_order = found.iter().eq(ours.iter().copied());
+    let mut rows = CsvRows { rows: Vec::new(), skipped: 0 };
+    for row in reader.deserialize() {
+        match row {
+            Ok(row) => rows.rows.push(row),
+            Err(_) => rows.skipped += 1,
+        }
+    }
+    Ok((rows, in_order))
+}
+
 /// Opens `path` for appending rows of `header`'s columns, and reads the rows it already holds by
-/// column name (so a file whose columns were reordered still reads). A new or empty file gets the
-/// header; rows that do not parse (a crash can cut the last one short) are skipped with a warning.
-fn open_csv<Row: DeserializeOwned>(
+/// column name. A new or empty file gets the header; rows that do not parse are skipped with a
+/// warning; a file with other columns is an error ([`read_csv`]); a file whose columns were
+/// reordered is first rewritten in `header`'s order, so that appended rows line up.
+fn open_csv<Row: Serialize + DeserializeOwned>(
     path: &Path,
     header: &str,
 ) -> anyhow::Result<(csv::Writer<File>, Vec<Row>)> {
-    let size = match std::fs::metadata(path) {
+    let mut size = match std::fs::metadata(path) {
         Ok(m) => m.len(),
         Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
     let mut rows = Vec::new();
     if size > 0 {
-        let mut reader =
-            csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
-        let mut skipped = 0;
-        for row in reader.deserialize() {
-            match row {
-                Ok(row) => rows.push(row),
-                Err(_) => skipped += 1,
-            }
+        let (read, in_order) = read_csv::<Row>(path, header)?;
+        if read.skipped > 0 {
+            tracing::warn!(file = %path.display(), skipped = read.skipped, "skipped rows that do not parse");
         }
-        if skipped > 0 {
-            tracing::warn!(file = %path.display(), skipped, "skipped rows that do not parse");
+        rows = read.rows;
+        if !in_order {
+            let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
+            w.write_record(header.split(','))?;
+            for row in &rows {
+                w.serialize(row)?;
+            }
+            let bytes = w.into_inner().context("encoding rows")?;
+            models::fsio::write_atomic(path, &bytes)
+                .with_context(|| format!("rewriting {} in column order {header}", path.display()))?;
+            tracing::warn!(file = %path.display(), "rewrote the file with its columns in the usual order");
+            size = bytes.len() as u64;
         }
     }
     let mut file = OpenOptions::new()
@@ -177,12 +239,14 @@ impl Records {
         Ok(())
     }
 
-    /// Records one evaluation.
+    /// Records one evaluation, made after `iteration` learner iterations and `dqn_updates` DQN
+    /// updates.
     pub fn eval(
         &mut self,
         wall_s: f64,
         env_steps: u64,
         iteration: u64,
+        dqn_updates: u64,
         version: u64,
         r: &EvalResult,
     ) -> anyhow::Result<()> {
@@ -190,6 +254,7 @@ impl Records {
             wall_s,
             env_steps,
             iteration,
+            dqn_updates,
             version,
             episodes: r.episodes,
             mean_return: r.mean_return,
@@ -276,6 +341,7 @@ mod tests {
             wall_s: 2.0,
             env_steps: 7,
             iteration: 8,
+            dqn_updates: 40,
             version: 9,
             episodes: 32,
             mean_return: 1.0 / 3.0,
@@ -284,7 +350,7 @@ mod tests {
         };
         w.serialize(r).unwrap();
         let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
-        assert_eq!(text, format!("{EVAL_HEADER}\n2.00,7,8,9,32,0.3333,0.5000,0.2500\n"));
+        assert_eq!(text, format!("{EVAL_HEADER}\n2.00,7,8,40,9,32,0.3333,0.5000,0.2500\n"));
     }
 
     #[test]
@@ -294,7 +360,7 @@ mod tests {
         r.episode(0.5, 100, 0, &episode(0, 1.5)).unwrap();
         r.episode(1.0, 200, 1, &episode(1, -2.0)).unwrap();
         let eval = EvalResult { episodes: 4, mean_return: 3.0, median_return: 2.0, escort_rate: 0.5 };
-        r.eval(1.5, 200, 10, 2, &eval).unwrap();
+        r.eval(1.5, 200, 10, 6, 2, &eval).unwrap();
         drop(r);
         let mut r = Records::open(dir.path(), "t").unwrap();
         assert_eq!(r.points, [(100.0, 1.5), (200.0, -2.0)]);
@@ -313,7 +379,10 @@ mod tests {
             ]
         );
         let eval_text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
-        assert_eq!(eval_text, format!("{EVAL_HEADER}\n1.50,200,10,2,4,3.0000,2.0000,0.5000\n"));
+        assert_eq!(eval_text, format!("{EVAL_HEADER}\n1.50,200,10,6,2,4,3.0000,2.0000,0.5000\n"));
+        let back = read_eval(&dir.path().join("eval.csv")).unwrap();
+        assert_eq!((back.rows.len(), back.skipped), (1, 0));
+        assert_eq!((back.rows[0].iteration, back.rows[0].dqn_updates, back.rows[0].episodes), (10, 6, 4));
         r.refresh().unwrap();
         for name in ["returns.png", "returns.svg"] {
             assert!(std::fs::metadata(dir.path().join(name)).unwrap().len() > 1000, "{name}");
@@ -332,13 +401,44 @@ mod tests {
         .unwrap();
         std::fs::write(
             dir.path().join("eval.csv"),
-            "mean_return,escort_rate,median_return,episodes,version,iteration,env_steps,wall_s\n\
-             42.5,0.5,40,32,7,500,1500,12.5\n",
+            "mean_return,escort_rate,median_return,episodes,version,dqn_updates,iteration,env_steps,wall_s\n\
+             42.5,0.5,40,32,7,450,500,1500,12.5\n",
         )
         .unwrap();
-        let r = Records::open(dir.path(), "t").unwrap();
+        let mut r = Records::open(dir.path(), "t").unwrap();
         assert_eq!(r.points, [(1000.0, 7.5), (2000.0, -1.0)]);
         assert_eq!(r.eval_points, [(1500.0, 42.5)]);
+        // The reordered files were rewritten in our order, so appended rows line up with the header.
+        r.episode(14.0, 3000, 0, &episode(7, 2.0)).unwrap();
+        let text = std::fs::read_to_string(dir.path().join("returns.csv")).unwrap();
+        assert_eq!(
+            text,
+            format!(
+                "{RETURNS_HEADER}\n12.00,1000,0,1,5,7.5,20,0,3\n13.00,2000,0,1,6,-1.0,9,1,3\n14.00,3000,0,1,7,2.0,17,2,4\n"
+            )
+        );
+        let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+        assert_eq!(text, format!("{EVAL_HEADER}\n12.50,1500,500,450,7,32,42.5000,40.0000,0.5000\n"));
+    }
+
+    #[test]
+    fn a_file_with_other_columns_is_refused_not_appended_to() {
+        // eval.csv as the learner wrote it before the dqn_updates column.
+        let dir = tempfile::tempdir().unwrap();
+        let old = "wall_s,env_steps,iteration,version,episodes,mean_return,median_return,escort_rate\n\
+                   1.50,200,10,2,4,3.0000,2.0000,0.5000\n";
+        let path = dir.path().join("eval.csv");
+        std::fs::write(&path, old).unwrap();
+        let err = format!("{:#}", Records::open(dir.path(), "t").err().expect("an old eval.csv is refused"));
+        assert!(
+            err.contains("eval.csv") && err.contains("dqn_updates") && err.contains("Move it aside"),
+            "{err}"
+        );
+        assert!(read_eval(&path).is_err());
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), old, "the old file is left as it was");
+        // An extra column is refused as well.
+        std::fs::write(&path, format!("{EVAL_HEADER},extra\n")).unwrap();
+        assert!(read_eval(&path).is_err());
     }
 
     #[test]

@@ -4,6 +4,8 @@
 //! file and sees progress, with no Python or plotting stack on the training machine. plotters draws; this
 //! module only decides what a chart of ours looks like: axes rounded outwards to 1/2/5×10^k ticks with short
 //! k/M/G labels, a grid, a line at y = 0, 2 px lines (dashed on request) and a legend in the emptiest corner.
+//! The same chart also draws medians over shaded intervals ([`band_chart`], a figure of experiments across
+//! seeds), with a dashed reference line, and panels of them side by side in one image ([`band_figure`]).
 //!
 //! Text needs a TrueType font, read once at run time from [`FONT_PATH`] (Debian's `fonts-dejavu-core`,
 //! which `scripts/setup` installs) or from the file `MINDBRIDGE_FONT` names. Without one the charts are
@@ -17,10 +19,11 @@ use std::sync::OnceLock;
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
-use plotters::element::DashedPathElement;
+use plotters::element::{DashedPathElement, Polygon};
 use plotters::prelude::*;
 
 /// One line of a chart.
+#[derive(Clone, Copy)]
 pub struct Series<'a> {
     /// Legend text; series with an empty label stay out of the legend.
     pub label: &'a str,
@@ -43,13 +46,115 @@ pub fn line_chart(
     width: u32,
     height: u32,
 ) -> io::Result<()> {
-    let chart = Chart { title, x_label, y_label, series, width, height, text: text_available() };
-    let bytes = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")) {
+    let chart = Chart {
+        title,
+        x_label,
+        y_label,
+        series,
+        bands: &[],
+        reference: None,
+        width,
+        height,
+        text: text_available(),
+    };
+    let bytes = if is_svg(path) {
         chart.render_svg()?.into_bytes()
     } else {
         encode_png(&chart.render_rgb()?.0, width, height)?
     };
     write(path, &bytes)
+}
+
+/// One point of a [`Band`]: a median and the interval around it at `x`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BandPoint {
+    pub x: f64,
+    pub median: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+/// A median line over a shaded `[low, high]` band, e.g. a median across seeds and its confidence
+/// interval.
+#[derive(Clone, Copy)]
+pub struct Band<'a> {
+    /// Legend text; bands with an empty label stay out of the legend.
+    pub label: &'a str,
+    /// Points joined in order; one with a non-finite (or beyond ±1e300) value is skipped.
+    pub points: &'a [BandPoint],
+    /// Colour of the line; the band is the same colour, mostly transparent.
+    pub rgb: [u8; 3],
+}
+
+/// A dashed horizontal line across the whole plot, e.g. a baseline's final value.
+#[derive(Clone, Copy)]
+pub struct Reference<'a> {
+    /// Legend text; empty keeps it out of the legend.
+    pub label: &'a str,
+    pub y: f64,
+    pub rgb: [u8; 3],
+}
+
+/// One panel of a [`band_figure`]: its title, its x-axis and the bands drawn over it.
+#[derive(Clone, Copy)]
+pub struct BandPanel<'a> {
+    pub title: &'a str,
+    pub x_label: &'a str,
+    pub bands: &'a [Band<'a>],
+}
+
+/// Renders `bands`, and the `reference` line if any, into a `width`×`height` chart at `path`: SVG or
+/// PNG as [`line_chart`] decides, replaced atomically.
+#[allow(clippy::too_many_arguments)]
+pub fn band_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    bands: &[Band],
+    reference: Option<Reference>,
+    width: u32,
+    height: u32,
+) -> io::Result<()> {
+    band_figure(path, y_label, &[BandPanel { title, x_label, bands }], reference, width, height)
+}
+
+/// Renders `panels` side by side, of equal widths, into one `width`×`height` image at `path` (SVG or
+/// PNG as [`line_chart`] decides, replaced atomically); each has the y-axis `y_label` and the
+/// `reference` line.
+pub fn band_figure(
+    path: &Path,
+    y_label: &str,
+    panels: &[BandPanel],
+    reference: Option<Reference>,
+    width: u32,
+    height: u32,
+) -> io::Result<()> {
+    let text = text_available();
+    let charts: Vec<Chart> = panels
+        .iter()
+        .map(|p| Chart {
+            title: p.title,
+            x_label: p.x_label,
+            y_label,
+            series: &[],
+            bands: p.bands,
+            reference,
+            width,
+            height,
+            text,
+        })
+        .collect();
+    let bytes = if is_svg(path) {
+        render_svg(&charts, width, height)?.into_bytes()
+    } else {
+        encode_png(&render_rgb(&charts, width, height)?.0, width, height)?
+    };
+    write(path, &bytes)
+}
+
+fn is_svg(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"))
 }
 
 /// Running median of `ys` over a trailing window of `window` points (for smoothing noisy returns).
@@ -95,6 +200,8 @@ const TARGET_TICKS: usize = 5;
 /// Dash pattern of dashed series, in pixels: a dash, then a gap.
 const DASH: u32 = 7;
 const GAP: u32 = 5;
+/// Opacity of a band's shading.
+const BAND_ALPHA: f64 = 0.2;
 
 const INK: RGBColor = RGBColor(25, 25, 25);
 const FRAME: RGBColor = RGBColor(60, 60, 60);
@@ -155,51 +262,89 @@ fn plotting_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>
     io::Error::other(format!("drawing the chart: {e}"))
 }
 
-/// Everything one chart shows.
+/// Everything one chart (or one panel of a figure) shows.
 struct Chart<'a> {
     title: &'a str,
     x_label: &'a str,
     y_label: &'a str,
     series: &'a [Series<'a>],
+    /// Drawn under the series: shading first, then the median lines.
+    bands: &'a [Band<'a>],
+    reference: Option<Reference<'a>>,
+    /// The size of the area the chart is drawn in (a panel's, in a figure).
     width: u32,
     height: u32,
     /// Whether a font is available; without one the chart has no text at all.
     text: bool,
 }
 
-impl Chart<'_> {
-    fn check_size(&self) -> io::Result<()> {
-        if (1..=MAX_SIDE).contains(&self.width) && (1..=MAX_SIDE).contains(&self.height) {
-            return Ok(());
-        }
-        Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!(
-                "chart size {}x{} is out of range: each side must be 1..={MAX_SIDE} pixels",
-                self.width, self.height
-            ),
-        ))
+fn check_size(width: u32, height: u32, panels: usize) -> io::Result<()> {
+    let sides = (1..=MAX_SIDE).contains(&width) && (1..=MAX_SIDE).contains(&height);
+    if sides && width as usize >= panels {
+        return Ok(());
     }
+    Err(io::Error::new(
+        io::ErrorKind::InvalidInput,
+        format!(
+            "chart size {width}x{height} is out of range: each side must be 1..={MAX_SIDE} pixels, and the \
+             width at least one pixel per panel ({panels})"
+        ),
+    ))
+}
 
-    /// The chart as RGB8 pixels, row-major, top row first, and where its plot area went.
+/// `panels` side by side on a `width`×`height` canvas as RGB8 pixels, row-major, top row first, and
+/// where each panel's plot area went.
+fn render_rgb(panels: &[Chart], width: u32, height: u32) -> io::Result<(Vec<u8>, Vec<Layout>)> {
+    check_size(width, height, panels.len())?;
+    let mut rgb = vec![0; width as usize * height as usize * 3];
+    let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+    let layouts = draw_panels(&root, panels, false).map_err(plotting_error)?;
+    root.present().map_err(plotting_error)?;
+    drop(root);
+    Ok((rgb, layouts))
+}
+
+/// `panels` side by side as an SVG document.
+fn render_svg(panels: &[Chart], width: u32, height: u32) -> io::Result<String> {
+    check_size(width, height, panels.len())?;
+    let mut svg = String::new();
+    let root = SVGBackend::with_string(&mut svg, (width, height)).into_drawing_area();
+    draw_panels(&root, panels, true).map_err(plotting_error)?;
+    root.present().map_err(plotting_error)?;
+    drop(root);
+    Ok(svg)
+}
+
+/// Splits `root` into one column per panel and draws each panel, sized to its column, in it.
+fn draw_panels<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    panels: &[Chart],
+    joined_paths: bool,
+) -> Result<Vec<Layout>, DrawingAreaErrorKind<DB::ErrorType>> {
+    root.fill(&WHITE)?;
+    if panels.is_empty() {
+        return Ok(Vec::new());
+    }
+    let areas = root.split_evenly((1, panels.len()));
+    areas
+        .iter()
+        .zip(panels)
+        .map(|(area, panel)| {
+            let (width, height) = area.dim_in_pixel();
+            Chart { width, height, ..*panel }.draw(area, joined_paths)
+        })
+        .collect()
+}
+
+impl Chart<'_> {
+    /// The chart alone as RGB8 pixels, and where its plot area went.
     fn render_rgb(&self) -> io::Result<(Vec<u8>, Layout)> {
-        self.check_size()?;
-        let mut rgb = vec![0; self.width as usize * self.height as usize * 3];
-        let root = BitMapBackend::with_buffer(&mut rgb, (self.width, self.height)).into_drawing_area();
-        let layout = self.draw(&root, false).map_err(plotting_error)?;
-        root.present().map_err(plotting_error)?;
-        drop(root);
-        Ok((rgb, layout))
+        let (rgb, mut layouts) = render_rgb(std::slice::from_ref(self), self.width, self.height)?;
+        Ok((rgb, layouts.remove(0)))
     }
 
     fn render_svg(&self) -> io::Result<String> {
-        self.check_size()?;
-        let mut svg = String::new();
-        let root = SVGBackend::with_string(&mut svg, (self.width, self.height)).into_drawing_area();
-        self.draw(&root, true).map_err(plotting_error)?;
-        root.present().map_err(plotting_error)?;
-        drop(root);
-        Ok(svg)
+        render_svg(std::slice::from_ref(self), self.width, self.height)
     }
 
     /// Draws the chart on `root`. `joined_paths`: lines as polylines (for SVG, whose viewers join wide
@@ -211,8 +356,14 @@ impl Chart<'_> {
     ) -> Result<Layout, DrawingAreaErrorKind<DB::ErrorType>> {
         root.fill(&WHITE)?;
         let points = || self.series.iter().flat_map(|s| s.points.iter()).filter(|p| drawable(**p));
-        let x = nice_ticks(data_range(points().map(|p| p.0)), TARGET_TICKS);
-        let y = nice_ticks(data_range(points().map(|p| p.1)), TARGET_TICKS);
+        let band_points = || self.bands.iter().flat_map(|b| b.points.iter()).filter(|p| band_drawable(p));
+        let reference = self.reference.filter(|r| drawable((0.0, r.y)));
+        let xs = points().map(|p| p.0).chain(band_points().map(|p| p.x));
+        let ys = points()
+            .map(|p| p.1)
+            .chain(band_points().flat_map(|p| [p.low, p.median, p.high]))
+            .chain(reference.map(|r| r.y));
+        let (x, y) = (nice_ticks(data_range(xs), TARGET_TICKS), nice_ticks(data_range(ys), TARGET_TICKS));
         let sizes = self.text.then(|| self.decoration(root, &x, &y)).transpose()?.flatten();
         let family = if sizes.is_some() { FAMILY } else { NO_FONT };
         let font = sizes.as_ref().map_or(12, |d| d.font);
@@ -250,10 +401,40 @@ impl Chart<'_> {
         chart.draw_series(std::iter::once(Rectangle::new([(x.lo, y.hi), (x.hi, y.lo)], FRAME)))?;
 
         let stroke = sizes.as_ref().map_or(2, |d| d.stroke);
+        // The bands' shading goes under every line; their medians and the reference line join the series.
+        let mut edges = Vec::with_capacity(2 * self.bands.len());
+        let mut medians = Vec::with_capacity(self.bands.len());
+        for b in self.bands {
+            let pts: Vec<&BandPoint> = b.points.iter().filter(|p| band_drawable(p)).collect();
+            let colour = RGBColor(b.rgb[0], b.rgb[1], b.rgb[2]);
+            let low: Vec<(f64, f64)> = pts.iter().map(|p| (p.x, p.low)).collect();
+            let high: Vec<(f64, f64)> = pts.iter().map(|p| (p.x, p.high)).collect();
+            if let [only] = pts[..] {
+                let bar = [(only.x, only.low), (only.x, only.high)];
+                chart.draw_series(std::iter::once(PathElement::new(bar, colour.stroke_width(stroke))))?;
+            } else if pts.len() > 1 {
+                let outline = low.iter().chain(high.iter().rev()).copied().collect::<Vec<_>>();
+                chart.draw_series(std::iter::once(Polygon::new(outline, colour.mix(BAND_ALPHA).filled())))?;
+            }
+            medians.push(pts.iter().map(|p| (p.x, p.median)).collect::<Vec<_>>());
+            edges.extend([low, high]);
+        }
+        let reference_ends = reference.map(|r| [(x.lo, r.y), (x.hi, r.y)]);
+        let mut lines = self.series.to_vec();
+        lines.extend(self.bands.iter().zip(&medians).map(|(b, m)| Series {
+            label: b.label,
+            points: m,
+            rgb: b.rgb,
+            dashed: false,
+        }));
+        if let (Some(r), Some(ends)) = (reference, &reference_ends) {
+            lines.push(Series { label: r.label, points: ends, rgb: r.rgb, dashed: true });
+        }
+
         let (px, py) = chart.plotting_area().get_pixel_range();
         let pixel =
             |p: (f64, f64)| (x.map(&p.0, (px.start, px.end - 1)), y.map(&p.1, (py.end - 1, py.start)));
-        for s in self.series {
+        for s in &lines {
             let pts = thin(s.points.iter().copied().filter(|&p| drawable(p)), pixel);
             let style = RGBColor(s.rgb[0], s.rgb[1], s.rgb[2]).stroke_width(stroke);
             if let [only] = pts[..] {
@@ -281,10 +462,11 @@ impl Chart<'_> {
                 });
             }
         }
-        if sizes.is_some() && self.series.iter().any(|s| !s.label.is_empty()) {
+        if sizes.is_some() && lines.iter().any(|s| !s.label.is_empty()) {
+            let curves = lines.iter().map(|s| s.points).chain(edges.iter().map(Vec::as_slice));
             chart
                 .configure_series_labels()
-                .position(self.emptiest_corner(&x, &y))
+                .position(emptiest_corner(curves, &x, &y))
                 .legend_area_size(12 * stroke)
                 .margin(font / 2)
                 .background_style(WHITE.mix(0.92))
@@ -332,37 +514,41 @@ impl Chart<'_> {
         let plot_h = i64::from(h) - i64::from(2 * pad + d.x_area + title_h);
         Ok((plot_w >= 64 && plot_h >= 48).then_some(d))
     }
+}
 
-    /// The plot corner whose quarter-sized box holds the fewest line samples, for the legend.
-    fn emptiest_corner(&self, x: &Ticks, y: &Ticks) -> SeriesLabelPosition {
-        let mut counts = [0usize; 4]; // upper left, upper right, lower right, lower left
-        for s in self.series {
-            let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|&p| drawable(p)).collect();
-            let samples = pts.windows(2).flat_map(|w| {
-                (0..4).map(move |k| {
-                    let t = k as f64 / 4.0;
-                    (w[0].0 + t * (w[1].0 - w[0].0), w[0].1 + t * (w[1].1 - w[0].1))
-                })
-            });
-            for (px, py) in samples.chain(pts.last().copied()) {
-                let (fx, fy) = ((px - x.lo) / (x.hi - x.lo), (py - y.lo) / (y.hi - y.lo));
-                let (left, right, top, bottom) = (fx < 0.45, fx > 0.55, fy > 0.7, fy < 0.3);
-                for (i, inside) in
-                    [left && top, right && top, right && bottom, left && bottom].into_iter().enumerate()
-                {
-                    counts[i] += usize::from(inside);
-                }
+/// The plot corner whose quarter-sized box holds the fewest samples of the `curves`, for the legend.
+fn emptiest_corner<'p>(
+    curves: impl IntoIterator<Item = &'p [(f64, f64)]>,
+    x: &Ticks,
+    y: &Ticks,
+) -> SeriesLabelPosition {
+    let mut counts = [0usize; 4]; // upper left, upper right, lower right, lower left
+    for points in curves {
+        let pts: Vec<(f64, f64)> = points.iter().copied().filter(|&p| drawable(p)).collect();
+        let samples = pts.windows(2).flat_map(|w| {
+            (0..4).map(move |k| {
+                let t = k as f64 / 4.0;
+                (w[0].0 + t * (w[1].0 - w[0].0), w[0].1 + t * (w[1].1 - w[0].1))
+            })
+        });
+        for (px, py) in samples.chain(pts.last().copied()) {
+            let (fx, fy) = ((px - x.lo) / (x.hi - x.lo), (py - y.lo) / (y.hi - y.lo));
+            let (left, right, top, bottom) = (fx < 0.45, fx > 0.55, fy > 0.7, fy < 0.3);
+            for (i, inside) in
+                [left && top, right && top, right && bottom, left && bottom].into_iter().enumerate()
+            {
+                counts[i] += usize::from(inside);
             }
         }
-        let corners = [
-            SeriesLabelPosition::UpperLeft,
-            SeriesLabelPosition::UpperRight,
-            SeriesLabelPosition::LowerRight,
-            SeriesLabelPosition::LowerLeft,
-        ];
-        let best = (0..4).min_by_key(|&i| counts[i]).unwrap_or(0);
-        corners[best].clone()
     }
+    let corners = [
+        SeriesLabelPosition::UpperLeft,
+        SeriesLabelPosition::UpperRight,
+        SeriesLabelPosition::LowerRight,
+        SeriesLabelPosition::LowerLeft,
+    ];
+    let best = (0..4).min_by_key(|&i| counts[i]).unwrap_or(0);
+    corners[best].clone()
 }
 
 /// The points worth drawing when `pixel` places them: of each run of consecutive points in one pixel
@@ -503,6 +689,11 @@ fn drawable((x, y): (f64, f64)) -> bool {
     ok(x) && ok(y)
 }
 
+/// Whether a band point can be placed on the axes: its median and both ends.
+fn band_drawable(p: &BandPoint) -> bool {
+    drawable((p.x, p.median)) && drawable((p.low, p.high))
+}
+
 /// The span of the `values` (of drawable points): 0..1 when there are none, ±10 % around the value when
 /// they are all (nearly) equal, so that ticks stay readable and the step never underflows.
 fn data_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -571,6 +762,8 @@ mod tests {
             x_label: "env steps",
             y_label: "return",
             series,
+            bands: &[],
+            reference: None,
             width,
             height,
             text,
@@ -754,18 +947,169 @@ mod tests {
         assert!(dashed > solid / 2 && dashed < solid * 3 / 4, "dashed {dashed} of solid {solid}");
     }
 
+    /// A band rising from (0, 10) to (100, 60), its interval ±10 wide.
+    fn rising_band() -> Vec<BandPoint> {
+        (0..=10)
+            .map(|i| {
+                let (x, m) = (f64::from(i) * 10.0, 10.0 + f64::from(i) * 5.0);
+                BandPoint { x, median: m, low: m - 10.0, high: m + 10.0 }
+            })
+            .collect()
+    }
+
+    fn band_panel<'a>(bands: &'a [Band<'a>], reference: Option<Reference<'a>>, text: bool) -> Chart<'a> {
+        Chart {
+            title: "Fig",
+            x_label: "env steps",
+            y_label: "return",
+            series: &[],
+            bands,
+            reference,
+            width: 640,
+            height: 400,
+            text,
+        }
+    }
+
+    /// White under `rgb` at the band's opacity, as the bitmap backend blends it.
+    fn shade(rgb: [u8; 3]) -> [u8; 3] {
+        rgb.map(|c| (255.0 * (1.0 - BAND_ALPHA) + f64::from(c) * BAND_ALPHA) as u8)
+    }
+
+    fn close_to(p: Option<[u8; 3]>, want: [u8; 3]) -> bool {
+        p.is_some_and(|p| p.iter().zip(want).all(|(&a, b)| a.abs_diff(b) <= 2))
+    }
+
+    #[test]
+    fn bands_shade_their_interval_under_the_median_line() {
+        let pts = rising_band();
+        let bands = [Band { label: "sb", points: &pts, rgb: RED }];
+        let reference = Reference { label: "perfect (final)", y: 80.0, rgb: BLUE };
+        let (rgb, layout) = band_panel(&bands, Some(reference), false).render_rgb().unwrap();
+        let img = (640, 400, rgb);
+        // The y-axis reaches the reference line.
+        assert!(layout.y.hi >= 80.0, "{:?}", layout.y);
+        for p in &pts[2..9] {
+            assert!(colour_near(&img, layout.to_px((p.x, p.median)), 2, RED), "no median at {p:?}");
+            for y in [p.low + 3.0, p.high - 3.0] {
+                let (px, py) = layout.to_px((p.x + 5.0, y + 2.5));
+                let got = pixel(&img, px.round() as i64, py.round() as i64);
+                assert!(close_to(got, shade(RED)), "{got:?} at ({}, {y}) is not shaded", p.x + 5.0);
+            }
+            // Outside the band: not shaded (white, or a grid line).
+            let (px, py) = layout.to_px((p.x + 5.0, p.high + 8.0));
+            let got = pixel(&img, px.round() as i64, py.round() as i64);
+            assert!(got == Some([255; 3]) || got == Some([GRID.0, GRID.1, GRID.2]), "{got:?} above the band");
+        }
+        // The reference line is dashed, across the whole plot.
+        let y = layout.to_px((0.0, 80.0)).1.round() as i64;
+        let on = (layout.px.0..=layout.px.1).filter(|&x| pixel(&img, i64::from(x), y) == Some(BLUE)).count();
+        let width = (layout.px.1 - layout.px.0) as usize;
+        assert!(on > width / 2 && on < width * 3 / 4, "reference covers {on} of {width} px");
+    }
+
+    #[test]
+    fn band_charts_are_written_as_png_and_svg_with_their_labels() {
+        assert!(text_available(), "no chart font at {FONT_PATH}: run scripts/setup (fonts-dejavu-core)");
+        let dir = tempfile::tempdir().unwrap();
+        let pts = rising_band();
+        let flat: Vec<BandPoint> =
+            pts.iter().map(|p| BandPoint { median: 20.0, low: 15.0, high: 25.0, ..*p }).collect();
+        let bands =
+            [Band { label: "sb", points: &pts, rgb: RED }, Band { label: "none", points: &flat, rgb: BLUE }];
+        let reference = Some(Reference { label: "perfect (final)", y: 70.0, rgb: [0, 0, 0] });
+        for name in ["band.png", "band.svg"] {
+            band_chart(
+                &dir.path().join(name),
+                "Fig. 2(b)",
+                "DQN updates",
+                "return",
+                &bands,
+                reference,
+                640,
+                400,
+            )
+            .unwrap();
+        }
+        let img = decode(&dir.path().join("band.png"));
+        assert_eq!((img.0, img.1), (640, 400));
+        assert!(count_colour(&img, RED) > 100 && count_colour(&img, BLUE) > 100);
+        let svg = std::fs::read_to_string(dir.path().join("band.svg")).unwrap();
+        for text in ["Fig. 2(b)", "DQN updates", "return", "sb", "none", "perfect (final)", "opacity=\"0.2"] {
+            assert!(svg.contains(text), "the SVG lacks {text:?}");
+        }
+    }
+
+    #[test]
+    fn a_figure_puts_its_panels_side_by_side() {
+        assert!(text_available(), "no chart font at {FONT_PATH}: run scripts/setup (fonts-dejavu-core)");
+        let pts = rising_band();
+        let bands = [Band { label: "sb", points: &pts, rgb: RED }];
+        let panels = [band_panel(&bands, None, true), band_panel(&bands, None, true)];
+        let (rgb, layouts) = render_rgb(&panels, 1200, 450).unwrap();
+        let img = (1200, 450, rgb);
+        assert_eq!(layouts.len(), 2);
+        assert!(layouts[0].px.1 < 600 && layouts[1].px.0 > 600, "{layouts:?}");
+        for layout in &layouts {
+            assert!(layout.decorated);
+            for p in &pts[2..9] {
+                assert!(colour_near(&img, layout.to_px((p.x, p.median)), 2, RED), "no median at {p:?}");
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let same = BandPanel { title: "Fig", x_label: "env steps", bands: &bands };
+        band_figure(&dir.path().join("f.png"), "return", &[same, same], None, 1200, 450).unwrap();
+        assert!(decode(&dir.path().join("f.png")).2 == img.2, "band_figure draws what render_rgb does");
+        let panels = [
+            BandPanel { title: "vs env steps", x_label: "env steps", bands: &bands },
+            BandPanel { title: "vs DQN updates", x_label: "DQN updates", bands: &bands },
+        ];
+        band_figure(&dir.path().join("f.svg"), "return", &panels, None, 1200, 450).unwrap();
+        let svg = std::fs::read_to_string(dir.path().join("f.svg")).unwrap();
+        assert!(svg.contains("vs env steps") && svg.contains("vs DQN updates"));
+        assert!(band_figure(&dir.path().join("g.png"), "return", &panels, None, 1, 450).is_err());
+    }
+
+    #[test]
+    fn degenerate_bands_still_render() {
+        let nan = f64::NAN;
+        let one = [BandPoint { x: 5.0, median: 2.0, low: 1.0, high: 3.0 }];
+        let gappy = [
+            BandPoint { x: 0.0, median: 1.0, low: 0.0, high: 2.0 },
+            BandPoint { x: 1.0, median: nan, low: 0.0, high: 2.0 },
+            BandPoint { x: 2.0, median: 1.0, low: 0.5, high: f64::INFINITY },
+            BandPoint { x: 3.0, median: 2.0, low: 1.0, high: 3.0 },
+        ];
+        let cases: [&[BandPoint]; 3] = [&[], &one, &gappy];
+        for text in [true, false] {
+            for points in cases {
+                let bands = [Band { label: "b", points, rgb: RED }];
+                let bad_reference = Reference { label: "r", y: nan, rgb: BLUE };
+                let (rgb, layout) = band_panel(&bands, Some(bad_reference), text).render_rgb().unwrap();
+                let img = (640, 400, rgb);
+                assert_eq!(count_colour(&img, BLUE), 0, "a NaN reference draws nothing");
+                for p in points.iter().filter(|p| band_drawable(p)) {
+                    assert!(colour_near(&img, layout.to_px((p.x, p.median)), 2, RED), "nothing at {p:?}");
+                }
+            }
+        }
+        // A lone point is drawn as a bar from low to high.
+        let bands = [Band { label: "b", points: &one, rgb: RED }];
+        let (rgb, layout) = band_panel(&bands, None, false).render_rgb().unwrap();
+        let img = (640, 400, rgb);
+        for y in [1.1, 2.9] {
+            assert!(colour_near(&img, layout.to_px((5.0, y)), 2, RED), "no bar at y = {y}");
+        }
+    }
+
     #[test]
     fn the_legend_goes_to_the_emptiest_corner() {
         // A curve rising from the lower left to the upper right leaves the upper left empty.
         let up: Vec<(f64, f64)> = (0..100).map(|i| (f64::from(i), f64::from(i))).collect();
-        let series = [Series { label: "up", points: &up, rgb: RED, dashed: false }];
-        let c = chart(&series, 400, 300, false);
         let (x, y) = (nice_ticks((0.0, 99.0), 5), nice_ticks((0.0, 99.0), 5));
-        assert!(matches!(c.emptiest_corner(&x, &y), SeriesLabelPosition::UpperLeft));
+        assert!(matches!(emptiest_corner([&up[..]], &x, &y), SeriesLabelPosition::UpperLeft));
         let down: Vec<(f64, f64)> = up.iter().map(|&(x, y)| (x, 99.0 - y)).collect();
-        let series = [Series { label: "down", points: &down, rgb: RED, dashed: false }];
-        let c = chart(&series, 400, 300, false);
-        assert!(matches!(c.emptiest_corner(&x, &y), SeriesLabelPosition::UpperRight));
+        assert!(matches!(emptiest_corner([&down[..]], &x, &y), SeriesLabelPosition::UpperRight));
     }
 
     #[test]

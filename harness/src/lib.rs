@@ -1,5 +1,9 @@
 //! The harness: the one crate that depends on both the actor and the learner, for what runs them
-//! in one process. [`serial`] is serial mode (the `mbserial` binary), the deterministic
-//! one-process twin of a distributed run; `mbbench` is the system benchmark.
+//! in one process, and for what reads many runs at once. [`serial`] is serial mode (the `mbserial`
+//! binary), the deterministic one-process twin of a distributed run; `mbbench` is the system
+//! benchmark; [`experiment`] summarises an experiment's runs into Fig. 2(b) (the `mbexperiment`
+//! binary), with the statistics in [`stats`].
 
+pub mod experiment;
 pub mod serial;
+pub mod stats;

@@ -1,0 +1,555 @@
+//! An experiment's summary (SPEC §7, Fig. 2(b)): the runs `EXPERIMENT/runs/<condition>-s<seed>/`
+//! that `scripts/experiment` trains, turned into `summary.csv`, `fig2b.png` and `fig2b.svg`, and a
+//! markdown table of each condition's final point (`mbexperiment summarize EXPERIMENT`).
+//!
+//! Runs of one condition are aligned by evaluation index: the k-th row of every seed's `eval.csv`
+//! is one point of the curve. All runs of an experiment share one evaluation schedule (every
+//! `learner.eval_every` iterations) and one budget, so the k-th evaluations of two seeds were made
+//! at the same learner iteration, while their env steps and DQN updates differ a little (actors
+//! run at their own pace); the point's x is the median of those. Only indices every seed has are
+//! used. A run resumed from a checkpoint repeats the evaluations made after that checkpoint;
+//! [`surviving_timeline`] keeps the repeated ones. Departures from these assumptions are reported
+//! as warnings rather than hidden.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use learner::plot::{Band, BandPanel, BandPoint, Reference, band_figure};
+use learner::records::{EvalRow, read_eval};
+use models::belief::Condition;
+use serde::{Serialize, Serializer};
+
+use crate::stats;
+
+/// `summary.csv`'s columns, in order.
+pub const SUMMARY_HEADER: &str = "condition,seeds,env_steps,dqn_updates,median,ci_low,ci_high,escort_rate";
+/// The evaluation episodes per point SPEC §7 asks for (returns are bimodal: +100 or ≈ 0).
+pub const MIN_EPISODES: usize = 200;
+
+/// One run: its condition, its seed and its evaluations, oldest first.
+pub struct Run {
+    pub condition: Condition,
+    pub seed: u64,
+    pub evals: Vec<EvalRow>,
+}
+
+/// One point of a condition's curve: the k-th evaluation of each of its seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Point {
+    /// Seeds at this point.
+    pub seeds: usize,
+    /// Median across seeds of the env steps at the evaluation.
+    pub env_steps: f64,
+    /// Median across seeds of the DQN updates at the evaluation.
+    pub dqn_updates: f64,
+    /// Median across seeds of each seed's mean greedy return.
+    pub median: f64,
+    /// The 95 % percentile-bootstrap interval of that median.
+    pub ci_low: f64,
+    pub ci_high: f64,
+    /// Median across seeds of the escort rate.
+    pub escort_rate: f64,
+}
+
+/// A condition's curve.
+pub struct Curve {
+    pub condition: Condition,
+    /// The seeds it is made of, ascending.
+    pub seeds: Vec<u64>,
+    pub points: Vec<Point>,
+}
+
+/// An experiment's curves, in [`Condition::ALL`] order, and what the reader should know about them.
+pub struct Summary {
+    pub curves: Vec<Curve>,
+    pub warnings: Vec<String>,
+}
+
+/// One row of `summary.csv`. Fields in [`SUMMARY_HEADER`] order.
+#[derive(Serialize)]
+struct SummaryRow {
+    condition: Condition,
+    seeds: usize,
+    #[serde(serialize_with = "shortest")]
+    env_steps: f64,
+    #[serde(serialize_with = "shortest")]
+    dqn_updates: f64,
+    #[serde(serialize_with = "fixed4")]
+    median: f64,
+    #[serde(serialize_with = "fixed4")]
+    ci_low: f64,
+    #[serde(serialize_with = "fixed4")]
+    ci_high: f64,
+    #[serde(serialize_with = "fixed4")]
+    escort_rate: f64,
+}
+
+/// A count that is a median: `4000`, or `4000.5` between two seeds.
+fn shortest<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(v)
+}
+
+fn fixed4<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{v:.4}"))
+}
+
+/// The files [`summarize`] writes.
+pub struct Written {
+    pub csv: PathBuf,
+    pub png: PathBuf,
+    pub svg: PathBuf,
+}
+
+/// Reads `dir/runs/*/eval.csv`, writes `dir/summary.csv`, `dir/fig2b.png` and `dir/fig2b.svg`.
+pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
+    let (runs, mut warnings) = read_runs(dir)?;
+    if runs.is_empty() {
+        anyhow::bail!(
+            "no run under {} has evaluations yet ({})",
+            dir.join("runs").display(),
+            if warnings.is_empty() { "the folder is empty".into() } else { warnings.join("; ") }
+        );
+    }
+    let mut summary = Summary::of(&runs);
+    warnings.append(&mut summary.warnings);
+    summary.warnings = warnings;
+    let written =
+        Written { csv: dir.join("summary.csv"), png: dir.join("fig2b.png"), svg: dir.join("fig2b.svg") };
+    summary.write_csv(&written.csv)?;
+    for path in [&written.png, &written.svg] {
+        summary.draw(path).with_context(|| format!("drawing {}", path.display()))?;
+    }
+    Ok((summary, written))
+}
+
+/// `<condition>-s<seed>`, e.g. `sb-s3`, as (condition, seed).
+pub fn parse_run_name(name: &str) -> Option<(Condition, u64)> {
+    let (condition, seed) = name.rsplit_once("-s")?;
+    if !seed.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((condition.parse().ok()?, seed.parse().ok()?))
+}
+
+/// The runs under `dir/runs/`, sorted by condition and seed, and warnings about what was left out.
+pub fn read_runs(dir: &Path) -> anyhow::Result<(Vec<Run>, Vec<String>)> {
+    let runs_dir = dir.join("runs");
+    let entries = std::fs::read_dir(&runs_dir).with_context(|| {
+        format!(
+            "reading {} (an experiment directory holds runs/<condition>-s<seed>/eval.csv)",
+            runs_dir.display()
+        )
+    })?;
+    let mut names = Vec::new();
+    for entry in entries {
+        let entry = entry.with_context(|| format!("reading {}", runs_dir.display()))?;
+        if entry.path().is_dir() {
+            names.push(entry.file_name().to_string_lossy().into_owned());
+        }
+    }
+    names.sort();
+    let (mut runs, mut warnings) = (Vec::new(), Vec::new());
+    for name in names {
+        let Some((condition, seed)) = parse_run_name(&name) else {
+            warnings.push(format!("runs/{name} is not named <condition>-s<seed> (e.g. sb-s1): left out"));
+            continue;
+        };
+        let path = runs_dir.join(&name).join("eval.csv");
+        if !path.exists() {
+            warnings.push(format!("runs/{name} has no eval.csv yet: left out"));
+            continue;
+        }
+        let read = read_eval(&path)?;
+        if read.skipped > 0 {
+            warnings
+                .push(format!("runs/{name}/eval.csv: {} rows do not parse and were skipped", read.skipped));
+        }
+        let (evals, superseded) = surviving_timeline(read.rows);
+        if superseded > 0 {
+            warnings.push(format!(
+                "runs/{name}: {superseded} evaluations made after the checkpoint it resumed from were \
+                 repeated; the repeats are used"
+            ));
+        }
+        if evals.is_empty() {
+            warnings.push(format!("runs/{name} has no evaluations yet: left out"));
+            continue;
+        }
+        runs.push(Run { condition, seed, evals });
+    }
+    runs.sort_by_key(|r| (Condition::ALL.iter().position(|c| *c == r.condition), r.seed));
+    Ok((runs, warnings))
+}
+
+/// The evaluations of the run's last timeline, and how many were dropped. A learner resumed from a
+/// checkpoint counts its iterations from that checkpoint's again, so a row whose iteration is not
+/// above the previous row's starts a new timeline, and the earlier rows at or above its iteration
+/// (made after the checkpoint, then lost with the process) are dropped.
+pub fn surviving_timeline(rows: Vec<EvalRow>) -> (Vec<EvalRow>, usize) {
+    let mut kept: Vec<EvalRow> = Vec::with_capacity(rows.len());
+    let mut dropped = 0;
+    for row in rows {
+        while kept.last().is_some_and(|last| last.iteration >= row.iteration) {
+            kept.pop();
+            dropped += 1;
+        }
+        kept.push(row);
+    }
+    (kept, dropped)
+}
+
+impl Summary {
+    /// The curves of `runs` (sorted by condition and seed, as [`read_runs`] returns them).
+    pub fn of(runs: &[Run]) -> Summary {
+        let mut warnings = Vec::new();
+        for run in runs {
+            let fewest = run.evals.iter().map(|e| e.episodes).min().unwrap_or(0);
+            if fewest < MIN_EPISODES {
+                warnings.push(format!(
+                    "{}-s{}: evaluations of {fewest} episodes, fewer than the {MIN_EPISODES} SPEC §7 asks \
+                     for (returns are bimodal): pass --set learner.eval_episodes={MIN_EPISODES}",
+                    run.condition, run.seed
+                ));
+            }
+        }
+        let mut curves = Vec::new();
+        for (ordinal, condition) in Condition::ALL.into_iter().enumerate() {
+            let runs: Vec<&Run> = runs.iter().filter(|r| r.condition == condition).collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let lengths = runs.iter().map(|r| r.evals.len());
+            let (common, most) = (lengths.clone().min().unwrap_or(0), lengths.max().unwrap_or(0));
+            if common < most {
+                warnings.push(format!(
+                    "{condition}: its seeds have {common} to {most} evaluations; the curve stops at {common}, \
+                     the most every seed has"
+                ));
+            }
+            if let Some(k) =
+                (0..common).find(|&k| runs.iter().any(|r| r.evals[k].iteration != runs[0].evals[k].iteration))
+            {
+                let at: Vec<String> =
+                    runs.iter().map(|r| format!("s{}: {}", r.seed, r.evals[k].iteration)).collect();
+                warnings.push(format!(
+                    "{condition}: evaluation {k} was made at different learner iterations ({}): the runs do \
+                     not share one evaluation schedule, so points of one index are not comparable",
+                    at.join(", ")
+                ));
+            }
+            let points = (0..common)
+                .map(|k| {
+                    let column =
+                        |f: fn(&EvalRow) -> f64| runs.iter().map(|r| f(&r.evals[k])).collect::<Vec<_>>();
+                    let returns = column(|e| e.mean_return);
+                    let stream = ((ordinal as u64) << 32) | k as u64;
+                    let (ci_low, ci_high) = stats::bootstrap_median_ci(
+                        &returns,
+                        stats::LEVEL,
+                        stats::RESAMPLES,
+                        &mut stats::rng(stream),
+                    );
+                    Point {
+                        seeds: runs.len(),
+                        env_steps: stats::median(&column(|e| e.env_steps as f64)),
+                        dqn_updates: stats::median(&column(|e| e.dqn_updates as f64)),
+                        median: stats::median(&returns),
+                        ci_low,
+                        ci_high,
+                        escort_rate: stats::median(&column(|e| e.escort_rate)),
+                    }
+                })
+                .collect();
+            curves.push(Curve { condition, seeds: runs.iter().map(|r| r.seed).collect(), points });
+        }
+        Summary { curves, warnings }
+    }
+
+    /// Writes `summary.csv` (replaced atomically): one row per condition per point.
+    pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
+        let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
+        w.write_record(SUMMARY_HEADER.split(','))?;
+        for curve in &self.curves {
+            for p in &curve.points {
+                w.serialize(SummaryRow {
+                    condition: curve.condition,
+                    seeds: p.seeds,
+                    env_steps: p.env_steps,
+                    dqn_updates: p.dqn_updates,
+                    median: p.median,
+                    ci_low: p.ci_low,
+                    ci_high: p.ci_high,
+                    escort_rate: p.escort_rate,
+                })?;
+            }
+        }
+        let bytes = w.into_inner().context("encoding summary.csv")?;
+        models::fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// The final point of `condition`'s curve, if it has one.
+    pub fn last(&self, condition: Condition) -> Option<&Point> {
+        self.curves.iter().find(|c| c.condition == condition).and_then(|c| c.points.last())
+    }
+
+    /// Draws Fig. 2(b) at `path` (PNG, or SVG for `.svg`): two panels, x = env steps and x = DQN
+    /// updates, a median curve with its shaded interval per condition, and a dashed line at the
+    /// final median of `perfect`.
+    pub fn draw(&self, path: &Path) -> std::io::Result<()> {
+        let labels: Vec<String> =
+            self.curves.iter().map(|c| format!("{} ({} seeds)", c.condition, c.seeds.len())).collect();
+        let by = |x: fn(&Point) -> f64| -> Vec<Vec<BandPoint>> {
+            self.curves
+                .iter()
+                .map(|c| {
+                    c.points
+                        .iter()
+                        .map(|p| BandPoint { x: x(p), median: p.median, low: p.ci_low, high: p.ci_high })
+                        .collect()
+                })
+                .collect()
+        };
+        let (steps, updates) = (by(|p| p.env_steps), by(|p| p.dqn_updates));
+        let (steps, updates) = (bands(&self.curves, &labels, &steps), bands(&self.curves, &labels, &updates));
+        let reference_label =
+            self.last(Condition::Perfect).map(|p| format!("perfect, final median ({:.2})", p.median));
+        let reference = self
+            .last(Condition::Perfect)
+            .zip(reference_label.as_deref())
+            .map(|(p, label)| Reference { label, y: p.median, rgb: [70, 70, 70] });
+        let panels = [
+            BandPanel {
+                title: "Fig. 2(b): return vs environment steps",
+                x_label: "environment steps",
+                bands: &steps,
+            },
+            BandPanel { title: "Fig. 2(b): return vs DQN updates", x_label: "DQN updates", bands: &updates },
+        ];
+        band_figure(path, "greedy return (median over seeds, 95 % CI)", &panels, reference, 1600, 560)
+    }
+
+    /// The final point of each condition as a markdown table.
+    pub fn markdown(&self) -> String {
+        let mut out = String::from(
+            "| condition | seeds | env steps | DQN updates | median return | 95 % CI | escort rate |\n\
+             |---|---:|---:|---:|---:|---:|---:|\n",
+        );
+        for curve in &self.curves {
+            if let Some(p) = curve.points.last() {
+                let _ = writeln!(
+                    out,
+                    "| {} | {} | {:.0} | {:.0} | {:.2} | [{:.2}, {:.2}] | {:.1} % |",
+                    curve.condition,
+                    p.seeds,
+                    p.env_steps,
+                    p.dqn_updates,
+                    p.median,
+                    p.ci_low,
+                    p.ci_high,
+                    100.0 * p.escort_rate
+                );
+            }
+        }
+        out
+    }
+}
+
+/// One band per curve, over `points[i]` (curve i's points along one x-axis), labelled `labels[i]`.
+fn bands<'a>(curves: &[Curve], labels: &'a [String], points: &'a [Vec<BandPoint>]) -> Vec<Band<'a>> {
+    curves
+        .iter()
+        .zip(points)
+        .zip(labels)
+        .map(|((c, points), label)| Band { label, points, rgb: colour(c.condition) })
+        .collect()
+}
+
+/// Each condition's colour in the figure (`sb`, ours, the strongest).
+fn colour(condition: Condition) -> [u8; 3] {
+    match condition {
+        Condition::Sb => [31, 90, 200],
+        Condition::Perfect => [40, 150, 60],
+        Condition::NoBelief => [130, 130, 130],
+        Condition::Reference => [230, 120, 20],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One evaluation: `k`-th of a run, 500 iterations apart.
+    fn eval(
+        k: u64,
+        env_steps: u64,
+        dqn_updates: u64,
+        mean_return: f64,
+        escort_rate: f64,
+        episodes: usize,
+    ) -> EvalRow {
+        EvalRow {
+            wall_s: k as f64,
+            env_steps,
+            iteration: 500 * (k + 1),
+            dqn_updates,
+            version: k,
+            episodes,
+            mean_return,
+            median_return: mean_return,
+            escort_rate,
+        }
+    }
+
+    fn write_run(dir: &Path, name: &str, rows: &[EvalRow]) {
+        let run = dir.join("runs").join(name);
+        std::fs::create_dir_all(&run).unwrap();
+        let mut w = csv::Writer::from_path(run.join("eval.csv")).unwrap();
+        for row in rows {
+            w.serialize(row).unwrap();
+        }
+        w.flush().unwrap();
+    }
+
+    /// sb: three seeds of two evaluations, one seed with a third; perfect: two seeds; none: one seed
+    /// evaluated on too few episodes; and two directories that are not runs.
+    fn experiment(dir: &Path) {
+        write_run(dir, "sb-s1", &[eval(0, 1000, 400, 10.0, 0.1, 200), eval(1, 2000, 900, 50.0, 0.5, 200)]);
+        write_run(dir, "sb-s2", &[eval(0, 1100, 410, 20.0, 0.2, 200), eval(1, 2100, 910, 70.0, 0.7, 200)]);
+        write_run(
+            dir,
+            "sb-s3",
+            &[
+                eval(0, 1200, 420, 60.0, 0.6, 200),
+                eval(1, 2200, 920, 80.0, 0.8, 200),
+                eval(2, 3200, 1420, 90.0, 0.9, 200),
+            ],
+        );
+        write_run(
+            dir,
+            "perfect-s1",
+            &[eval(0, 1000, 400, 70.0, 0.7, 250), eval(1, 2000, 900, 80.0, 0.8, 250)],
+        );
+        write_run(
+            dir,
+            "perfect-s2",
+            &[eval(0, 1001, 401, 74.0, 0.74, 250), eval(1, 2001, 901, 90.0, 0.9, 250)],
+        );
+        write_run(dir, "none-s1", &[eval(0, 1000, 400, 2.0, 0.02, 32)]);
+        std::fs::create_dir_all(dir.join("runs/notes")).unwrap();
+        std::fs::create_dir_all(dir.join("runs/reference-s1")).unwrap();
+    }
+
+    #[test]
+    fn run_names_are_condition_dash_s_seed() {
+        assert_eq!(parse_run_name("sb-s1"), Some((Condition::Sb, 1)));
+        assert_eq!(parse_run_name("none-s12"), Some((Condition::NoBelief, 12)));
+        assert_eq!(parse_run_name("reference-s3"), Some((Condition::Reference, 3)));
+        for bad in ["foo-s1", "sb-1", "sb-sx", "sb-s", "sb-s+1", "sb", "-s1"] {
+            assert_eq!(parse_run_name(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_resumed_run_keeps_its_repeated_evaluations() {
+        let iterations = |rows: &[EvalRow]| rows.iter().map(|r| r.iteration).collect::<Vec<_>>();
+        let at = |its: &[u64]| {
+            its.iter()
+                .enumerate()
+                .map(|(i, &it)| EvalRow { iteration: it, ..eval(i as u64, 0, 0, i as f64, 0.0, 200) })
+                .collect::<Vec<_>>()
+        };
+        let (kept, dropped) = surviving_timeline(at(&[500, 1000, 1500, 1500, 2000]));
+        assert_eq!((iterations(&kept), dropped), (vec![500, 1000, 1500, 2000], 1));
+        assert_eq!(kept[2].mean_return, 3.0, "the repeat, made after the resume, is kept");
+        let (kept, dropped) = surviving_timeline(at(&[500, 1000, 1500, 1000, 1500]));
+        assert_eq!((iterations(&kept), dropped), (vec![500, 1000, 1500], 2));
+        assert_eq!(surviving_timeline(at(&[500, 1000])).1, 0);
+    }
+
+    #[test]
+    fn summarize_writes_the_csv_the_figure_and_the_table() {
+        let dir = tempfile::tempdir().unwrap();
+        experiment(dir.path());
+        let (summary, written) = summarize(dir.path()).unwrap();
+
+        let text = std::fs::read_to_string(&written.csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "condition,seeds,env_steps,dqn_updates,median,ci_low,ci_high,escort_rate");
+        assert_eq!(lines.len(), 1 + 2 + 2 + 1, "sb and perfect have two common points, none one:\n{text}");
+        // sb at its first evaluation: returns 10, 20, 60.
+        assert!(lines[1].starts_with("sb,3,1100,410,20.0000,"), "{}", lines[1]);
+        assert!(lines[1].ends_with(",0.2000"), "{}", lines[1]);
+        assert!(lines[2].starts_with("sb,3,2100,910,70.0000,"), "{}", lines[2]);
+        // perfect: two seeds, so medians are midpoints.
+        assert!(lines[3].starts_with("perfect,2,1000.5,400.5,72.0000,"), "{}", lines[3]);
+        assert!(lines[5].starts_with("none,1,1000,400,2.0000,2.0000,2.0000,0.0200"), "{}", lines[5]);
+
+        let sb = &summary.curves[0];
+        assert_eq!((sb.condition, &sb.seeds[..]), (Condition::Sb, &[1, 2, 3][..]));
+        for p in &sb.points {
+            assert!(p.ci_low <= p.median && p.median <= p.ci_high, "{p:?}");
+        }
+        let first = &sb.points[0];
+        assert!(first.ci_low >= 10.0 && first.ci_high <= 60.0 && first.ci_low < first.ci_high, "{first:?}");
+        assert_eq!(summary.last(Condition::Perfect).unwrap().median, 85.0);
+        assert!(summary.last(Condition::Reference).is_none());
+
+        let warned = |what: &str| summary.warnings.iter().any(|w| w.contains(what));
+        assert!(warned("none-s1: evaluations of 32 episodes, fewer than the 200"), "{:?}", summary.warnings);
+        assert!(warned("runs/notes is not named"), "{:?}", summary.warnings);
+        assert!(warned("runs/reference-s1 has no eval.csv"), "{:?}", summary.warnings);
+        assert!(warned("sb: its seeds have 2 to 3 evaluations"), "{:?}", summary.warnings);
+        assert!(!warned("sb-s1: evaluations of"), "{:?}", summary.warnings);
+
+        let table = summary.markdown();
+        assert!(table.starts_with("| condition | seeds |"), "{table}");
+        assert!(table.contains("| sb | 3 | 2100 | 910 | 70.00 | ["), "{table}");
+        assert!(table.contains("| perfect | 2 | 2000 | 900 | 85.00 | ["), "{table}");
+        assert!(table.contains("| none | 1 | 1000 | 400 | 2.00 | [2.00, 2.00] | 2.0 % |"), "{table}");
+
+        // The PNG decodes, at the figure's size; the SVG has both panels and the reference line.
+        let file = std::io::BufReader::new(std::fs::File::open(&written.png).unwrap());
+        let mut reader = png::Decoder::new(file).read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (1600, 560));
+        assert!(buf.chunks_exact(3).any(|p| p == colour(Condition::Sb)), "no sb curve in the PNG");
+        let svg = std::fs::read_to_string(&written.svg).unwrap();
+        for text in ["return vs environment steps", "return vs DQN updates", "perfect, final median (85.00)"]
+        {
+            assert!(svg.contains(text), "the SVG lacks {text:?}");
+        }
+
+        // Reproducible: a second summary writes the same file.
+        summarize(dir.path()).unwrap();
+        assert_eq!(std::fs::read_to_string(&written.csv).unwrap(), text);
+    }
+
+    #[test]
+    fn evaluations_at_different_iterations_are_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        write_run(dir.path(), "sb-s1", &[eval(0, 1000, 400, 10.0, 0.1, 200)]);
+        let late = EvalRow { iteration: 1000, ..eval(0, 2000, 800, 20.0, 0.2, 200) };
+        write_run(dir.path(), "sb-s2", &[late]);
+        let (summary, _) = summarize(dir.path()).unwrap();
+        assert!(
+            summary
+                .warnings
+                .iter()
+                .any(|w| w.contains("evaluation 0 was made at different learner iterations")),
+            "{:?}",
+            summary.warnings
+        );
+    }
+
+    #[test]
+    fn an_experiment_without_runs_is_an_error_that_says_what_is_expected() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = format!("{:#}", summarize(dir.path()).err().unwrap());
+        assert!(err.contains("runs/<condition>-s<seed>/eval.csv"), "{err}");
+        std::fs::create_dir_all(dir.path().join("runs/sb-s1")).unwrap();
+        let err = format!("{:#}", summarize(dir.path()).err().unwrap());
+        assert!(err.contains("no run under") && err.contains("sb-s1 has no eval.csv"), "{err}");
+    }
+}

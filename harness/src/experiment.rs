@@ -29,8 +29,10 @@ pub const MIN_EPISODES: usize = 200;
 
 /// One run: its condition, its seed and its evaluations, oldest first.
 pub struct Run {
+    /// From the directory's name, `<condition>-s<seed>`.
     pub condition: Condition,
     pub seed: u64,
+    /// Its `eval.csv`, the surviving timeline only ([`surviving_timeline`]).
     pub evals: Vec<EvalRow>,
 }
 
@@ -45,8 +47,9 @@ pub struct Point {
     pub dqn_updates: f64,
     /// Median across seeds of each seed's mean greedy return.
     pub median: f64,
-    /// The 95 % percentile-bootstrap interval of that median.
+    /// Lower end of the 95 % percentile-bootstrap interval of that median.
     pub ci_low: f64,
+    /// Upper end of that interval.
     pub ci_high: f64,
     /// Median across seeds of the escort rate.
     pub escort_rate: f64,
@@ -57,12 +60,15 @@ pub struct Curve {
     pub condition: Condition,
     /// The seeds it is made of, ascending.
     pub seeds: Vec<u64>,
+    /// One per evaluation index every seed has, in order.
     pub points: Vec<Point>,
 }
 
 /// An experiment's curves, in [`Condition::ALL`] order, and what the reader should know about them.
 pub struct Summary {
+    /// Conditions without runs have no curve.
     pub curves: Vec<Curve>,
+    /// One sentence each: what was left out, or which assumption of the alignment did not hold.
     pub warnings: Vec<String>,
 }
 
@@ -96,8 +102,11 @@ fn fixed4<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
 
 /// The files [`summarize`] writes.
 pub struct Written {
+    /// `summary.csv`.
     pub csv: PathBuf,
+    /// `fig2b.png`.
     pub png: PathBuf,
+    /// `fig2b.svg`.
     pub svg: PathBuf,
 }
 

@@ -69,7 +69,9 @@ pub fn line_chart(
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BandPoint {
     pub x: f64,
+    /// Where the line goes.
     pub median: f64,
+    /// The band's lower and upper edges.
     pub low: f64,
     pub high: f64,
 }
@@ -91,14 +93,18 @@ pub struct Band<'a> {
 pub struct Reference<'a> {
     /// Legend text; empty keeps it out of the legend.
     pub label: &'a str,
+    /// Its height; a non-finite one draws no line.
     pub y: f64,
+    /// Line colour.
     pub rgb: [u8; 3],
 }
 
 /// One panel of a [`band_figure`]: its title, its x-axis and the bands drawn over it.
 #[derive(Clone, Copy)]
 pub struct BandPanel<'a> {
+    /// Caption above the panel; empty for none.
     pub title: &'a str,
+    /// Description of the x-axis.
     pub x_label: &'a str,
     pub bands: &'a [Band<'a>],
 }

@@ -161,8 +161,11 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?
     };
     let paused = Arc::new(AtomicBool::new(false));
+    // the learner's rate limiter holds the actors while inserts run ahead of its sampling
+    let held = Arc::new(AtomicBool::new(false));
     let _ctl_sub = {
-        let (stop, paused, run, me) = (stop.clone(), paused.clone(), cfg.run_id.clone(), opts.id);
+        let (stop, paused, held, run, me) =
+            (stop.clone(), paused.clone(), held.clone(), cfg.run_id.clone(), opts.id);
         session
             .declare_subscriber(keys.ctl_all())
             .callback(move |sample| {
@@ -176,6 +179,8 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
                         }
                         ControlCommand::Pause => paused.store(true, Ordering::SeqCst),
                         ControlCommand::Resume => paused.store(false, Ordering::SeqCst),
+                        ControlCommand::Hold => held.store(true, Ordering::SeqCst),
+                        ControlCommand::Release => held.store(false, Ordering::SeqCst),
                     },
                     Ok(_) => {}
                     Err(e) => tracing::warn!("refused a control message: {e}"),
@@ -226,7 +231,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
                 }
             }
         }
-        if paused.load(Ordering::SeqCst) {
+        if paused.load(Ordering::SeqCst) || held.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(50));
             continue;
         }

@@ -63,7 +63,11 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
     };
     deliver(&mut learner, &mut actors)?;
     while learner.counters.env_steps < cfg.learner.max_env_steps {
+        // the rate limiter's other half: no stepping while inserts run ahead of the sampling
         for a in actors.iter_mut() {
+            if !learner.inserts_allowed() {
+                break;
+            }
             let out = a.step()?;
             if let Some(batch) = out.batch {
                 let wire = proto::encode(&batch);

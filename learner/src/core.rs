@@ -131,6 +131,12 @@ impl Learner {
         Ok(())
     }
 
+    /// Whether the rate limiter lets the actors insert more experience now (see
+    /// [`RateLimiter::may_insert`]); both drivers hold the actors while it says no.
+    pub fn inserts_allowed(&self) -> bool {
+        self.limiter.may_insert(&self.replay)
+    }
+
     /// Counts a rejection by reason.
     pub fn reject(&mut self, r: &Reject) {
         let label = r.reason().label();
@@ -200,8 +206,13 @@ impl Learner {
                 ),
             ));
         }
-        if want > 0 && let Some(i) = (0..o.len()).find(|&i| !o.flag(i, obs::flags::BELIEFS)) {
-            return Err(Reject::invalid("belief", format!("observation {i} carries no beliefs (frozen protocol)")));
+        if want > 0
+            && let Some(i) = (0..o.len()).find(|&i| !o.flag(i, obs::flags::BELIEFS))
+        {
+            return Err(Reject::invalid(
+                "belief",
+                format!("observation {i} carries no beliefs (frozen protocol)"),
+            ));
         }
         if o.view_size as usize != t.view_size || o.horizon as usize != t.horizon {
             return Err(Reject::invalid(

@@ -20,6 +20,8 @@ pub struct LearnerMetrics {
     pub policy_lag: Histogram,
     pub broadcast_bytes: IntCounter,
     pub actors_alive: IntGauge,
+    /// 1 while the rate limiter holds the actors.
+    pub held: IntGauge,
     pub episodes: IntCounter,
     pub episode_return: Histogram,
     pub eval_return: prometheus::Gauge,
@@ -62,6 +64,10 @@ impl LearnerMetrics {
             ),
             broadcast_bytes: set.counter("broadcast_bytes_total", "Weight bytes broadcast"),
             actors_alive: set.gauge("actors_alive", "Actors with a live liveliness token"),
+            held: set.gauge(
+                "actors_held",
+                "1 while the rate limiter holds the actors (inserts ahead of the samples drawn)",
+            ),
             episodes: set.counter("episodes_total", "Episodes reported by actors"),
             episode_return: set.histogram("episode_return", "Returns reported by actors", return_buckets()),
             eval_return: set

@@ -85,10 +85,12 @@ impl Replay {
     }
 }
 
-/// Reverb's `SampleToInsertRatio` limiter: sampling waits until the replay holds `min_size` tuples,
-/// and while the samples drawn run more than `tolerance` ahead of `spi · inserted`. (Inserts are
-/// never refused: the actors are remote and the ring simply overwrites; when actors outpace the
-/// learner the excess is visible as a ratio below `spi` in the metrics.)
+/// Reverb's `SampleToInsertRatio` limiter, both ways: sampling waits until the replay holds
+/// `min_size` tuples, and while the samples drawn run more than `tolerance` ahead of
+/// `spi · inserted`; inserting waits (once `min_size` is reached) while `spi · inserted` runs more
+/// than `tolerance` ahead of the samples drawn. The actors are remote, so the learner enforces
+/// the second half by holding them ([`proto::ControlCommand::Hold`]) while
+/// [`RateLimiter::may_insert`] says no; serial mode simply does not step them.
 #[derive(Clone, Copy, Debug)]
 pub struct RateLimiter {
     pub samples_per_insert: f64,
@@ -105,6 +107,12 @@ impl RateLimiter {
             && (self.drawn + n as u64) as f64
                 <= self.samples_per_insert * replay.inserted as f64 + self.tolerance
     }
+    /// Whether more tuples may be inserted now.
+    pub fn may_insert(&self, replay: &Replay) -> bool {
+        replay.len() < self.min_size.max(1)
+            || self.samples_per_insert * replay.inserted as f64 <= self.drawn as f64 + self.tolerance
+    }
+
     pub fn record(&mut self, n: usize) {
         self.drawn += n as u64;
     }
@@ -116,7 +124,13 @@ mod tests {
     use rand::SeedableRng;
 
     fn batch(e: usize, t: usize, first_at: Option<(usize, usize)>) -> ExperienceBatch {
-        let shape = proto::BatchShape { num_envs: e as u16, steps: t as u16, view_size: 3, horizon: 2, belief_dim: 0 };
+        let shape = proto::BatchShape {
+            num_envs: e as u16,
+            steps: t as u16,
+            view_size: 3,
+            horizon: 2,
+            belief_dim: 0,
+        };
         let mut b = ExperienceBatch::zeroed("r", 0, shape);
         b.obs.ego_image.fill(1);
         b.obs.leader_image.fill(2);

@@ -15,7 +15,9 @@ use anyhow::Context;
 use node::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
-use proto::{ActorReport, Keys, Limits, ModelId, PerModel};
+use proto::{
+    ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel, SCHEMA_VERSION,
+};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::key_expr::KeyExpr;
@@ -190,6 +192,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let wall = |t0: Instant| wall_before + t0.elapsed().as_secs_f64();
     let l = cfg.learner.clone();
     let mut last_progress = Instant::now();
+    let ctl_pub = session
+        .declare_publisher(keys.ctl(CtlTarget::All))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
+    let (mut inserting, mut last_pace) = (true, Instant::now());
     let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, BTreeSet::<u32>::new());
     let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
     let reason;
@@ -246,7 +254,19 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             let n = launcher.supervise();
             learner.metrics.actor_restarts.inc_by(n as u64);
         }
-        // 3. training
+        // 3. the rate limiter's other half: hold the actors while inserts run ahead (said again
+        // every 2 s for actors that joined since)
+        let allowed = learner.inserts_allowed();
+        if allowed != inserting || last_pace.elapsed() >= Duration::from_secs(2) {
+            let command = if allowed { ControlCommand::Release } else { ControlCommand::Hold };
+            let msg = Control { schema: SCHEMA_VERSION, run_id: cfg.run_id.clone(), command };
+            if let Err(e) = ctl_pub.put(proto::encode(&msg)).wait() {
+                tracing::warn!("sending {command:?} to the actors: {e}");
+            }
+            learner.metrics.held.set(!allowed as i64);
+            (inserting, last_pace) = (allowed, Instant::now());
+        }
+        // 4. training
         let it = learner.iterate()?;
         if it.broadcast {
             broadcast(&mut learner)?;
@@ -255,7 +275,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         if !it.worked {
             std::thread::sleep(Duration::from_millis(5));
         }
-        // 4. bookkeeping
+        // 5. bookkeeping
         if last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
             let secs = last_progress.elapsed().as_secs_f64();
             let c = &learner.counters;

@@ -68,7 +68,9 @@ impl Trainers {
         let (obs, next_obs) = if self.cfg.protocol == Protocol::Frozen {
             let stored = |o: &obs::Observations| {
                 stored_beliefs(o, self.device).ok_or_else(|| {
-                    anyhow::anyhow!("frozen protocol: a sampled tuple carries no beliefs (the replay admits none)")
+                    anyhow::anyhow!(
+                        "frozen protocol: a sampled tuple carries no beliefs (the replay admits none)"
+                    )
                 })
             };
             (dqn_input(&stored(&s.s)?, &s.s), dqn_input(&stored(&s.next)?, &s.next))
@@ -124,7 +126,9 @@ impl Trainers {
 
     /// Loads the frozen world model and bridge of a pre-trained folder ([`crate::phase1`]).
     pub fn load_pretrained(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-        for (model, file) in [(ModelId::WorldModel, crate::phase1::FILES[0]), (ModelId::Bridge, crate::phase1::FILES[1])] {
+        for (model, file) in
+            [(ModelId::WorldModel, crate::phase1::FILES[0]), (ModelId::Bridge, crate::phase1::FILES[1])]
+        {
             self.load(model, &dir.join(file))?;
         }
         Ok(())

@@ -134,7 +134,10 @@ impl ChainReport {
                 "endpoint sensitivity to b_0, kernels recomputed, median",
                 format!("{:.2e}", self.sensitivity_recomputed),
             ),
-            ("data: a factor's most likely class persists o_t → o_t+1", format!("{:.3}", self.data_persistence)),
+            (
+                "data: a factor's most likely class persists o_t → o_t+1",
+                format!("{:.3}", self.data_persistence),
+            ),
             ("model: kernel mass on staying Σ_x b_t(x) K_t(x,x)", format!("{:.3}", self.model_stay_mass)),
             ("exact bridge: Sinkhorn iterations (tol 1e-4, max 200)", self.sinkhorn_iterations.to_string()),
             ("exact bridge: share of problems converged", format!("{:.3}", self.sinkhorn_converged)),

@@ -257,7 +257,10 @@ impl PretrainReport {
 
     /// Writes `report.md` (the quality table) and the two models' weights,
     /// `world_model.safetensors` and `bridge.safetensors`, into `out`; returns the files written.
-    pub fn save(&self, out: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::weights::WeightsError> {
+    pub fn save(
+        &self,
+        out: &std::path::Path,
+    ) -> Result<Vec<std::path::PathBuf>, crate::weights::WeightsError> {
         use crate::weights::{WeightsError, WeightsMeta, save_file};
         let io = |action: &'static str, path: &std::path::Path| {
             let path = path.to_path_buf();

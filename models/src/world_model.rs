@@ -501,9 +501,8 @@ impl WorldModelTrainer {
             let belief = m.belief(&batch.obs);
             let recon = m.decode_mode(&belief).eq_tensor(&batch.obs.reshape([b, -1]));
             let (t_logits, _) = m.transition.forward(&belief, &batch.action);
-            let next = m
-                .decode_mode(&m.transition.predicted(&t_logits))
-                .eq_tensor(&batch.next_obs.reshape([b, -1]));
+            let next =
+                m.decode_mode(&m.transition.predicted(&t_logits)).eq_tensor(&batch.next_obs.reshape([b, -1]));
             WorldModelEval {
                 recon_acc: recon.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
                 next_acc: next.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),

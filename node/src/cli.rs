@@ -1,5 +1,6 @@
-//! The command-line flags every binary that loads a run config takes: `--config`, `--set` and
-//! `--belief`, in one `clap` group so the learner, the actor and `mbserial` read them alike.
+//! The command-line flags every binary that loads a run config takes: `--config`, `--set`,
+//! `--belief`, `--pretrained` and `--joint`, in one `clap` group so the learner, the actor and
+//! `mbserial` read them alike.
 
 use std::path::PathBuf;
 
@@ -19,6 +20,14 @@ pub struct ConfigArgs {
     /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
     #[arg(long)]
     pub belief: Option<Condition>,
+    /// Frozen protocol: load the world model and bridge from this `models pretrain` output instead
+    /// of running phase 1 (same as --set learner.pretrained=DIR).
+    #[arg(long, value_name = "DIR")]
+    pub pretrained: Option<PathBuf>,
+    /// Train world model, bridge and DQN online together, the ablation of SPEC §7 (same as
+    /// --set protocol=joint).
+    #[arg(long)]
+    pub joint: bool,
 }
 
 impl ConfigArgs {
@@ -27,6 +36,14 @@ impl ConfigArgs {
         let mut set = self.set.clone();
         if let Some(b) = self.belief {
             set.push(format!("belief={b}"));
+        }
+        if let Some(dir) = &self.pretrained {
+            // a TOML string; absolute, so that the actors and a resumed run find it too
+            let dir = std::path::absolute(dir).unwrap_or_else(|_| dir.clone());
+            set.push(format!("learner.pretrained={}", toml::Value::String(dir.display().to_string())));
+        }
+        if self.joint {
+            set.push("protocol=\"joint\"".into());
         }
         set.extend_from_slice(extra);
         RunConfig::load(self.config.as_deref(), &set)

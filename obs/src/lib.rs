@@ -134,7 +134,12 @@ impl Observations {
     }
 
     /// [`Observations::zeroed`] with room for beliefs of width `belief_dim` per row.
-    pub fn zeroed_with_beliefs(rows: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Observations {
+    pub fn zeroed_with_beliefs(
+        rows: usize,
+        view_size: usize,
+        horizon: usize,
+        belief_dim: usize,
+    ) -> Observations {
         let img = view_size * view_size * 3;
         Observations {
             view_size: view_size as u8,

@@ -262,6 +262,11 @@ pub enum ControlCommand {
     Pause,
     /// Continue after `Pause`.
     Resume,
+    /// The learner's rate limiter: inserts run ahead of sampling, stop stepping until `Release`
+    /// (independent of a user's `Pause`).
+    Hold,
+    /// The learner's rate limiter: step again.
+    Release,
 }
 
 /// On `ctl/<target>`; target "all" or an actor id.

@@ -201,7 +201,8 @@ pub fn control(command: ControlCommand) -> Control {
 }
 
 /// The shape the tests call realistic: 16 streams, 16 steps, 5×5 views, 8-step plans.
-pub const REALISTIC: BatchShape = BatchShape { num_envs: 16, steps: 16, view_size: 5, horizon: 8, belief_dim: 0 };
+pub const REALISTIC: BatchShape =
+    BatchShape { num_envs: 16, steps: 16, view_size: 5, horizon: 8, belief_dim: 0 };
 
 /// The smallest legal shape: 1 stream, 1 step, 3×3 views, 1-step plans.
 pub const TINY: BatchShape = BatchShape { num_envs: 1, steps: 1, view_size: 3, horizon: 1, belief_dim: 0 };

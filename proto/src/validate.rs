@@ -189,7 +189,10 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     }
     finite("belief", &o.belief)?;
     if let Some(i) = o.belief.iter().position(|&p| !(0.0..=1.0).contains(&p)) {
-        return Err(Reject::invalid("belief", format!("[{i}] = {}, want a probability in [0, 1]", o.belief[i])));
+        return Err(Reject::invalid(
+            "belief",
+            format!("[{i}] = {}, want a probability in [0, 1]", o.belief[i]),
+        ));
     }
     finite("reward", reward)?;
     if let Some(i) = reward.iter().position(|r| r.abs() > limits.max_abs_reward) {

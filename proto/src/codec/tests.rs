@@ -22,7 +22,13 @@ fn every_message_round_trips_at_realistic_sizes() {
     for r in [sample::hello(1), sample::stats(0, 2), sample::stats(300, 3)] {
         assert_eq!(decode_report(&encode(&r), &limits()), Ok(r));
     }
-    for cmd in [ControlCommand::Stop, ControlCommand::Pause, ControlCommand::Resume] {
+    for cmd in [
+        ControlCommand::Stop,
+        ControlCommand::Pause,
+        ControlCommand::Resume,
+        ControlCommand::Hold,
+        ControlCommand::Release,
+    ] {
         let c = sample::control(cmd);
         assert_eq!(decode_control(&encode(&c), &limits()), Ok(c));
     }
@@ -178,7 +184,7 @@ fn each_decode_step_has_its_own_rejection() {
 fn a_bad_variant_tag_or_bad_utf8_is_malformed() {
     let mut bytes = encode(&sample::control(ControlCommand::Stop));
     let n = bytes.len();
-    bytes[n - 4..].copy_from_slice(&3u32.to_le_bytes());
+    bytes[n - 4..].copy_from_slice(&5u32.to_le_bytes());
     let err = decode_control(&bytes, &limits()).unwrap_err();
     assert!(matches!(err, Reject::Malformed(_)), "{err}");
 

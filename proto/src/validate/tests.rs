@@ -152,8 +152,11 @@ fn beliefs_are_probabilities() {
 fn stream_bookkeeping() {
     let t1 = 7;
     // An episode id that changes without IS_FIRST.
-    let mut b =
-        ExperienceBatch::zeroed("r", 0, BatchShape { num_envs: 2, steps: 6, view_size: 3, horizon: 1, belief_dim: 0 });
+    let mut b = ExperienceBatch::zeroed(
+        "r",
+        0,
+        BatchShape { num_envs: 2, steps: 6, view_size: 3, horizon: 1, belief_dim: 0 },
+    );
     b.obs.episode[t1 + 3] = 9;
     assert_eq!(field_of(&b), "episode");
     // IS_FIRST without a new id.

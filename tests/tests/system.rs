@@ -101,8 +101,11 @@ fn learner_and_two_actors_train_over_zenoh() {
     assert!(metric(&text, "mindbridge_broadcast_bytes_total", "").unwrap() > 10_000.0);
     assert_eq!(metric(&text, "mindbridge_experience_rejected_total", "reason=\"malformed\""), Some(0.0));
     assert_eq!(metric(&text, "mindbridge_batches_lost_total", ""), Some(0.0));
-    let loss = metric(&text, "mindbridge_loss", "model=\"world_model\"").unwrap();
-    assert!(loss.is_finite() && loss > 0.0, "world-model loss {loss}");
+    let loss = metric(&text, "mindbridge_loss", "model=\"dqn\"").unwrap();
+    assert!(loss.is_finite() && loss > 0.0, "DQN loss {loss}");
+    // the frozen protocol: phase 1 wrote its models and report, the learner never updates them
+    assert!(dir.join("pretrained/report.md").exists() && dir.join("pretrained/bridge.safetensors").exists());
+    assert_eq!(metric(&text, "mindbridge_updates_total", "model=\"world_model\""), Some(0.0));
     let at = http_get(&a0, "/metrics").unwrap();
     for name in [
         "mindbridge_env_steps_total",
@@ -160,7 +163,7 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
         scrape(&l.metrics, "mindbridge_actors_alive", "").filter(|&v| v < 2.0)
     });
     assert!(dropped.is_some(), "actors_alive never dropped after kill -9");
-    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"world_model\"").unwrap();
+    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"").unwrap();
     wait_metric(&l.metrics, "mindbridge_actor_restarts_total", "", 1.0, Duration::from_secs(20), &l.proc);
     wait_metric(&l.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l.proc);
     let a0 = actor_endpoint(&dir, 0);
@@ -173,14 +176,7 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
         Duration::from_secs(10),
         &l.proc,
     );
-    wait_metric(
-        &l.metrics,
-        "mindbridge_updates_total",
-        "model=\"world_model\"",
-        updates + 5.0,
-        STARTUP,
-        &l.proc,
-    );
+    wait_metric(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"", updates + 5.0, STARTUP, &l.proc);
     assert_ne!(actor_pid(&dir, 0), old_pid);
 
     // kill -9 the learner: its actors (now orphans) keep stepping on their last weights
@@ -201,7 +197,7 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     let mut l2 = start_learner(&dir, port, 0, "systest-faults", false);
     let saved_version = saved["counters"]["version"].as_f64().unwrap();
     let saved_steps = saved["counters"]["env_steps"].as_f64().unwrap();
-    let saved_wm = saved["counters"]["wm_updates"].as_f64().unwrap();
+    let saved_dqn = saved["counters"]["dqn_updates"].as_f64().unwrap();
     assert!(l2.proc.alive());
     let v = wait_metric(
         &l2.metrics,
@@ -214,14 +210,7 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     assert!(v >= saved_version + 1.0);
     // counters continue, and new experience from the reconnected actors adds to them
     wait_metric(&l2.metrics, "mindbridge_env_steps_total", "", saved_steps + 100.0, STARTUP, &l2.proc);
-    wait_metric(
-        &l2.metrics,
-        "mindbridge_updates_total",
-        "model=\"world_model\"",
-        saved_wm + 1.0,
-        STARTUP,
-        &l2.proc,
-    );
+    wait_metric(&l2.metrics, "mindbridge_updates_total", "model=\"dqn\"", saved_dqn + 1.0, STARTUP, &l2.proc);
     wait_metric(&l2.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l2.proc);
     assert!(l2.proc.output().contains("resumed"), "no resume line:\n{}", tail(&l2.proc.output(), 20));
     // a `ctl` stop through the learner ends the orphaned actors cleanly
@@ -256,7 +245,8 @@ fn raw_client(port: u16) -> zenoh::Session {
 }
 
 fn task_batch(run: &str, actor: u32, seed: u64) -> proto::ExperienceBatch {
-    let shape = proto::BatchShape { num_envs: 4, steps: 4, view_size: 5, horizon: 8, belief_dim: 0 };
+    // the frozen protocol's observations carry (b_0, b̂): 2·N·K = 128 beliefs each
+    let shape = proto::BatchShape { num_envs: 4, steps: 4, view_size: 5, horizon: 8, belief_dim: 128 };
     let mut b = proto::sample::experience(shape, seed);
     b.run_id = run.into();
     b.actor_id = actor;
@@ -329,21 +319,14 @@ fn bad_input_is_rejected_counted_and_survived() {
     }
     // nothing bad entered: received counts only the 40 valid batches; training goes on
     let received = scrape(&l.metrics, "mindbridge_experience_received_total", "").unwrap();
-    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"world_model\"").unwrap();
+    let updates = scrape(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"").unwrap();
     for seq in 40..60 {
         let mut b = task_batch(run, 5, seq);
         b.seq = seq;
         put(5, proto::encode(&b));
     }
     wait_metric(&l.metrics, "mindbridge_experience_received_total", "", received + 1.0, STARTUP, &l.proc);
-    wait_metric(
-        &l.metrics,
-        "mindbridge_updates_total",
-        "model=\"world_model\"",
-        updates + 5.0,
-        STARTUP,
-        &l.proc,
-    );
+    wait_metric(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"", updates + 5.0, STARTUP, &l.proc);
     assert!(l.proc.alive(), "the learner died on bad input");
     let log = l.proc.output();
     assert!(log.contains("rejected experience"), "rejections are not logged");

@@ -79,7 +79,7 @@ impl ModelSet {
 
     /// Whether every model `condition` needs has weights.
     pub fn ready(&self, condition: Condition) -> bool {
-        ModelId::ALL.into_iter().all(|m| !condition.needs(m) || self.versions.get(m) > 0)
+        self.beliefs_ready(condition) && self.versions.dqn > 0
     }
 
     /// Whether the beliefs of `condition` can be computed: every model it needs but the DQN has

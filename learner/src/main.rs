@@ -77,7 +77,7 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
     let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     // give the session a moment to learn the actors' subscriptions
     std::thread::sleep(std::time::Duration::from_millis(500));
-    let msg = proto::Control { schema: proto::SCHEMA_VERSION, run_id: cfg.run_id.clone(), command };
+    let msg = proto::Control::new(&cfg.run_id, command);
     session
         .put(keys.ctl(target), proto::encode(&msg))
         .congestion_control(zenoh::qos::CongestionControl::Block)

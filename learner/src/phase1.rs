@@ -52,12 +52,7 @@ pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Resul
             ..cfg.world_model.clone()
         },
         bridge: cfg.bridge.clone(),
-        tuples: p.tuples,
-        held_out: p.held_out,
-        expert_frac: p.expert_frac,
-        wm_steps: p.wm_steps,
-        bridge_steps: p.bridge_steps,
-        batch: p.batch,
+        sizes: p.clone(),
         seed: cfg.seed,
         device,
         log_every: 0,

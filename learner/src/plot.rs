@@ -57,12 +57,7 @@ pub fn line_chart(
         height,
         text: text_available(),
     };
-    let bytes = if is_svg(path) {
-        chart.render_svg()?.into_bytes()
-    } else {
-        encode_png(&chart.render_rgb()?.0, width, height)?
-    };
-    write(path, &bytes)
+    write_panels(path, std::slice::from_ref(&chart), width, height)
 }
 
 /// One point of a [`Band`]: a median and the interval around it at `x`.
@@ -151,10 +146,16 @@ pub fn band_figure(
             text,
         })
         .collect();
+    write_panels(path, &charts, width, height)
+}
+
+/// Renders `panels` side by side into `path`: SVG if it ends in `.svg`, else PNG; replaced
+/// atomically.
+fn write_panels(path: &Path, panels: &[Chart], width: u32, height: u32) -> io::Result<()> {
     let bytes = if is_svg(path) {
-        render_svg(&charts, width, height)?.into_bytes()
+        render_svg(panels, width, height)?.into_bytes()
     } else {
-        encode_png(&render_rgb(&charts, width, height)?.0, width, height)?
+        encode_png(&render_rgb(panels, width, height)?.0, width, height)?
     };
     write(path, &bytes)
 }
@@ -343,12 +344,14 @@ fn draw_panels<DB: DrawingBackend>(
 }
 
 impl Chart<'_> {
-    /// The chart alone as RGB8 pixels, and where its plot area went.
+    /// The chart alone as RGB8 pixels, and where its plot area went (the tests' view of it).
+    #[cfg(test)]
     fn render_rgb(&self) -> io::Result<(Vec<u8>, Layout)> {
         let (rgb, mut layouts) = render_rgb(std::slice::from_ref(self), self.width, self.height)?;
         Ok((rgb, layouts.remove(0)))
     }
 
+    #[cfg(test)]
     fn render_svg(&self) -> io::Result<String> {
         render_svg(std::slice::from_ref(self), self.width, self.height)
     }

@@ -15,9 +15,7 @@ use anyhow::Context;
 use node::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
-use proto::{
-    ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel, SCHEMA_VERSION,
-};
+use proto::{ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::key_expr::KeyExpr;
@@ -259,7 +257,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         let allowed = learner.inserts_allowed();
         if allowed != inserting || last_pace.elapsed() >= Duration::from_secs(2) {
             let command = if allowed { ControlCommand::Release } else { ControlCommand::Hold };
-            let msg = Control { schema: SCHEMA_VERSION, run_id: cfg.run_id.clone(), command };
+            let msg = Control::new(&cfg.run_id, command);
             if let Err(e) = ctl_pub.put(proto::encode(&msg)).wait() {
                 tracing::warn!("sending {command:?} to the actors: {e}");
             }

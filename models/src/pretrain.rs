@@ -18,21 +18,42 @@ use crate::diagnostics::{self, ChainReport};
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 
+/// How much data and training: `models pretrain`'s flags, and the `[pretrain]` section of a run
+/// config (phase 1 of the frozen protocol in the learner).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PretrainSizes {
+    /// Training and held-out exploration tuples (40 000 and 8 000).
+    pub tuples: usize,
+    pub held_out: usize,
+    /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
+    pub expert_frac: f64,
+    /// World-model and bridge updates (20 000 and 2 000) of `batch` tuples (64).
+    pub wm_steps: usize,
+    pub bridge_steps: usize,
+    pub batch: usize,
+}
+
+impl Default for PretrainSizes {
+    fn default() -> Self {
+        PretrainSizes {
+            tuples: 40_000,
+            held_out: 8_000,
+            expert_frac: 0.5,
+            wm_steps: 20_000,
+            bridge_steps: 2_000,
+            batch: 64,
+        }
+    }
+}
+
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct PretrainConfig {
     pub task: PersonFollowingConfig,
     pub world_model: WorldModelConfig,
     pub bridge: BridgeConfig,
-    /// Training experience tuples (40,000) and held-out tuples (8,000).
-    pub tuples: usize,
-    pub held_out: usize,
-    /// Fraction of expert (scripted-follower) moves (0.5).
-    pub expert_frac: f64,
-    /// World-model and bridge updates (10,000 and 2,000) and the batch size (64).
-    pub wm_steps: usize,
-    pub bridge_steps: usize,
-    pub batch: usize,
+    pub sizes: PretrainSizes,
     pub seed: u64,
     pub device: Device,
     /// Print progress every this many updates (0: never).
@@ -45,12 +66,7 @@ impl Default for PretrainConfig {
             task: PersonFollowingConfig::default(),
             world_model: WorldModelConfig::default(),
             bridge: BridgeConfig::default(),
-            tuples: 40_000,
-            held_out: 8_000,
-            expert_frac: 0.5,
-            wm_steps: 10_000,
-            bridge_steps: 2_000,
-            batch: 64,
+            sizes: PretrainSizes::default(),
             seed: 0,
             device: Device::Cpu,
             log_every: 500,
@@ -151,16 +167,16 @@ fn evaluate_world_model(
 /// Collects, trains and measures.
 pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     tch::manual_seed(cfg.seed as i64);
-    let train = Rollouts::collect(cfg.task, cfg.tuples, cfg.seed, cfg.expert_frac);
-    let test = Rollouts::collect(cfg.task, cfg.held_out, cfg.seed + 1_000_003, cfg.expert_frac);
+    let train = Rollouts::collect(cfg.task, cfg.sizes.tuples, cfg.seed, cfg.sizes.expert_frac);
+    let test = Rollouts::collect(cfg.task, cfg.sizes.held_out, cfg.seed + 1_000_003, cfg.sizes.expert_frac);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xb47c);
 
     let t0 = std::time::Instant::now();
     let (wm, restarts) = train_world_model(
         &cfg.world_model,
         &train,
-        cfg.wm_steps,
-        cfg.batch,
+        cfg.sizes.wm_steps,
+        cfg.sizes.batch,
         &mut rng,
         cfg.device,
         cfg.log_every,
@@ -179,11 +195,12 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
             100.0 * e.next_acc
         );
     }
-    let mut sample = |n: usize| -> Vec<usize> { (0..cfg.batch).map(|_| rng.random_range(0..n)).collect() };
+    let mut sample =
+        |n: usize| -> Vec<usize> { (0..cfg.sizes.batch).map(|_| rng.random_range(0..n)).collect() };
 
     let t1 = std::time::Instant::now();
     let mut bridge = BridgeTrainer::new(&cfg.bridge, cfg.device)?;
-    for step in 1..=cfg.bridge_steps {
+    for step in 1..=cfg.sizes.bridge_steps {
         let s = bridge.train_step(&wm.model, &train.tensors(&sample(train.len()), cfg.device));
         if cfg.log_every > 0 && step % cfg.log_every == 0 {
             eprintln!(
@@ -318,10 +335,13 @@ mod tests {
     fn small_pretrain_orders_the_providers() {
         let _rng = crate::pyref::torch_rng();
         let cfg = PretrainConfig {
-            tuples: 4000,
-            held_out: 600,
-            wm_steps: 1200,
-            bridge_steps: 150,
+            sizes: PretrainSizes {
+                tuples: 4000,
+                held_out: 600,
+                wm_steps: 1200,
+                bridge_steps: 150,
+                ..PretrainSizes::default()
+            },
             log_every: 0,
             ..PretrainConfig::default()
         };

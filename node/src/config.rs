@@ -11,6 +11,7 @@ use gridworld::task::PersonFollowingConfig;
 use models::belief::Condition;
 use models::bridge::BridgeConfig;
 use models::dqn::DqnConfig;
+use models::pretrain::PretrainSizes;
 use models::world_model::WorldModelConfig;
 use serde::{Deserialize, Serialize};
 
@@ -29,8 +30,10 @@ pub struct RunConfig {
     /// the bridge offline, they are frozen and broadcast once, phase 2 trains the DQN on the
     /// beliefs the actors ship) or `joint` (all three trained online together, an ablation).
     pub protocol: Protocol,
-    /// Phase 1 of the `frozen` protocol, when `learner.pretrained` names no output to load.
-    pub pretrain: PhaseOneConfig,
+    /// Phase 1 of the `frozen` protocol, when `learner.pretrained` names no output to load:
+    /// `models pretrain`'s pipeline (the scripted/random exploration mix, the world model then
+    /// the bridge, the held-out quality report) with these sizes, `models pretrain`'s defaults.
+    pub pretrain: PretrainSizes,
     /// The person-following task (PersonFollowing-9x9 by default).
     pub task: PersonFollowingConfig,
     pub actor: ActorConfig,
@@ -48,7 +51,7 @@ impl Default for RunConfig {
             seed: 1,
             belief: Condition::Sb,
             protocol: Protocol::Frozen,
-            pretrain: PhaseOneConfig::default(),
+            pretrain: PretrainSizes::default(),
             task: PersonFollowingConfig::default(),
             actor: ActorConfig::default(),
             learner: LearnerConfig::default(),
@@ -76,36 +79,6 @@ impl Protocol {
         match self {
             Protocol::Frozen => "frozen",
             Protocol::Joint => "joint",
-        }
-    }
-}
-
-/// Phase 1 of the frozen protocol as the learner runs it: `models pretrain`'s pipeline (the
-/// scripted/random exploration mix, the world model then the bridge, the held-out quality report)
-/// with these sizes. The defaults are `models pretrain`'s.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PhaseOneConfig {
-    /// Training and held-out exploration tuples (40 000 and 8 000).
-    pub tuples: usize,
-    pub held_out: usize,
-    /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
-    pub expert_frac: f64,
-    /// World-model and bridge updates (20 000 and 2 000) of `batch` tuples (64).
-    pub wm_steps: usize,
-    pub bridge_steps: usize,
-    pub batch: usize,
-}
-
-impl Default for PhaseOneConfig {
-    fn default() -> Self {
-        PhaseOneConfig {
-            tuples: 40_000,
-            held_out: 8_000,
-            expert_frac: 0.5,
-            wm_steps: 20_000,
-            bridge_steps: 2_000,
-            batch: 64,
         }
     }
 }

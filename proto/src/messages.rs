@@ -279,3 +279,10 @@ pub struct Control {
     /// What to do.
     pub command: ControlCommand,
 }
+
+impl Control {
+    /// `command` for run `run_id` at this schema version.
+    pub fn new(run_id: &str, command: ControlCommand) -> Control {
+        Control { schema: crate::SCHEMA_VERSION, run_id: run_id.to_owned(), command }
+    }
+}

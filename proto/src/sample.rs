@@ -197,7 +197,7 @@ pub fn stats(finished: usize, seed: u64) -> ActorReport {
 
 /// A control message.
 pub fn control(command: ControlCommand) -> Control {
-    Control { schema: SCHEMA_VERSION, run_id: RUN.to_owned(), command }
+    Control::new(RUN, command)
 }
 
 /// The shape the tests call realistic: 16 streams, 16 steps, 5×5 views, 8-step plans.

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use models::pretrain::{PretrainConfig, run};
+use models::pretrain::{PretrainConfig, PretrainSizes, run};
 
 #[derive(Parser)]
 #[command(name = "models", about = "mindbridge's learning core: pre-training and benchmarks")]
@@ -87,11 +87,14 @@ fn main() -> Result<()> {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             tch::set_num_threads(if threads == 0 { cores } else { threads } as i32);
             let cfg = PretrainConfig {
-                tuples,
-                held_out,
-                wm_steps,
-                bridge_steps,
-                batch,
+                sizes: PretrainSizes {
+                    tuples,
+                    held_out,
+                    wm_steps,
+                    bridge_steps,
+                    batch,
+                    ..PretrainSizes::default()
+                },
                 seed,
                 device,
                 log_every,

@@ -4,7 +4,11 @@
 //! a faithful debugging twin of the distributed run.
 
 use gridworld::task::{BatchEnv, BatchObs};
+use std::cell::RefCell;
+use std::num::NonZeroUsize;
+
 use models::belief::BeliefProvider;
+use models::cache::{BeliefCache, CacheStats};
 use models::policy::{Policy, Timing};
 use node::{Protocol, RunConfig};
 use proto::{BatchShape, EpisodeSummary, ExperienceBatch, WeightVersions};
@@ -47,6 +51,8 @@ pub struct ActorCore {
     lengths: Vec<u32>,
     finished: Vec<EpisodeSummary>,
     actions: Vec<u8>,
+    /// The perspective shifts of the current (world model, bridge) weights (`actor.belief_cache`).
+    cache: Option<RefCell<BeliefCache>>,
 }
 
 impl ActorCore {
@@ -79,6 +85,7 @@ impl ActorCore {
             lengths: vec![0; b],
             finished: Vec::new(),
             actions: vec![0; b],
+            cache: NonZeroUsize::new(cfg.actor.belief_cache).map(|c| RefCell::new(BeliefCache::new(c))),
         };
         core.record_obs();
         Ok(core)
@@ -110,6 +117,11 @@ impl ActorCore {
         std::mem::take(&mut self.finished)
     }
 
+    /// What the perspective-shift cache has answered (`None` when it is off).
+    pub fn cache_stats(&self) -> Option<CacheStats> {
+        self.cache.as_ref().map(|c| c.borrow().stats)
+    }
+
     /// Versions of the weights the actor acts with now.
     pub fn versions(&self) -> WeightVersions {
         self.models.versions
@@ -128,11 +140,16 @@ impl ActorCore {
             }
             return Ok(None);
         }
+        let v = self.models.versions;
+        if let Some(c) = &self.cache {
+            c.borrow_mut().sync(v.world_model, v.bridge);
+        }
         let policy = Policy {
             models: self.models.models(),
             provider: &*self.provider,
             dqn: &self.models.dqn,
             device: self.device,
+            cache: self.cache.as_ref(),
         };
         let epsilon = if explore { 1.0 } else { self.epsilon };
         let (timing, beliefs) = policy.act(&self.obs.obs, epsilon, &mut self.rng, &mut self.actions)?;

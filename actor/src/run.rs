@@ -56,6 +56,7 @@ struct ActorMetrics {
     version: prometheus::IntGaugeVec,
     applied: prometheus::IntCounterVec,
     rejected: prometheus::IntCounterVec,
+    cache: prometheus::IntGaugeVec,
     rss: prometheus::IntGauge,
 }
 
@@ -86,6 +87,11 @@ impl ActorMetrics {
             version: set.gauge_vec("weights_version", "Weights version in use", &["model"]),
             applied: set.counter_vec("weights_applied_total", "Weights loaded", &["model"]),
             rejected: set.counter_vec("weights_rejected_total", "Weights messages refused", &["reason"]),
+            cache: set.gauge_vec(
+                "belief_cache_rows",
+                "Perspective-shift cache (actor.belief_cache): rows answered from it (hit) and computed (miss) so far",
+                &["kind"],
+            ),
             rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             set,
         }
@@ -279,6 +285,10 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             };
             let _ = stats_pub.put(proto::encode(&report)).wait();
             metrics.rss.set(node::metrics::rss_bytes() as i64);
+            if let Some(c) = core.cache_stats() {
+                metrics.cache.with_label_values(&["hit"]).set(c.hits as i64);
+                metrics.cache.with_label_values(&["miss"]).set(c.misses as i64);
+            }
             stats_seq += 1;
             steps_at_stats = steps;
             last_stats = Instant::now();
@@ -293,7 +303,14 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             }
         }
     }
-    tracing::info!(actor = opts.id, env_steps = core.env_steps, episodes = core.episodes, "actor stopped");
+    let hit_rate = core.cache_stats().map(|c| c.hit_rate());
+    tracing::info!(
+        actor = opts.id,
+        env_steps = core.env_steps,
+        episodes = core.episodes,
+        belief_cache_hit_rate = ?hit_rate,
+        "actor stopped"
+    );
     drop(_token);
     let _ = session.close().wait();
     Ok(())

@@ -15,7 +15,7 @@ pub struct EvalResult {
 }
 
 /// Runs `episodes` greedy episodes with the policy of `trainers` (`models::policy`, as actors
-/// act, without exploration).
+/// act, without exploration; through the evaluation's cache of perspective shifts).
 pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
     let n = episodes.max(1);
     let mut env = BatchEnv::new(cfg.task, n, cfg.learner.eval_seed)?;
@@ -24,7 +24,7 @@ pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> 
     let mut done = vec![false; n];
     let mut returns = vec![0.0f64; n];
     let mut escorted = vec![false; n];
-    let policy = trainers.policy();
+    let policy = trainers.eval_policy();
     for _ in 0..=cfg.task.max_steps {
         if done.iter().all(|&d| d) {
             break;

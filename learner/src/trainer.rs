@@ -6,7 +6,11 @@
 //! recomputes them for s and s' with the current models.
 
 use models::belief::{BeliefProvider, Models};
+use std::cell::RefCell;
+use std::num::NonZeroUsize;
+
 use models::bridge::{BridgeStats, BridgeTrainer};
+use models::cache::{BeliefCache, CacheStats};
 use models::dqn::{Dqn, DqnBatch, DqnStats};
 use models::policy::{Policy, dqn_input, stored_beliefs};
 use models::tensors::{ObsTensors, world_model_batch};
@@ -24,6 +28,9 @@ pub struct Trainers {
     pub bridge: BridgeTrainer,
     pub dqn: Dqn,
     provider: Box<dyn BeliefProvider>,
+    /// The greedy evaluation's perspective shifts (`learner.eval_cache`): every evaluation
+    /// replays the same held-out seeds, so their first states at least recur.
+    eval_cache: Option<RefCell<BeliefCache>>,
     cfg: RunConfig,
     pub device: Device,
 }
@@ -35,6 +42,7 @@ impl Trainers {
             bridge: BridgeTrainer::new(&cfg.bridge, device)?,
             dqn: Dqn::new(cfg.dqn.clone(), device)?,
             provider: cfg.belief.provider(),
+            eval_cache: NonZeroUsize::new(cfg.learner.eval_cache).map(|c| RefCell::new(BeliefCache::new(c))),
             cfg: cfg.clone(),
             device,
         })
@@ -51,14 +59,29 @@ impl Trainers {
         self.bridge.train_step(&self.wm.model, &batch)
     }
 
-    /// The policy under the current models (what evaluation acts with and the DQN targets read).
+    /// The policy under the current models (what the joint protocol's DQN targets read), uncached.
     pub fn policy(&self) -> Policy<'_> {
         Policy {
             models: Models { world_model: &self.wm.model, bridge: Some(&self.bridge.bridge) },
             provider: &*self.provider,
             dqn: &self.dqn,
             device: self.device,
+            cache: None,
         }
+    }
+
+    /// The policy greedy evaluation acts with: [`Trainers::policy`] with the evaluation's cache,
+    /// emptied whenever the world model or the bridge has changed since it was filled.
+    pub fn eval_policy(&self) -> Policy<'_> {
+        if let Some(c) = &self.eval_cache {
+            c.borrow_mut().sync(self.wm.step, self.bridge.step);
+        }
+        Policy { cache: self.eval_cache.as_ref(), ..self.policy() }
+    }
+
+    /// What the evaluation's cache has answered (`None` when it is off).
+    pub fn eval_cache_stats(&self) -> Option<CacheStats> {
+        self.eval_cache.as_ref().map(|c| c.borrow().stats)
     }
 
     /// One DQN update: on the shipped beliefs under the frozen protocol, on beliefs recomputed

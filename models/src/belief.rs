@@ -105,6 +105,11 @@ pub trait BeliefProvider: Send + Sync {
     fn condition(&self) -> Condition;
     /// b̂_i for the batch: [B, N, K]. Only `perfect` reads the privileged `x.leader`.
     fn estimate(&self, models: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError>;
+    /// Whether the estimate is a costly pure function of the follower's view, the plan and the
+    /// pose features under fixed weights, so that [`crate::cache::BeliefCache`] may keep it.
+    fn cacheable(&self) -> bool {
+        false
+    }
 }
 
 /// Φ_SB.
@@ -119,6 +124,9 @@ pub struct Reference;
 impl BeliefProvider for Sb {
     fn condition(&self) -> Condition {
         Condition::Sb
+    }
+    fn cacheable(&self) -> bool {
+        true
     }
     fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
         let bridge = m.bridge.ok_or(ProviderError::NeedsBridge)?;
@@ -149,6 +157,9 @@ impl BeliefProvider for NoBelief {
 impl BeliefProvider for Reference {
     fn condition(&self) -> Condition {
         Condition::Reference
+    }
+    fn cacheable(&self) -> bool {
+        true
     }
     fn estimate(&self, m: &Models, x: &ObsTensors) -> Result<Tensor, ProviderError> {
         Ok(tch::no_grad(|| {

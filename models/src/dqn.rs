@@ -35,7 +35,15 @@ pub struct DqnConfig {
     /// Huber loss threshold δ: quadratic inside |TD| ≤ δ, linear outside.
     pub huber_delta: f64,
     /// Hard target update period, in updates: Q_target ← Q_online after every this many `train_step`s (0 acts as 1).
+    /// Used when `target_tau` is 0.
     pub target_period: u64,
+    /// Polyak averaging of the target after every update, Q_target ← τ·Q_online + (1 − τ)·Q_target
+    /// (0 = off: hard updates every `target_period`).
+    pub target_tau: f64,
+    /// The networks learn Q in units of `reward_scale` × reward: TD errors of the +100 escort bonus
+    /// then fall inside the Huber loss's quadratic zone. Greedy actions do not depend on it; the
+    /// reported `mean_q` is converted back to reward units.
+    pub reward_scale: f64,
     /// Global L2 norm the gradients are clipped to before each Adam step.
     pub grad_clip_norm: f64,
     /// Ape-X base exploration rate ε (actor 0 uses ε itself).
@@ -54,6 +62,8 @@ impl Default for DqnConfig {
             lr: 1e-3,
             huber_delta: 1.0,
             target_period: 500,
+            target_tau: 0.0,
+            reward_scale: 1.0,
             grad_clip_norm: 10.0,
             explore_eps: 0.4,
             explore_alpha: 7.0,
@@ -220,6 +230,17 @@ impl Dqn {
         self.target_vs.copy(&self.online_vs).expect("online and target networks have the same variables");
     }
 
+    /// Polyak target update: Q_target ← τ·Q_online + (1 − τ)·Q_target.
+    pub fn soft_update_target(&mut self, tau: f64) {
+        let online = self.online_vs.variables();
+        tch::no_grad(|| {
+            for (name, mut t) in self.target_vs.variables() {
+                let o = online.get(&name).expect("online and target networks have the same variables");
+                t.copy_(&(&t * (1.0 - tau) + o * tau));
+            }
+        });
+    }
+
     /// Online Q-values without gradient: `obs` [B, D] → [B, A].
     pub fn q_values(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.online.forward(&self.to_input(obs)))
@@ -237,12 +258,12 @@ impl Dqn {
         crate::policy::epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
     }
 
-    /// The double-DQN target, without gradient (SPEC §5):
-    /// y = r + discount · (1 − terminated) · Q_target(s', argmax_a Q_online(s', a)), [B].
+    /// The double-DQN target, without gradient (SPEC §5), in the networks' units (r scaled by
+    /// `reward_scale`): y = r + discount · (1 − terminated) · Q_target(s', argmax_a Q_online(s', a)), [B].
     pub fn td_target(&self, batch: &DqnBatch) -> Tensor {
         tch::no_grad(|| {
             let next_obs = self.to_input(&batch.next_obs); // [B, D]
-            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float); // [B]
+            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
             let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
             let next_a = self.online.forward(&next_obs).argmax(1, true); // [B, 1]
             let next_q = self.target.forward(&next_obs).gather(1, &next_a, false).squeeze_dim(1); // [B]
@@ -275,13 +296,19 @@ impl Dqn {
         self.opt.step();
 
         self.updates += 1;
-        let target_updated = self.updates.is_multiple_of(self.config.target_period.max(1));
-        if target_updated {
+        let tau = self.config.target_tau;
+        let target_updated = if tau > 0.0 {
+            self.soft_update_target(tau);
+            true
+        } else {
+            self.updates.is_multiple_of(self.config.target_period.max(1))
+        };
+        if target_updated && tau <= 0.0 {
             self.update_target();
         }
         DqnStats {
             loss: loss.double_value(&[]),
-            mean_q: q_sa.detach().mean(Kind::Float).double_value(&[]),
+            mean_q: q_sa.detach().mean(Kind::Float).double_value(&[]) / self.config.reward_scale,
             td_abs: Vec::<f32>::try_from(td_abs.to_device(Device::Cpu)).expect("a 1-D f32 tensor"),
             grad_norm,
             updates: self.updates,
@@ -485,6 +512,36 @@ mod tests {
         dqn.train_step(&b);
         assert!(same(&snapshot(dqn.target_vs()), &at3), "target moved after update 4");
         assert!(!same(&snapshot(dqn.online_vs()), &at3));
+    }
+
+    #[test]
+    fn polyak_moves_the_target_by_tau_and_reward_scale_scales_the_target() {
+        let _rng = crate::pyref::torch_rng();
+        let mut dqn = Dqn::new(DqnConfig { target_tau: 0.25, ..small_config(5, 4) }, Device::Cpu).unwrap();
+        let flat = |vs: &nn::VarStore| {
+            let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            Tensor::cat(&v.iter().map(|(_, t)| t.flatten(0, -1)).collect::<Vec<_>>(), 0)
+        };
+        let obs = Tensor::rand([8, 5], (Kind::Float, Device::Cpu));
+        let b = batch(obs.copy(), &[0, 1, 2, 3, 0, 1, 2, 3], &[1.0; 8], obs.rand_like(), &[0.0; 8]);
+        let before = flat(dqn.target_vs());
+        let stats = dqn.train_step(&b);
+        assert!(stats.target_updated, "Polyak updates the target after every update");
+        let want = &before * 0.75 + flat(dqn.online_vs()) * 0.25;
+        let err = (flat(dqn.target_vs()) - want).abs().max().double_value(&[]);
+        assert!(err < 1e-6, "target is not 0.75·old + 0.25·online (off by {err})");
+
+        // y = scale·r + γ·Q_target(s', ·): the same network, rewards ×0.01
+        let plain = Dqn::new(small_config(5, 4), Device::Cpu).unwrap();
+        let mut scaled =
+            Dqn::new(DqnConfig { reward_scale: 0.01, ..small_config(5, 4) }, Device::Cpu).unwrap();
+        scaled.online_vs_mut().copy(plain.online_vs()).unwrap();
+        scaled.update_target();
+        let terminal = batch(obs.copy(), &[0; 8], &[100.0; 8], obs.rand_like(), &[1.0; 8]);
+        let (y_plain, y_scaled) = (plain.td_target(&terminal), scaled.td_target(&terminal));
+        assert!(y_plain.allclose(&Tensor::full([8], 100.0, (Kind::Float, Device::Cpu)), 1e-6, 1e-6, false));
+        assert!(y_scaled.allclose(&Tensor::full([8], 1.0, (Kind::Float, Device::Cpu)), 1e-6, 1e-6, false));
     }
 
     #[test]

@@ -12,6 +12,7 @@
 pub mod belief;
 pub mod bench;
 pub mod bridge;
+pub mod cache;
 pub mod device;
 pub mod diagnostics;
 pub mod dqn;

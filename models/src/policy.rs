@@ -10,6 +10,7 @@
 //! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
 //!    Ape-X ε ([`apex_epsilon`]).
 
+use std::cell::RefCell;
 use std::time::{Duration, Instant};
 
 use obs::{Observations, flags};
@@ -17,23 +18,29 @@ use rand::Rng;
 use tch::{Device, Kind, Tensor};
 
 use crate::belief::{BeliefProvider, Models, ProviderError};
+use crate::cache::BeliefCache;
 use crate::dqn::Dqn;
 use crate::tensors::{ObsTensors, POSE_DIM, pose_features};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
-/// and the time the perspective shift (the provider's estimate) took.
+/// and the time the perspective shift (the provider's estimate) took. With a `cache` (valid for
+/// these models: see [`BeliefCache::sync`]) only the rows it does not hold are shifted.
 pub fn beliefs(
     models: &Models,
     provider: &dyn BeliefProvider,
     obs: &Observations,
     device: Device,
+    cache: Option<&mut BeliefCache>,
 ) -> Result<(Tensor, Duration), ProviderError> {
     tch::no_grad(|| {
         let x = ObsTensors::new(obs, device);
         let b = obs.len() as i64;
         let b0 = models.world_model.belief(&x.ego); // [B, N, K]
         let t0 = Instant::now();
-        let bhat = provider.estimate(models, &x)?; // [B, N, K]
+        let bhat = match cache {
+            Some(c) => c.estimate(provider, models, obs, &x)?,
+            None => provider.estimate(models, &x)?,
+        }; // [B, N, K]
         let shift = t0.elapsed();
         let both = Tensor::cat(&[b0.reshape([b, -1]), bhat.to_kind(Kind::Float).reshape([b, -1])], 1);
         Ok((both, shift))
@@ -74,7 +81,7 @@ pub fn features(
     obs: &Observations,
     device: Device,
 ) -> Result<(Tensor, Duration), ProviderError> {
-    let (b, shift) = beliefs(models, provider, obs, device)?;
+    let (b, shift) = beliefs(models, provider, obs, device, None)?;
     Ok((dqn_input(&b, obs), shift))
 }
 
@@ -93,28 +100,33 @@ pub struct Timing {
     pub shift: Duration,
 }
 
-/// The policy of one run: the models, the belief provider of its condition and the DQN.
+/// The policy of one run: the models, the belief provider of its condition and the DQN, and
+/// optionally a cache of perspective shifts valid for these models (decisions only: the joint
+/// protocol's DQN targets go through [`features`] uncached).
 pub struct Policy<'a> {
     pub models: Models<'a>,
     pub provider: &'a dyn BeliefProvider,
     pub dqn: &'a Dqn,
     pub device: Device,
+    pub cache: Option<&'a RefCell<BeliefCache>>,
 }
 
 impl Policy<'_> {
-    /// The DQN input of `obs` (see [`features`]).
+    /// The DQN input of `obs` (see [`features`]), uncached.
     pub fn features(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
         features(&self.models, self.provider, obs, self.device)
     }
 
-    /// The beliefs of `obs` (see [`beliefs`]).
+    /// The beliefs of `obs` (see [`beliefs`]), through the cache when there is one.
     pub fn beliefs(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
-        beliefs(&self.models, self.provider, obs, self.device)
+        let mut cache = self.cache.map(RefCell::borrow_mut);
+        beliefs(&self.models, self.provider, obs, self.device, cache.as_deref_mut())
     }
 
     /// The greedy action of every row of `obs` (how evaluation acts).
     pub fn greedy(&self, obs: &Observations) -> Result<Vec<u8>, ProviderError> {
-        Ok(greedy(self.dqn, &self.features(obs)?.0))
+        let (b, _) = self.beliefs(obs)?;
+        Ok(greedy(self.dqn, &dqn_input(&b, obs)))
     }
 
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
@@ -257,6 +269,7 @@ mod tests {
             provider: &*provider,
             dqn: &dqn,
             device: Device::Cpu,
+            cache: None,
         };
         let (f, _) = p.features(&obs).unwrap();
         assert_eq!(f.size(), vec![40, feature_dim(8, 8) as i64]);

@@ -33,6 +33,26 @@ impl ObsTensors {
             pose: pose_features(obs).to_device(device),
         }
     }
+
+    /// The same tensors, shared (no copy).
+    pub fn shallow_clone(&self) -> ObsTensors {
+        ObsTensors {
+            ego: self.ego.shallow_clone(),
+            leader: self.leader.shallow_clone(),
+            plan: self.plan.shallow_clone(),
+            pose: self.pose.shallow_clone(),
+        }
+    }
+
+    /// The rows `index` ([M] i64 on the same device), in that order.
+    pub fn rows(&self, index: &Tensor) -> ObsTensors {
+        ObsTensors {
+            ego: self.ego.index_select(0, index),
+            leader: self.leader.index_select(0, index),
+            plan: self.plan.index_select(0, index),
+            pose: self.pose.index_select(0, index),
+        }
+    }
 }
 
 /// The world model's batch of `tuples`: (o_t, a_t, o_{t+1}) as follower-view ids and actions.

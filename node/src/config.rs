@@ -91,9 +91,14 @@ pub struct ActorConfig {
     pub num_envs: usize,
     /// Steps per experience batch k: a batch carries k + 1 observations per environment (16).
     pub send_every: usize,
-    /// Batched steps per second an actor takes at most (8; 0 = as fast as it can). On a small
-    /// machine the actors would otherwise starve the learner of CPU.
+    /// Batched steps per second an actor takes at most (0 = no cap: the learner's rate limiter
+    /// paces the actors with ctl Hold/Release at `samples_per_insert`, so a fixed cap only
+    /// matters where a user wants one, e.g. to leave CPU to other work).
     pub steps_per_second: f64,
+    /// Perspective shifts kept per actor, keyed by their exact inputs (`models::cache`; 0 = off).
+    /// About 0.4 KB each; the frozen `sb` and `reference` operators are pure functions, so a hit
+    /// skips the operator and returns what it would.
+    pub belief_cache: usize,
     /// Seconds between episode-summary reports on `stats/<actor>` (2).
     pub stats_every_s: f64,
     /// Seconds between latest-weights queries while some model has no weights yet (2).
@@ -109,7 +114,8 @@ impl Default for ActorConfig {
         ActorConfig {
             num_envs: 16,
             send_every: 16,
-            steps_per_second: 8.0,
+            steps_per_second: 0.0,
+            belief_cache: 100_000,
             stats_every_s: 2.0,
             weights_query_every_s: 2.0,
             threads: 1,
@@ -156,6 +162,8 @@ pub struct LearnerConfig {
     pub eval_every: u64,
     /// Greedy evaluation episodes (32), on seeds `eval_seed + i`.
     pub eval_episodes: usize,
+    /// Perspective shifts the greedy evaluation keeps (as `actor.belief_cache`; 0 = off).
+    pub eval_cache: usize,
     pub eval_seed: u64,
     /// Budget: stop after this many environment steps received (300 000; 0 = no limit) ...
     pub max_env_steps: u64,
@@ -194,6 +202,7 @@ impl Default for LearnerConfig {
             checkpoints_kept: 3,
             eval_every: 500,
             eval_episodes: 32,
+            eval_cache: 100_000,
             eval_seed: 1_000_000,
             max_env_steps: 300_000,
             max_seconds: 720.0,
@@ -305,6 +314,13 @@ impl RunConfig {
             != models::policy::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
         {
             return bad("dqn.input_dim must be 2·N·K + 8 of the world model".into());
+        }
+        let d = &self.dqn;
+        if !(d.reward_scale.is_finite() && d.reward_scale > 0.0) || !(0.0..=1.0).contains(&d.target_tau) {
+            return bad(format!(
+                "dqn: reward_scale must be finite and > 0 (got {}), target_tau in [0, 1] (got {})",
+                d.reward_scale, d.target_tau
+            ));
         }
         Ok(())
     }

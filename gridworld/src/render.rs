@@ -247,6 +247,12 @@ pub fn view_cells(pose: Pose, vs: usize, scratch: &ViewScratch) -> Vec<(i32, i32
 /// is a triangle in its colour pointing along its state. The observing agent is drawn last as a red
 /// triangle at (vs/2, vs − 1) pointing up.
 pub fn render_observation(image: &[u8], vs: usize, opts: &RenderOptions) -> Frame {
+    render_observation_by(image, vs, AGENT, opts)
+}
+
+/// [`render_observation`] with the observing agent drawn in `observer` (e.g. the leader's colour
+/// for its privileged view).
+pub fn render_observation_by(image: &[u8], vs: usize, observer: [u8; 3], opts: &RenderOptions) -> Frame {
     assert_eq!(image.len(), vs * vs * 3, "observation must hold {vs}x{vs}x3 bytes");
     let t = opts.tile;
     let mut frame = Frame::new(vs as u32 * t, vs as u32 * t);
@@ -264,7 +270,7 @@ pub fn render_observation(image: &[u8], vs: usize, opts: &RenderOptions) -> Fram
             draw_object(&mut frame, tile, kind, color, code[2]);
         }
     }
-    frame.fill(Tile::at(vs / 2, vs - 1, t), agent_triangle(3), AGENT);
+    frame.fill(Tile::at(vs / 2, vs - 1, t), agent_triangle(3), observer);
     frame
 }
 
@@ -729,6 +735,9 @@ mod tests {
         // pointing up: tip above the centre, nothing below the base
         assert_eq!(at(&f, TILE, agent.0, agent.1, 0.5, 0.2), RED);
         assert_ne!(at(&f, TILE, agent.0, agent.1, 0.5, 0.95), RED);
+        let purple = Color::Purple.rgb();
+        let g = render_observation_by(&vec![0; vs * vs * 3], vs, purple, &OPTS);
+        assert_eq!(at(&g, TILE, agent.0, agent.1, 0.5, 0.2), purple);
     }
 
     #[test]

@@ -216,6 +216,12 @@ const GRID: RGBColor = RGBColor(228, 228, 228);
 const ZERO_LINE: RGBColor = RGBColor(175, 175, 175);
 const LEGEND_BORDER: RGBColor = RGBColor(170, 170, 170);
 
+/// The font family other pictures drawn with plotters write their text in (e.g. Fig. 2(a) in the
+/// harness): the chart font, registered on first use; `None`, after one warning, when there is none.
+pub fn text_family() -> Option<&'static str> {
+    text_available().then_some(FAMILY)
+}
+
 /// Whether the chart font is registered with plotters; loads it on first use, and warns once if it
 /// cannot be.
 fn text_available() -> bool {

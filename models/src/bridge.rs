@@ -269,6 +269,37 @@ impl BridgeTrainer {
     }
 }
 
+/// Every intermediate of one batch of perspective shifts, as [`perspective_shift_trace`] computes
+/// them: what Fig. 2(a) draws.
+pub struct ShiftTrace {
+    /// The reference rollout: kernels K_t and beliefs b_0..b_n, b_0 = q(s | ego view) [B, N, K].
+    pub rollout: Rollout,
+    /// Φ_SB's outputs on it.
+    pub potentials: Potentials,
+    /// The tilted kernels T̄_t, n × [B, N, K, K].
+    pub kernels: Vec<Tensor>,
+    /// b̂_0..b̂_n, n+1 × [B, N, K]: b̂_0 = b_0 and b̂_n the estimate b̂_i.
+    pub marginals: Vec<Tensor>,
+}
+
+/// Φ_SB at decision time with every intermediate (no gradient). `ego`: [B, vs, vs] i64 ids;
+/// `plan`: [B, n] i64; `pose`: [B, POSE_DIM].
+pub fn perspective_shift_trace(
+    wm: &WorldModel,
+    bridge: &AmortizedBridge,
+    ego: &Tensor,
+    plan: &Tensor,
+    pose: &Tensor,
+) -> ShiftTrace {
+    tch::no_grad(|| {
+        let b0 = wm.belief(ego); // [B, N, K]
+        let rollout = reference_rollout(wm, &b0, plan);
+        let potentials = bridge.forward(&rollout, plan, pose);
+        let (kernels, marginals) = tilt(&rollout, &potentials);
+        ShiftTrace { rollout, potentials, kernels, marginals }
+    })
+}
+
 /// Φ_SB at decision time: b̂_n for a batch (no gradient).
 pub fn perspective_shift(
     wm: &WorldModel,
@@ -277,13 +308,7 @@ pub fn perspective_shift(
     plan: &Tensor,
     pose: &Tensor,
 ) -> Tensor {
-    tch::no_grad(|| {
-        let b0 = wm.belief(ego);
-        let rollout = reference_rollout(wm, &b0, plan);
-        let pot = bridge.forward(&rollout, plan, pose);
-        let (_, marginals) = tilt(&rollout, &pot);
-        marginals.last().unwrap().shallow_clone()
-    })
+    perspective_shift_trace(wm, bridge, ego, plan, pose).marginals.pop().expect("b̂_0 at least")
 }
 
 #[cfg(test)]

@@ -157,15 +157,16 @@ pub struct LearnerConfig {
     pub checkpoint_every_s: f64,
     /// Checkpoints kept; older ones are deleted after each new one (3).
     pub checkpoints_kept: usize,
-    /// Learner iterations between greedy evaluations on held-out seeds (500; 0 = never); one more
+    /// Learner iterations between greedy evaluations on held-out seeds (1000; 0 = never); one more
     /// runs when the learner stops.
     pub eval_every: u64,
-    /// Greedy evaluation episodes (32), on seeds `eval_seed + i`.
+    /// Greedy evaluation episodes (200, SPEC §7: returns are bimodal), on seeds `eval_seed + i`.
     pub eval_episodes: usize,
     /// Perspective shifts the greedy evaluation keeps (as `actor.belief_cache`; 0 = off).
     pub eval_cache: usize,
     pub eval_seed: u64,
-    /// Budget: stop after this many environment steps received (300 000; 0 = no limit) ...
+    /// Budget: stop after this many environment steps received (80 000: the Fig. 2(b) budget,
+    /// where every condition's greedy curve has flattened; 0 = no limit) ...
     pub max_env_steps: u64,
     /// ... or this many seconds of wall time (720; 0 = no limit), whichever comes first.
     pub max_seconds: f64,
@@ -200,11 +201,11 @@ impl Default for LearnerConfig {
             broadcast_every: 100,
             checkpoint_every_s: 60.0,
             checkpoints_kept: 3,
-            eval_every: 500,
-            eval_episodes: 32,
+            eval_every: 1_000,
+            eval_episodes: 200,
             eval_cache: 100_000,
             eval_seed: 1_000_000,
-            max_env_steps: 300_000,
+            max_env_steps: 80_000,
             max_seconds: 720.0,
             progress_every_s: 5.0,
             plot_every_s: 15.0,

@@ -240,22 +240,33 @@ impl Learner {
         {
             return Ok(Iteration::default());
         }
-        let sample = self.replay.sample(bs, &mut self.rng);
-        if !frozen && i.is_multiple_of(l.wm_every) {
+        let idx = self.replay.sample_indices(bs, &mut self.rng);
+        // the frozen protocol's DQN reads its columns straight from the ring; the joint
+        // protocol's world model and bridge need the rows gathered
+        let sample = (!frozen).then(|| self.replay.tuples().gather(&idx));
+        if let Some(sample) = &sample
+            && i.is_multiple_of(l.wm_every)
+        {
             let t0 = Instant::now();
-            let s = self.trainers.wm_step(&sample);
+            let s = self.trainers.wm_step(sample);
             self.record_update(ModelId::WorldModel, s.loss, t0);
             self.counters.wm_updates += 1;
         }
-        if !frozen && warm && i.is_multiple_of(l.bridge_every) {
+        if let Some(sample) = &sample
+            && warm
+            && i.is_multiple_of(l.bridge_every)
+        {
             let t0 = Instant::now();
-            let s = self.trainers.bridge_step(&sample);
+            let s = self.trainers.bridge_step(sample);
             self.record_update(ModelId::Bridge, s.loss, t0);
             self.counters.bridge_updates += 1;
         }
         if dqn_due {
             let t0 = Instant::now();
-            let s = self.trainers.dqn_step(&sample)?;
+            let s = match &sample {
+                Some(sample) => self.trainers.dqn_step(sample)?,
+                None => self.trainers.dqn_step_at(self.replay.tuples(), &idx)?,
+            };
             self.record_update(ModelId::Dqn, s.loss, t0);
             self.counters.dqn_updates += 1;
             self.limiter.record(bs);

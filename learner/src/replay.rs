@@ -79,9 +79,19 @@ impl Replay {
 
     /// `n` tuples drawn uniformly with replacement.
     pub fn sample<R: Rng>(&self, n: usize, rng: &mut R) -> Sample {
+        self.ring.gather(&self.sample_indices(n, rng))
+    }
+
+    /// The indices into [`Replay::tuples`] of `n` tuples drawn uniformly with replacement (what
+    /// [`Replay::sample`] gathers), for a consumer that reads only some columns.
+    pub fn sample_indices<R: Rng>(&self, n: usize, rng: &mut R) -> Vec<usize> {
         assert!(self.len > 0, "sampling an empty replay");
-        let idx: Vec<usize> = (0..n).map(|_| rng.random_range(0..self.len)).collect();
-        self.ring.gather(&idx)
+        (0..n).map(|_| rng.random_range(0..self.len)).collect()
+    }
+
+    /// The ring; its first [`Replay::len`] tuples are filled.
+    pub fn tuples(&self) -> &Tuples {
+        &self.ring
     }
 }
 

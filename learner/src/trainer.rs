@@ -1,18 +1,24 @@
 //! The three learners the learner process runs (SPEC §3–§5): the world model on (o_t, a_t, o_{t+1}),
 //! the amortized bridge on (ego view, plan, pose → leader view), and the DQN on belief features.
 //! Under the frozen protocol (SPEC §7) the world model and bridge are fixed, so the beliefs the
-//! actors computed at decision time are exactly the DQN's input: it reads them from the replay and
-//! never recomputes them. Under the joint protocol they would be stale, so the DQN update
-//! recomputes them for s and s' with the current models.
+//! actors computed at decision time are exactly the DQN's input: it reads them straight from the
+//! replay's ring and never recomputes them. Under the joint protocol they would be stale, so the
+//! DQN update recomputes them for s and s' with the current models.
+//!
+//! The DQN update runs with subnormal floats flushed to zero ([`FlushSubnormals`]): on real
+//! beliefs many ReLU units of the Q-network are inactive, their weights get zero gradients, and
+//! Adam's moment estimates of those weights decay geometrically through the subnormal range,
+//! where x86 arithmetic is many times slower.
 
 use models::belief::{BeliefProvider, Models};
 use models::bridge::{BridgeStats, BridgeTrainer};
 use models::dqn::{Dqn, DqnBatch, DqnStats};
-use models::policy::{Policy, dqn_input, stored_beliefs};
+use models::policy::{Policy, stored_dqn_input};
 use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
 use models::world_model::{WorldModelStats, WorldModelTrainer};
 use node::{Protocol, RunConfig};
+use obs::Tuples;
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
 
@@ -61,31 +67,43 @@ impl Trainers {
         }
     }
 
-    /// One DQN update: on the shipped beliefs under the frozen protocol, on beliefs recomputed
-    /// with the current models under the joint one.
+    /// One DQN update on the sample `s` (see [`Trainers::dqn_step_at`]).
     pub fn dqn_step(&mut self, s: &Sample) -> anyhow::Result<DqnStats> {
-        let b = s.len() as i64;
+        let all: Vec<usize> = (0..s.len()).collect();
+        self.dqn_step_at(s, &all)
+    }
+
+    /// One DQN update on the tuples `idx` of `tuples` (a sample, or the replay's ring): under
+    /// the frozen protocol on the beliefs shipped with them, read straight from `tuples` (no
+    /// gathered copy of the rows); under the joint one on beliefs recomputed with the current
+    /// models.
+    pub fn dqn_step_at(&mut self, tuples: &Tuples, idx: &[usize]) -> anyhow::Result<DqnStats> {
+        let n = idx.len();
         let (obs, next_obs) = if self.cfg.protocol == Protocol::Frozen {
             let stored = |o: &obs::Observations| {
-                stored_beliefs(o, self.device).ok_or_else(|| {
+                stored_dqn_input(o, idx, self.device).ok_or_else(|| {
                     anyhow::anyhow!(
                         "frozen protocol: a sampled tuple carries no beliefs (the replay admits none)"
                     )
                 })
             };
-            (dqn_input(&stored(&s.s)?, &s.s), dqn_input(&stored(&s.next)?, &s.next))
+            (stored(&tuples.s)?, stored(&tuples.next)?)
         } else {
-            let (both, _) = self.policy().features(&s.s.concat(&s.next))?; // [2B, D]: s then s'
-            (both.narrow(0, 0, b), both.narrow(0, b, b))
+            let mut rows = tuples.s.zeroed_like(2 * n); // s then s'
+            for (k, &i) in idx.iter().enumerate() {
+                rows.copy_row(k, &tuples.s, i);
+                rows.copy_row(n + k, &tuples.next, i);
+            }
+            let (both, _) = self.policy().features(&rows)?; // [2B, D]
+            (both.narrow(0, 0, n as i64), both.narrow(0, n as i64, n as i64))
         };
+        let _flush = FlushSubnormals::on();
         let batch = DqnBatch {
             obs,
-            action: Tensor::from_slice(&s.action).to_kind(Kind::Int64),
-            reward: Tensor::from_slice(&s.reward),
+            action: column(idx, |i| tuples.action[i] as f32).to_kind(Kind::Int64),
+            reward: column(idx, |i| tuples.reward[i]),
             next_obs,
-            terminated: Tensor::from_slice(
-                &s.terminated.iter().map(|&t| t as u8 as f32).collect::<Vec<f32>>(),
-            ),
+            terminated: column(idx, |i| tuples.terminated[i] as u8 as f32),
             discount: None,
             weights: None,
         };
@@ -149,5 +167,113 @@ impl Trainers {
             ModelId::Dqn => self.dqn.update_target(),
         }
         Ok(meta)
+    }
+}
+
+/// `x(i)` for each of the tuple indices `idx`, [n] f32.
+fn column(idx: &[usize], x: impl Fn(usize) -> f32) -> Tensor {
+    Tensor::from_slice(&idx.iter().map(|&i| x(i)).collect::<Vec<f32>>())
+}
+
+/// While it lives, this thread flushes subnormal floats to zero (x86-64: the FTZ and DAZ bits of
+/// MXCSR, what `torch.set_flush_denormal(True)` sets); dropping it restores the previous mode.
+/// A no-op on other architectures.
+///
+/// Only the DQN update runs under it: an MLP with a Huber loss has no use for values below
+/// 1.2e-38, whereas the world model and the bridge take logarithms of probabilities, which a
+/// flushed value would turn into −∞. It is scoped rather than set once per process so that the
+/// actor's inference (in serial mode on the same thread) keeps the default floating-point mode.
+/// Rust assumes the default mode, so the scope holds libtorch calls and plain copies only. The
+/// mode is per thread: with `learner.threads` > 1, libtorch's worker threads are not switched.
+pub struct FlushSubnormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(deprecated)] // `_mm_{get,set}csr`: see the type's doc for why changing the mode is contained
+impl FlushSubnormals {
+    /// MXCSR's flush-to-zero (bit 15) and denormals-are-zero (bit 6).
+    const FTZ_DAZ: u32 = 0x8040;
+
+    /// Starts flushing, until the value is dropped.
+    pub fn on() -> FlushSubnormals {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        // SAFETY: reading MXCSR and setting two of its mode bits; no exception is unmasked.
+        let saved = unsafe { _mm_getcsr() };
+        unsafe { _mm_setcsr(saved | Self::FTZ_DAZ) };
+        FlushSubnormals { saved }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(deprecated)]
+impl Drop for FlushSubnormals {
+    fn drop(&mut self) {
+        // SAFETY: restores the value read in `on`.
+        unsafe { std::arch::x86_64::_mm_setcsr(self.saved) };
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+impl FlushSubnormals {
+    /// Does nothing on this architecture.
+    pub fn on() -> FlushSubnormals {
+        FlushSubnormals {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::Replay;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn the_frozen_update_reads_the_ring_as_it_would_a_gathered_sample() {
+        let cfg = RunConfig::default();
+        assert_eq!(cfg.protocol, Protocol::Frozen);
+        let shape = proto::BatchShape {
+            num_envs: 2,
+            steps: 8,
+            view_size: cfg.task.view_size as u8,
+            horizon: cfg.task.horizon as u8,
+            belief_dim: cfg.belief_dim() as u16,
+        };
+        let mut b = proto::ExperienceBatch::zeroed(&cfg.run_id, 0, shape);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        b.obs.belief.iter_mut().for_each(|x| *x = rng.random());
+        b.obs.reward.iter_mut().for_each(|x| *x = rng.random());
+        b.obs.leader.vx.iter_mut().for_each(|x| *x = rng.random_range(-2..3));
+        b.obs.flags.fill(obs::flags::BELIEFS);
+        b.action.iter_mut().for_each(|a| *a = rng.random_range(0..4));
+        let mut replay = Replay::new(64, shape.view_size as usize, shape.horizon as usize, cfg.belief_dim());
+        replay.insert_batch(&b);
+        let idx = replay.sample_indices(32, &mut rng);
+        let update = |on_ring: bool| {
+            tch::manual_seed(3);
+            let mut t = Trainers::new(&cfg, Device::Cpu).unwrap();
+            let stats = if on_ring {
+                t.dqn_step_at(replay.tuples(), &idx)
+            } else {
+                t.dqn_step(&replay.tuples().gather(&idx))
+            };
+            stats.unwrap().loss
+        };
+        assert_eq!(update(true), update(false));
+    }
+
+    #[test]
+    fn flushes_subnormals_only_while_held() {
+        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+        let half = |x: f32| std::hint::black_box(x) / std::hint::black_box(2.0f32);
+        assert!(half(tiny).is_subnormal());
+        {
+            let _flush = FlushSubnormals::on();
+            let x = tch::Tensor::from_slice(&[tiny]) / 2.0;
+            let flushed = cfg!(target_arch = "x86_64");
+            assert_eq!(x.double_value(&[0]) == 0.0, flushed, "libtorch flushes under the guard");
+        }
+        assert!(half(tiny).is_subnormal(), "the default mode is back");
     }
 }

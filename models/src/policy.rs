@@ -4,7 +4,7 @@
 //!
 //! 1. [`beliefs`]: b_0 = q(s | ego view) from the world model and b̂ from the run's belief
 //!    provider, one `[B, 2NK]` row each: what actors ship with frozen models (SPEC §7) and the
-//!    learner reads back from the replay ([`stored_beliefs`]);
+//!    learner reads back from the replay ([`stored_dqn_input`]);
 //! 2. [`dqn_input`]: those beliefs and the observable pose features, the same for every
 //!    condition (SPEC §5, amended: the conditions differ only in b̂);
 //! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
@@ -18,7 +18,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::dqn::Dqn;
-use crate::tensors::{ObsTensors, POSE_DIM, pose_features};
+use crate::tensors::{ObsTensors, POSE_DIM, pose_features, pose_row};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
 /// and the time the perspective shift (the provider's estimate) took.
@@ -40,12 +40,22 @@ pub fn beliefs(
     })
 }
 
-/// The beliefs the rows of `obs` carry ([`flags::BELIEFS`]), [B, D] on `device`; `None` unless
-/// every row has them.
-pub fn stored_beliefs(obs: &Observations, device: Device) -> Option<Tensor> {
-    let d = obs.belief_dim as i64;
-    let all = (0..obs.len()).all(|i| obs.flag(i, flags::BELIEFS));
-    (d > 0 && all).then(|| Tensor::from_slice(&obs.belief).view([obs.len() as i64, d]).to_device(device))
+/// The [`dqn_input`] of rows `rows` of `obs` from the beliefs they carry ([`flags::BELIEFS`]),
+/// [rows.len(), 2NK + 8] f32 on `device`; `None` unless each of those rows has them. Written in
+/// one pass straight from `obs` (the replay's ring: no gathered copy of the rows first, only the
+/// belief and pose columns are read).
+pub fn stored_dqn_input(obs: &Observations, rows: &[usize], device: Device) -> Option<Tensor> {
+    let d = obs.belief_dim as usize;
+    if d == 0 || !rows.iter().all(|&i| obs.flag(i, flags::BELIEFS)) {
+        return None;
+    }
+    let width = d + POSE_DIM as usize;
+    let mut out = Vec::with_capacity(rows.len() * width);
+    for &i in rows {
+        out.extend_from_slice(obs.belief_row(i));
+        out.extend_from_slice(&pose_row(obs, i));
+    }
+    Some(Tensor::from_slice(&out).view([rows.len() as i64, width as i64]).to_device(device))
 }
 
 /// The DQN input of SPEC §5, [B, 2NK + 8] f32 on `beliefs`' device: the beliefs [B, 2NK] of
@@ -224,12 +234,19 @@ mod tests {
             0.25, // age 4 / 16
         ]);
         assert_eq!(rows[1][12..], [0., 0., 1., 0., 0., 0., 0., 1.]); // never seen: age 1
-        // stored beliefs come back only when every row has them
+        // stored beliefs come back only when every row asked for has them
         let mut stored = Observations::zeroed_with_beliefs(2, 5, 2, 12);
+        for i in 0..2 {
+            stored.copy_row(i, &obs, i);
+        }
         stored.belief.copy_from_slice(&Vec::<f32>::try_from(b.flatten(0, -1)).unwrap());
-        assert!(stored_beliefs(&stored, Device::Cpu).is_none());
-        stored.flags.fill(flags::BELIEFS);
-        assert!(stored_beliefs(&stored, Device::Cpu).unwrap().equal(&b));
+        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).is_none());
+        stored.flags[1] |= flags::BELIEFS;
+        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).is_none());
+        let one = stored_dqn_input(&stored, &[1, 1], Device::Cpu).unwrap();
+        assert!(one.equal(&Tensor::stack(&[f.get(1), f.get(1)], 0)), "rows as asked for, repeated");
+        stored.flags[0] |= flags::BELIEFS;
+        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).unwrap().equal(&f), "= dqn_input");
     }
 
     #[test]

@@ -50,23 +50,27 @@ pub fn object_ids(image: &[u8], obs: &Observations, device: Device) -> Tensor {
     Tensor::from_slice(image).view([b, vs, vs, 3]).select(-1, 0).to_kind(Kind::Int64).to_device(device)
 }
 
-/// The leader's relative pose as features [B, 8] f32 (SPEC §4): view column and row scaled by the
-/// view size, heading one-hot (4), visible flag, age scaled to [0, 1] (capped at 16 steps; never
-/// seen = 1).
+/// The leader's relative pose as features [B, 8] f32 (SPEC §4), one [`pose_row`] per row.
 pub fn pose_features(obs: &Observations) -> Tensor {
-    let vs = obs.view_size as f32;
-    let p = &obs.leader;
-    let mut out = Vec::with_capacity(obs.len() * POSE_DIM as usize);
-    for i in 0..obs.len() {
-        out.push(p.vx[i] as f32 / vs);
-        out.push(p.vy[i] as f32 / vs);
-        for h in 0..4 {
-            out.push((p.heading[i] == h) as u8 as f32);
-        }
-        out.push(obs.flag(i, flags::VISIBLE) as u8 as f32);
-        out.push((p.age[i].min(16) as f32) / 16.0);
-    }
+    let out: Vec<f32> = (0..obs.len()).flat_map(|i| pose_row(obs, i)).collect();
     Tensor::from_slice(&out).view([obs.len() as i64, POSE_DIM])
+}
+
+/// The pose features of row `i` of `obs`: view column and row scaled by the view size, heading
+/// one-hot (4), visible flag, age scaled to [0, 1] (capped at 16 steps; never seen = 1).
+pub fn pose_row(obs: &Observations, i: usize) -> [f32; POSE_DIM as usize] {
+    let (vs, p) = (obs.view_size as f32, &obs.leader);
+    let heading = |h: u8| (p.heading[i] == h) as u8 as f32;
+    [
+        p.vx[i] as f32 / vs,
+        p.vy[i] as f32 / vs,
+        heading(0),
+        heading(1),
+        heading(2),
+        heading(3),
+        obs.flag(i, flags::VISIBLE) as u8 as f32,
+        (p.age[i].min(16) as f32) / 16.0,
+    ]
 }
 
 #[cfg(test)]

@@ -19,24 +19,51 @@
 //!    per message is the ratio that rates converge to. A second table splits the CPU cost of one
 //!    message without transport into encode, decode, validate and replay insert.
 //! 2. **Actor env steps/s with inference.** `ActorCore::step` (B environments, one batched
-//!    inference: world-model belief, perspective shift, Q-network) with untrained but loaded weights,
-//!    for the `sb` condition and for `none` (no shift) as the cheap reference. This is the actor's
-//!    ceiling when `actor.steps_per_second` does not pace it.
-//! 3. **Learner updates/s.** Each of the three updates alone on `replay.sample(64)`, then
-//!    `Learner::iterate` at the default ratios (world model 1, bridge 1/2, DQN 1 per iteration,
-//!    weights exported every `broadcast_every` iterations), with the rate limiter opened so that
-//!    only compute bounds it. The DQN update includes the belief features of s and s' under the
-//!    current models, which is where its time goes with `sb`.
-//! 4. **Memory per process.** Peak RSS of the real `actor` binary, once acting randomly (no
-//!    weights) and once with weights served by a stand-in latest-weights queryable so that it runs
-//!    its `sb` inference, split into private memory (what each more actor costs) and mapped files
-//!    (libtorch, shared by every process on the host); and this process's RSS after part 3 as a
-//!    stand-in for the learner (models, optimisers and a default-sized replay).
+//!    inference: world-model belief, perspective shift, Q-network) with untrained but loaded weights
+//!    (the DQN's marked as trained once, so that the actor acts ε-greedily instead of exploring
+//!    uniformly, DECISIONS 61), for the `sb` condition and for `none` (no shift) as the cheap
+//!    reference, under both protocols: `frozen` (the default; the actor also copies the beliefs
+//!    into the batch it ships) and `joint`. This is the actor's ceiling when
+//!    `actor.steps_per_second` does not pace it; the ratio `sb`/`none` at B = 64 is printed.
+//! 3. **Learner updates/s.** On a full replay (200 000 tuples: an actor's batches until
+//!    `min_replay`, then the same batches again; what a sample costs depends on how far apart its
+//!    rows lie, not on their content). Under the joint protocol each of the three updates alone
+//!    on `replay.sample(64)` (the DQN's includes the belief features of s and s′ under the
+//!    current models, which is where its time goes with `sb`), then `Learner::iterate` at the
+//!    default ratios (world model 1, bridge 1/2, DQN 1 per iteration, weights exported every
+//!    `broadcast_every` iterations). Under the frozen protocol, the replay filled by an `sb`
+//!    actor that ships its beliefs: the DQN update as `iterate` runs it (`dqn`: 64 indices drawn,
+//!    the stored beliefs and pose features read from the ring, the update); the same
+//!    `Dqn::train_step` on ready random tensors of the same shape, in the same floating-point
+//!    mode (`learner::trainer::FlushSubnormals`) (`dqn_mlp`: the bare MLP update, the floor the
+//!    `dqn` row is measured against; the two alternate in rounds so that other load falls on
+//!    both alike); and `iterate` (DQN updates only). The rate limiter is opened so that only
+//!    compute bounds the rates; the world model and bridge are untrained (their cost does not
+//!    depend on their values). Beside wall time, the CPU time of this thread per update
+//!    (libtorch runs on it), which other load on the machine disturbs less.
+//! 4. **Memory per process.** Peak RSS of the real `actor` binary, once with `--joint` and no
+//!    learner (random actions; under the frozen protocol it would wait for weights without
+//!    stepping) and once under the frozen protocol with weights served by a stand-in
+//!    latest-weights queryable so that it runs its `sb` inference, split into private memory
+//!    (what each more actor costs) and mapped files (libtorch, shared by every process on the
+//!    host); and this process's RSS at the end of part 3 as a stand-in for the learner (the
+//!    frozen protocol's models, optimisers and a full default-capacity replay with beliefs).
 //!
-//! Usage: `mbbench [--seconds S] [--quick]`; the `actor` binary must sit next to this one
-//! (`cargo build --release -p harness -p actor --bins`).
+//! Usage: `mbbench [--seconds S] [--quick] [--only PART]... [--json PATH]`; the `actor` binary
+//! must sit next to this one (`cargo build --release -p harness -p actor --bins`).
+//!
+//! The tables go to stdout, progress to stderr. `--json PATH` also writes one JSON object per
+//! measurement per line to PATH (`--json -`: the JSON lines to stdout and the tables to stderr,
+//! so that each stream holds one format). Every object has `"part"`: `machine` (once, first:
+//! date, cores, CPU, load average, settings, git revision), `transport` and `codec` (part 1),
+//! `actor`, `learner`, `memory`, `ratio` (the goals of issue 9 item 8: `actor_sb_over_none` and
+//! `dqn_over_dqn_mlp`, with the value and the goal) and `end` (the load average at the end).
+//! Units are in the key names (`_per_s`, `_ms`, `_us`, `_mib`); rates are floats as measured.
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::net::TcpListener;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -46,15 +73,16 @@ use anyhow::{Context, anyhow, bail};
 use clap::Parser;
 use learner::core::Learner;
 use learner::replay::Replay;
-use learner::trainer::Trainers;
+use learner::trainer::{FlushSubnormals, Trainers};
 use models::belief::Condition;
-use node::RunConfig;
+use models::dqn::{Dqn, DqnBatch};
 use node::net::Join;
-use proto::ModelId;
-use proto::{ExperienceBatch, Keys};
+use node::{Protocol, RunConfig};
+use proto::{ExperienceBatch, Keys, ModelId, WeightsMessage};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::Device;
+use serde_json::json;
+use tch::{Device, Kind, Tensor};
 use zenoh::bytes::ZBytes;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -74,6 +102,10 @@ struct Args {
     /// Run only these parts (transport, actor, learner, memory; repeatable; default all).
     #[arg(long, value_parser = ["transport", "actor", "learner", "memory"])]
     only: Vec<String>,
+    /// Also write one JSON object per measurement per line to PATH (`-`: the JSON lines to
+    /// stdout and the tables to stderr).
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
 }
 
 /// Experience batch shapes (E streams × T steps) of the transport table; views and plans are the
@@ -83,6 +115,8 @@ const SHAPES: [(usize, usize); 3] = [(16, 16), (64, 16), (16, 64)];
 const MAX_MESSAGES: u64 = 200_000;
 /// Alternating RAW / OURS rounds per batch shape.
 const ROUNDS: usize = 4;
+/// Alternating rounds of the frozen DQN update and the bare MLP update.
+const LEARNER_ROUNDS: usize = 8;
 /// Untimed messages before each timed transfer.
 const WARMUP_MESSAGES: u64 = 64;
 /// Distinct real batches per shape the publisher cycles through.
@@ -92,6 +126,12 @@ const ACTOR_ID: u32 = 0;
 const MB: f64 = 1e6;
 const MIB: f64 = 1024.0 * 1024.0;
 
+/// One line of the tables (`say!(rep)`: an empty one).
+macro_rules! say {
+    ($rep:expr) => { $rep.line(format_args!("")) };
+    ($rep:expr, $($arg:tt)*) => { $rep.line(format_args!($($arg)*)) };
+}
+
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let secs = if args.quick { 0.2 } else { args.seconds };
@@ -99,23 +139,86 @@ fn main() -> anyhow::Result<()> {
         bail!("--seconds must be positive, got {secs}");
     }
     tch::set_num_threads(1);
-    machine_facts(secs, args.quick);
+    let mut rep = Report::open(args.json.as_deref())?;
+    machine_facts(&mut rep, secs, args.quick)?;
     let part = |name: &str| args.only.is_empty() || args.only.iter().any(|p| p == name);
     if part("transport") {
-        transport(secs)?;
+        transport(&mut rep, secs)?;
     }
     if part("actor") {
-        actor_inference(secs)?;
+        actor_inference(&mut rep, secs)?;
     }
     // the learner-like RSS row of part 4 is this process after part 3
-    let learner_rss = if part("learner") { Some(learner_updates(secs)?) } else { None };
+    let learner_rss = if part("learner") { Some(learner_updates(&mut rep, secs)?) } else { None };
     if part("memory") {
-        memory(learner_rss, args.quick)?;
+        memory(&mut rep, learner_rss, args.quick)?;
     }
-    Ok(())
+    let load = load_average();
+    say!(
+        rep,
+        "Load average {} at the end.",
+        load.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" ")
+    );
+    rep.record(json!({"part": "end", "load_avg": load}))?;
+    rep.finish()
 }
 
-fn machine_facts(secs: f64, quick: bool) {
+/// Where the results go: the markdown tables, and with `--json` one JSON object per measurement
+/// per line (see the module doc).
+struct Report {
+    tables: Box<dyn Write>,
+    /// The JSON lines' sink and its name for error messages.
+    json: Option<(Box<dyn Write>, String)>,
+}
+
+impl Report {
+    fn open(json: Option<&Path>) -> anyhow::Result<Report> {
+        let stdout = || Box::new(std::io::stdout()) as Box<dyn Write>;
+        Ok(match json {
+            None => Report { tables: stdout(), json: None },
+            Some(p) if p == Path::new("-") => {
+                Report { tables: Box::new(std::io::stderr()), json: Some((stdout(), "stdout".into())) }
+            }
+            Some(p) => {
+                let f =
+                    File::create(p).with_context(|| format!("creating the --json file {}", p.display()))?;
+                Report {
+                    tables: stdout(),
+                    json: Some((Box::new(BufWriter::new(f)), p.display().to_string())),
+                }
+            }
+        })
+    }
+
+    /// Writes one line of the tables; panics if the output is gone, as `println!` does.
+    fn line(&mut self, text: std::fmt::Arguments) {
+        writeln!(self.tables, "{text}").expect("writing the tables");
+    }
+
+    /// Writes one JSON line (with `--json`; otherwise nothing).
+    fn record(&mut self, v: serde_json::Value) -> anyhow::Result<()> {
+        if let Some((w, name)) = &mut self.json {
+            writeln!(w, "{v}").with_context(|| format!("writing a JSON line to {name}"))?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<()> {
+        self.tables.flush().context("flushing the tables")?;
+        if let Some((w, name)) = &mut self.json {
+            w.flush().with_context(|| format!("flushing the JSON lines to {name}"))?;
+        }
+        Ok(())
+    }
+}
+
+/// The 1-, 5- and 15-minute load averages (empty if /proc/loadavg is unreadable).
+fn load_average() -> Vec<f64> {
+    let text = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    text.split_whitespace().take(3).filter_map(|x| x.parse().ok()).collect()
+}
+
+fn machine_facts(rep: &mut Report, secs: f64, quick: bool) -> anyhow::Result<()> {
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -132,27 +235,58 @@ fn machine_facts(secs: f64, quick: bool) {
         .and_then(|o| String::from_utf8(o.stdout).ok())
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|| "unknown date".into());
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    let load = load.split_whitespace().take(3).collect::<Vec<_>>().join(" ");
-    println!("# mbbench\n");
-    println!(
-        "{date}; nproc {cores}; {cpu}; load average {load} at the start; {secs} s per measurement{}; \
-        libtorch 1 thread, CPU\n",
+    let load = load_average();
+    let git = node::config::git_revision();
+    say!(rep, "# mbbench\n");
+    say!(
+        rep,
+        "{date}; nproc {cores}; {cpu}; load average {} at the start; {secs} s per measurement{}; \
+        libtorch 1 thread, CPU; git {git}\n",
+        load.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" "),
         if quick { " (--quick)" } else { "" }
     );
+    rep.record(json!({
+        "part": "machine", "date": date, "nproc": cores, "cpu": cpu, "load_avg": load,
+        "seconds": secs, "quick": quick, "torch_threads": 1, "device": "cpu", "git": git,
+    }))
 }
 
 /// The run config every part starts from: the defaults (PersonFollowing-9x9, 5 × 5 views, 8-step
-/// plans, belief `sb`).
-/// The benches' run: the joint protocol's data path (observations without shipped beliefs, the
-/// DQN recomputing them), as these tables have always measured it.
-fn base_config() -> RunConfig {
-    RunConfig { protocol: node::Protocol::Joint, ..RunConfig::default() }
+/// plans, belief `sb`) under `protocol`.
+fn config(protocol: Protocol) -> RunConfig {
+    RunConfig { protocol, ..RunConfig::default() }
+}
+
+/// The weights messages of `trainers`' three models at version 1, the DQN's marked as trained
+/// once (`step` 1), so that an actor acts ε-greedily on them instead of exploring uniformly
+/// (DECISIONS 61) and runs its whole inference.
+fn stand_in_weights(trainers: &Trainers) -> anyhow::Result<Vec<WeightsMessage>> {
+    let mut out = Vec::with_capacity(ModelId::ALL.len());
+    for model in ModelId::ALL {
+        let mut msg = trainers.message(model, 1)?;
+        if model == ModelId::Dqn {
+            msg.step = msg.step.max(1);
+        }
+        out.push(msg);
+    }
+    Ok(out)
+}
+
+/// An actor of `cfg` with `weights` loaded, ready to run its inference.
+fn loaded_actor(cfg: &RunConfig, weights: &[WeightsMessage]) -> anyhow::Result<ActorCore> {
+    let mut core = ActorCore::new(cfg, ACTOR_ID, 1, Device::Cpu)?;
+    for msg in weights {
+        core.models.apply(msg).with_context(|| format!("loading {} weights into the actor", msg.model))?;
+    }
+    if !core.models.ready(cfg.belief) || core.models.dqn_updates == 0 {
+        bail!("the actor's models are not ready after loading all three weights messages");
+    }
+    Ok(core)
 }
 
 /// `n` real experience batches of E × T from an actor acting randomly (no weights loaded).
-fn real_batches(e: usize, t: usize, n: usize) -> anyhow::Result<Vec<ExperienceBatch>> {
-    let mut cfg = base_config();
+fn real_batches(cfg: &RunConfig, e: usize, t: usize, n: usize) -> anyhow::Result<Vec<ExperienceBatch>> {
+    let mut cfg = cfg.clone();
     cfg.actor.num_envs = e;
     cfg.actor.send_every = t;
     let mut core = ActorCore::new(&cfg, ACTOR_ID, 1, Device::Cpu).context("building an actor for batches")?;
@@ -220,6 +354,11 @@ fn cpu_time() -> f64 {
     }
     let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     secs(u.ru_utime) + secs(u.ru_stime)
+}
+
+/// The smallest and the largest of `xs`.
+fn range(xs: &[f64]) -> (f64, f64) {
+    xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)))
 }
 
 /// A port nothing listens on right now (bound once by the OS, then released).
@@ -337,8 +476,9 @@ where
     })
 }
 
-fn transport(secs: f64) -> anyhow::Result<()> {
-    let cfg = base_config();
+fn transport(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
+    // the joint protocol's batches (no shipped beliefs), as this table has always measured
+    let cfg = config(Protocol::Joint);
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow!("run id: {e}"))?;
     eprintln!("[mbbench] 1. transport: opening two Zenoh sessions over TCP loopback");
     let link = Link::open(&keys)?;
@@ -349,7 +489,7 @@ fn transport(secs: f64) -> anyhow::Result<()> {
     let mut costs = Vec::new();
     for (e, t) in SHAPES {
         eprintln!("[mbbench] 1. transport: {e}×{t}");
-        let batches = real_batches(e, t, DISTINCT_BATCHES)?;
+        let batches = real_batches(&cfg, e, t, DISTINCT_BATCHES)?;
         let len = proto::encoded_len(&batches[0]);
         let mut raw = vec![0u8; len];
         rng.fill_bytes(&mut raw);
@@ -423,45 +563,57 @@ fn transport(secs: f64) -> anyhow::Result<()> {
     }
     link.close();
 
-    println!("## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process)\n");
-    println!(
+    say!(rep, "## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process)\n");
+    say!(
+        rep,
         "| batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | of RAW \
         (range over {ROUNDS} rounds) | CPU per message (µs, whole process) | of RAW by CPU |"
     );
-    println!("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
+    say!(rep, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
     for (e, t, len, paths) in &rows {
         let raw = &paths[0].total;
         for (name, p) in ["RAW", "WIRE", "OURS"].into_iter().zip(paths) {
             let x = &p.total;
-            let (ratio, by_cpu) = if name == "RAW" {
+            let (lo, hi) = range(&p.ratios);
+            let (of_raw, by_cpu) = (x.rate() / raw.rate(), raw.cpu_per_message() / x.cpu_per_message());
+            let (ratio, by_cpu_cell) = if name == "RAW" {
                 ("—".into(), "—".into())
             } else {
-                let lo = p.ratios.iter().copied().fold(f64::INFINITY, f64::min);
-                let hi = p.ratios.iter().copied().fold(0.0, f64::max);
                 (
-                    format!("{:.0} % ({:.0}–{:.0} %)", 100.0 * x.rate() / raw.rate(), 100.0 * lo, 100.0 * hi),
-                    format!("{:.0} %", 100.0 * raw.cpu_per_message() / x.cpu_per_message()),
+                    format!("{:.0} % ({:.0}–{:.0} %)", 100.0 * of_raw, 100.0 * lo, 100.0 * hi),
+                    format!("{:.0} %", 100.0 * by_cpu),
                 )
             };
-            println!(
-                "| {e}×{t} | {len} | {name} | {} | {:.0} | {:.0} | {:.1} | {ratio} | {:.1} | {by_cpu} |",
+            say!(
+                rep,
+                "| {e}×{t} | {len} | {name} | {} | {:.0} | {:.0} | {:.1} | {ratio} | {:.1} | {by_cpu_cell} |",
                 x.messages,
                 x.rate(),
                 x.rate() * (e * t) as f64,
                 x.bytes as f64 / x.seconds / MB,
                 x.cpu_per_message() * 1e6,
             );
+            rep.record(json!({
+                "part": "transport", "protocol": cfg.protocol.as_str(), "batch": format!("{e}x{t}"),
+                "bytes_per_message": len, "path": name, "messages": x.messages,
+                "messages_per_s": x.rate(), "env_steps_per_s": x.rate() * (e * t) as f64,
+                "mb_per_s": x.bytes as f64 / x.seconds / MB, "of_raw": of_raw, "of_raw_min": lo,
+                "of_raw_max": hi, "cpu_us_per_message": x.cpu_per_message() * 1e6,
+                "of_raw_by_cpu": by_cpu,
+            }))?;
         }
     }
-    println!("\nPer-message CPU cost without transport (one thread):\n");
-    println!(
+    say!(rep, "\nPer-message CPU cost without transport (one thread):\n");
+    say!(
+        rep,
         "| batch E×T | bytes/message | encode_into | decode + validate | of which validate | replay insert \
         | `Learner::accept` (all) | accept ceiling (messages/s) |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    say!(rep, "|---|---:|---:|---:|---:|---:|---:|---:|");
     for (e, t, len, c) in &costs {
         let us = |x: f64| format!("{:.1} µs", x * 1e6);
-        println!(
+        say!(
+            rep,
             "| {e}×{t} | {len} | {} | {} | {} | {} | {} | {:.0} |",
             us(c.encode),
             us(c.decode),
@@ -470,8 +622,14 @@ fn transport(secs: f64) -> anyhow::Result<()> {
             us(c.accept),
             1.0 / c.accept
         );
+        rep.record(json!({
+            "part": "codec", "protocol": cfg.protocol.as_str(), "batch": format!("{e}x{t}"),
+            "bytes_per_message": len, "encode_us": c.encode * 1e6, "decode_us": c.decode * 1e6,
+            "validate_us": c.validate * 1e6, "insert_us": c.insert * 1e6, "accept_us": c.accept * 1e6,
+            "accept_per_s": 1.0 / c.accept,
+        }))?;
     }
-    println!();
+    say!(rep);
     Ok(())
 }
 
@@ -540,120 +698,241 @@ fn codec_cost(
 // ---------------------------------------------------------------------------------------------
 // 2. actor
 
-fn actor_inference(secs: f64) -> anyhow::Result<()> {
+/// One configuration of the actor table.
+struct ActorRow {
+    protocol: Protocol,
+    belief: Condition,
+    b: usize,
+    steps: u64,
+    batches: u64,
+    seconds: f64,
+    inference: Duration,
+    shift: Duration,
+}
+
+impl ActorRow {
+    fn env_steps_per_s(&self) -> f64 {
+        (self.steps * self.b as u64) as f64 / self.seconds
+    }
+}
+
+/// Batch sizes of the actor table.
+const ACTOR_B: [usize; 3] = [1, 16, 64];
+
+fn actor_inference(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
     let mut rows = Vec::new();
-    for belief in [Condition::Sb, Condition::NoBelief] {
-        let mut cfg = base_config();
-        cfg.belief = belief;
-        cfg.actor.send_every = 16;
-        let trainers = Trainers::new(&cfg, Device::Cpu)?;
-        let weights =
-            ModelId::ALL.iter().map(|&m| trainers.message(m, 1)).collect::<anyhow::Result<Vec<_>>>()?;
-        for b in [1, 16, 64] {
-            eprintln!("[mbbench] 2. actor: belief {belief}, B = {b}");
-            cfg.actor.num_envs = b;
-            let mut core = ActorCore::new(&cfg, ACTOR_ID, 1, Device::Cpu)?;
-            for msg in &weights {
-                core.models
-                    .apply(msg)
-                    .with_context(|| format!("loading {} weights into the actor", msg.model))?;
+    for protocol in [Protocol::Frozen, Protocol::Joint] {
+        for belief in [Condition::Sb, Condition::NoBelief] {
+            let mut cfg = config(protocol);
+            cfg.belief = belief;
+            cfg.actor.send_every = 16;
+            let weights = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?;
+            for b in ACTOR_B {
+                eprintln!("[mbbench] 2. actor: protocol {}, belief {belief}, B = {b}", protocol.as_str());
+                cfg.actor.num_envs = b;
+                let mut core = loaded_actor(&cfg, &weights)?;
+                for _ in 0..2 {
+                    core.step()?; // first libtorch calls allocate
+                }
+                let mut row = ActorRow {
+                    protocol,
+                    belief,
+                    b,
+                    steps: 0,
+                    batches: 0,
+                    seconds: 0.0,
+                    inference: Duration::ZERO,
+                    shift: Duration::ZERO,
+                };
+                let t0 = Instant::now();
+                while row.steps < 3 || t0.elapsed().as_secs_f64() < secs {
+                    let out = core.step()?;
+                    let t = out.timing.context("the actor acted randomly although its weights are loaded")?;
+                    row.inference += t.inference;
+                    row.shift += t.shift;
+                    row.batches += out.batch.is_some() as u64;
+                    row.steps += 1;
+                }
+                row.seconds = t0.elapsed().as_secs_f64();
+                rows.push(row);
             }
-            if !core.models.ready(cfg.belief) {
-                bail!("the actor's models are not ready after loading all three weights messages");
-            }
-            for _ in 0..2 {
-                core.step()?; // first libtorch calls allocate
-            }
-            let (mut steps, mut batches, mut inference, mut shift) =
-                (0u64, 0u64, Duration::ZERO, Duration::ZERO);
-            let t0 = Instant::now();
-            while steps < 3 || t0.elapsed().as_secs_f64() < secs {
-                let out = core.step()?;
-                let t = out.timing.context("the actor acted randomly although its weights are loaded")?;
-                inference += t.inference;
-                shift += t.shift;
-                batches += out.batch.is_some() as u64;
-                steps += 1;
-            }
-            let s = t0.elapsed().as_secs_f64();
-            rows.push((
-                belief,
-                b,
-                steps,
-                batches,
-                steps as f64 / s,
-                inference / steps as u32,
-                shift / steps as u32,
-            ));
         }
     }
-    println!("## 2. Actor: env steps/s with inference (`ActorCore::step`, unpaced, send_every 16)\n");
-    println!(
-        "| belief | B | batched steps | batches | batched steps/s | env steps/s | inference (ms, mean) | of \
-        which shift (ms) |"
+    say!(rep, "## 2. Actor: env steps/s with inference (`ActorCore::step`, unpaced, send_every 16)\n");
+    say!(
+        rep,
+        "| protocol | belief | B | batched steps | batches | batched steps/s | env steps/s | inference (ms, \
+        mean) | of which shift (ms) |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
-    for (belief, b, steps, batches, rate, inf, sh) in rows {
-        println!(
-            "| {belief} | {b} | {steps} | {batches} | {rate:.1} | {:.0} | {:.3} | {:.3} |",
-            rate * b as f64,
-            inf.as_secs_f64() * 1e3,
-            sh.as_secs_f64() * 1e3
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for r in &rows {
+        let per_step = |d: Duration| d.as_secs_f64() * 1e3 / r.steps as f64;
+        say!(
+            rep,
+            "| {} | {} | {} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} |",
+            r.protocol.as_str(),
+            r.belief,
+            r.b,
+            r.steps,
+            r.batches,
+            r.steps as f64 / r.seconds,
+            r.env_steps_per_s(),
+            per_step(r.inference),
+            per_step(r.shift)
         );
+        rep.record(json!({
+            "part": "actor", "protocol": r.protocol.as_str(), "belief": r.belief.as_str(), "b": r.b,
+            "batched_steps": r.steps, "batches": r.batches, "batched_steps_per_s": r.steps as f64 / r.seconds,
+            "env_steps_per_s": r.env_steps_per_s(), "inference_ms": per_step(r.inference),
+            "shift_ms": per_step(r.shift),
+        }))?;
     }
-    println!();
+    say!(rep);
+    let b = ACTOR_B[ACTOR_B.len() - 1];
+    for protocol in [Protocol::Frozen, Protocol::Joint] {
+        let rate = |belief| {
+            rows.iter()
+                .find(|r| r.protocol == protocol && r.belief == belief && r.b == b)
+                .map_or(f64::NAN, ActorRow::env_steps_per_s)
+        };
+        let ratio = rate(Condition::Sb) / rate(Condition::NoBelief);
+        say!(
+            rep,
+            "{}: `sb` makes {:.1} % of `none`'s env steps/s at B = {b} (goal ≥ 25 %).",
+            protocol.as_str(),
+            100.0 * ratio
+        );
+        rep.record(json!({
+            "part": "ratio", "name": "actor_sb_over_none", "protocol": protocol.as_str(), "b": b,
+            "value": ratio, "goal": 0.25,
+        }))?;
+    }
+    say!(rep);
     Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
 // 3. learner
 
-/// Times the learner; returns this process's RSS afterwards (bytes).
-fn learner_updates(secs: f64) -> anyhow::Result<u64> {
-    let mut cfg = base_config();
-    cfg.learner.wm_warmup = 0;
+/// One row of the learner table.
+struct UpdateRow {
+    protocol: Protocol,
+    /// The JSON name: `world_model`, `bridge`, `dqn`, `dqn_mlp`, `iterate`.
+    update: &'static str,
+    /// What the table says.
+    label: String,
+    t: Timed,
+    /// Whether `t.part` is the time spent drawing the sample: `replay.sample` (the gathered rows),
+    /// or `replay.sample_indices` where the update reads from the ring itself (false: the row
+    /// draws no samples of its own).
+    samples: bool,
+    /// Within-`iterate()` rates and exports (the `iterate` rows only).
+    iterate: Option<IterateRates>,
+}
+
+/// What one `iterate()` measurement did per second.
+#[derive(Clone, Copy, Debug)]
+struct IterateRates {
+    wm: f64,
+    bridge: f64,
+    dqn: f64,
+    exports: u64,
+}
+
+/// What [`timed`] measured.
+#[derive(Clone, Copy, Debug, Default)]
+struct Timed {
+    calls: u64,
+    /// Wall-clock seconds.
+    wall: f64,
+    /// CPU seconds of this thread (libtorch runs on it: one intra-op thread).
+    cpu: f64,
+    /// Wall seconds of the part of each call that the calls reported.
+    part: f64,
+}
+
+impl Timed {
+    fn rate(&self) -> f64 {
+        self.calls as f64 / self.wall
+    }
+
+    /// Milliseconds per call of `x` seconds in all.
+    fn ms(&self, x: f64) -> f64 {
+        1e3 * x / self.calls as f64
+    }
+
+    fn add(&mut self, o: Timed) {
+        self.calls += o.calls;
+        self.wall += o.wall;
+        self.cpu += o.cpu;
+        self.part += o.part;
+    }
+}
+
+/// CPU time of the calling thread, in seconds.
+fn thread_cpu_time() -> f64 {
+    // SAFETY: clock_gettime only writes the struct it is given.
+    let mut t: libc::timespec = unsafe { std::mem::zeroed() };
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
+        return f64::NAN;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// Calls `f` until `secs` have passed (at least 3 times); `f` returns the seconds of whatever
+/// part of it [`Timed::part`] sums (0 for none).
+fn timed(secs: f64, mut f: impl FnMut() -> anyhow::Result<f64>) -> anyhow::Result<Timed> {
+    let (t0, cpu0) = (Instant::now(), thread_cpu_time());
+    let mut t = Timed::default();
+    while t.calls < 3 || t0.elapsed().as_secs_f64() < secs {
+        t.part += f()?;
+        t.calls += 1;
+    }
+    t.wall = t0.elapsed().as_secs_f64();
+    t.cpu = thread_cpu_time() - cpu0;
+    Ok(t)
+}
+
+/// `replay.sample(n)` and the seconds it took.
+fn timed_sample(replay: &Replay, n: usize, rng: &mut ChaCha8Rng) -> (learner::replay::Sample, f64) {
+    let t = Instant::now();
+    let sample = replay.sample(n, rng);
+    (sample, t.elapsed().as_secs_f64())
+}
+
+/// A learner of `cfg` with the rate limiter opened and a full replay, as in a long run: `core`'s
+/// batches until it holds `min_replay` tuples, then those batches again until the ring is full
+/// (what is sampled costs the same whatever its content; how far apart in memory matters).
+fn filled_learner(cfg: &RunConfig, core: &mut ActorCore) -> anyhow::Result<Learner> {
+    let mut cfg = cfg.clone();
     cfg.learner.spi_tolerance = 1e12; // only compute bounds the rates here
     let mut learner = Learner::new(&cfg, Device::Cpu)?;
-    eprintln!("[mbbench] 3. learner: filling replay to {} tuples", cfg.learner.min_replay);
-    let mut core = ActorCore::new(&cfg, ACTOR_ID, 1, Device::Cpu)?;
-    while learner.replay.len() < cfg.learner.min_replay.max(cfg.learner.batch_size) {
+    let (want, cap) = (cfg.learner.min_replay.max(cfg.learner.batch_size), cfg.learner.replay_capacity);
+    eprintln!(
+        "[mbbench] 3. learner ({}): filling replay to {want} tuples, then cycling them to {cap}",
+        cfg.protocol.as_str()
+    );
+    let mut batches = Vec::new();
+    while learner.replay.len() < want {
         if let Some(b) = core.step()?.batch {
-            learner.insert(b, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
+            learner.insert(b.clone(), Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
+            batches.push(b);
         }
     }
-    let bs = cfg.learner.batch_size;
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let mut rows = Vec::new();
-    for name in ["world model", "bridge", "DQN (features of s and s′ + update)"] {
-        eprintln!("[mbbench] 3. learner: {name}");
-        let step = |learner: &mut Learner, rng: &mut ChaCha8Rng| -> anyhow::Result<()> {
-            let sample = learner.replay.sample(bs, rng);
-            let t = &mut learner.trainers;
-            match name {
-                "world model" => {
-                    t.wm_step(&sample);
-                }
-                "bridge" => {
-                    t.bridge_step(&sample);
-                }
-                _ => {
-                    t.dqn_step(&sample)?;
-                }
-            }
-            Ok(())
-        };
-        step(&mut learner, &mut rng)?;
-        let (mut n, t0) = (0u64, Instant::now());
-        while n < 3 || t0.elapsed().as_secs_f64() < secs {
-            step(&mut learner, &mut rng)?;
-            n += 1;
+    for b in batches.iter().cycle() {
+        if learner.replay.len() == cap {
+            break;
         }
-        rows.push((name.to_string(), n, n as f64 / t0.elapsed().as_secs_f64()));
+        learner.replay.insert_batch(b);
     }
-    eprintln!("[mbbench] 3. learner: iterate()");
-    let before = learner.counters.clone();
-    let (mut n, mut exports, t0) = (0u64, 0u64, Instant::now());
-    while n < 3 || t0.elapsed().as_secs_f64() < secs {
+    Ok(learner)
+}
+
+/// `Learner::iterate` for `secs` (with the weight exports it asks for), as a row.
+fn iterate_row(learner: &mut Learner, secs: f64) -> anyhow::Result<UpdateRow> {
+    eprintln!("[mbbench] 3. learner ({}): iterate()", learner.cfg.protocol.as_str());
+    let mut exports = 0u64;
+    let mut iterate = |learner: &mut Learner| -> anyhow::Result<f64> {
         let it = learner.iterate()?;
         if !it.worked {
             bail!("iterate() did no work although the replay is full and the rate limiter open");
@@ -662,37 +941,251 @@ fn learner_updates(secs: f64) -> anyhow::Result<u64> {
             learner.broadcast()?;
             exports += 1;
         }
-        n += 1;
-    }
-    let s = t0.elapsed().as_secs_f64();
-    let c = &learner.counters;
-    let l = &cfg.learner;
-    println!("## 3. Learner: updates/s (batch {bs}, default model sizes, belief `{}`)\n", cfg.belief);
-    println!("| update | updates | updates/s | ms per update |");
-    println!("|---|---:|---:|---:|");
-    for (name, n, rate) in &rows {
-        println!("| {name} | {n} | {rate:.1} | {:.1} |", 1e3 / rate);
-    }
-    println!(
-        "| `iterate()` at ratios wm 1 / bridge 1/{} / DQN 1/{} ({exports} weight exports) | {n} | {:.1} | \
-        {:.1} |",
-        l.bridge_every,
-        l.dqn_every,
-        n as f64 / s,
-        1e3 * s / n as f64
+        Ok(0.0)
+    };
+    iterate(learner)?; // the first export of the frozen protocol carries all three models
+    let before = learner.counters.clone();
+    let t = timed(secs, || iterate(learner))?;
+    let (c, l) = (&learner.counters, &learner.cfg.learner);
+    let per_s = |after: u64, before: u64| (after - before) as f64 / t.wall;
+    let ratios = match learner.cfg.protocol {
+        Protocol::Joint => format!("ratios wm 1 / bridge 1/{} / DQN 1/{}", l.bridge_every, l.dqn_every),
+        Protocol::Frozen => format!("DQN 1/{} only", l.dqn_every),
+    };
+    Ok(UpdateRow {
+        protocol: learner.cfg.protocol,
+        update: "iterate",
+        label: format!("`iterate()` at {ratios} ({exports} weight exports)"),
+        t,
+        samples: false,
+        iterate: Some(IterateRates {
+            wm: per_s(c.wm_updates, before.wm_updates),
+            bridge: per_s(c.bridge_updates, before.bridge_updates),
+            dqn: per_s(c.dqn_updates, before.dqn_updates),
+            exports,
+        }),
+    })
+}
+
+/// This process's resident memory with the frozen-protocol learner of part 3 alive.
+struct LearnerRss {
+    rss: u64,
+    capacity: usize,
+    filled: usize,
+}
+
+/// Times the learner under both protocols.
+fn learner_updates(rep: &mut Report, secs: f64) -> anyhow::Result<LearnerRss> {
+    let mut rows = joint_updates(secs)?;
+    let (frozen, ratios, rss) = frozen_updates(secs)?;
+    rows.extend(frozen);
+    let cfg = config(Protocol::Frozen);
+    let (bs, l) = (cfg.learner.batch_size, &cfg.learner);
+    say!(
+        rep,
+        "## 3. Learner: updates/s (batch {bs}, default model sizes, belief `{}`, untrained models)\n",
+        cfg.belief
     );
-    println!(
-        "\nWithin `iterate()`: {:.1} world-model, {:.1} bridge and {:.1} DQN updates/s; the DQN consumes \
-        {:.0} samples/s, so with `samples_per_insert` {} the learner keeps up with about {:.0} env \
-        steps/s.\n",
-        (c.wm_updates - before.wm_updates) as f64 / s,
-        (c.bridge_updates - before.bridge_updates) as f64 / s,
-        (c.dqn_updates - before.dqn_updates) as f64 / s,
-        (c.dqn_updates - before.dqn_updates) as f64 * bs as f64 / s,
-        l.samples_per_insert,
-        (c.dqn_updates - before.dqn_updates) as f64 * bs as f64 / s / l.samples_per_insert,
+    say!(
+        rep,
+        "| protocol | update | updates | updates/s | ms per update | CPU ms per update (this thread) | of \
+        which drawing the sample (ms) |"
     );
-    Ok(node::metrics::rss_bytes())
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|");
+    for r in &rows {
+        let t = &r.t;
+        let sample_ms = r.samples.then(|| t.ms(t.part));
+        say!(
+            rep,
+            "| {} | {} | {} | {:.1} | {:.2} | {:.2} | {} |",
+            r.protocol.as_str(),
+            r.label,
+            t.calls,
+            t.rate(),
+            t.ms(t.wall),
+            t.ms(t.cpu),
+            sample_ms.map_or("—".into(), |x| format!("{x:.2}"))
+        );
+        let mut v = json!({
+            "part": "learner", "protocol": r.protocol.as_str(), "update": r.update, "batch": bs,
+            "updates": t.calls, "updates_per_s": t.rate(), "ms_per_update": t.ms(t.wall),
+            "cpu_ms_per_update": t.ms(t.cpu), "sample_ms": sample_ms,
+        });
+        if let Some(it) = r.iterate {
+            v["wm_updates_per_s"] = json!(it.wm);
+            v["bridge_updates_per_s"] = json!(it.bridge);
+            v["dqn_updates_per_s"] = json!(it.dqn);
+            v["weight_exports"] = json!(it.exports);
+            v["env_steps_per_s_sustained"] = json!(it.dqn * bs as f64 / l.samples_per_insert);
+        }
+        rep.record(v)?;
+    }
+    say!(rep);
+    for r in rows.iter().filter(|r| r.iterate.is_some()) {
+        let it = r.iterate.expect("filtered");
+        let updates = match r.protocol {
+            Protocol::Joint => {
+                format!("{:.1} world-model, {:.1} bridge and {:.1} DQN", it.wm, it.bridge, it.dqn)
+            }
+            Protocol::Frozen => format!("{:.1} DQN (world model and bridge frozen)", it.dqn),
+        };
+        say!(
+            rep,
+            "Within `iterate()` ({}): {updates} updates/s; the DQN consumes {:.0} samples/s, so with \
+            `samples_per_insert` {} the learner keeps up with about {:.0} env steps/s.\n",
+            r.protocol.as_str(),
+            it.dqn * bs as f64,
+            l.samples_per_insert,
+            it.dqn * bs as f64 / l.samples_per_insert,
+        );
+    }
+    let (lo, hi) = range(&ratios);
+    let frozen = |u| rows.iter().find(|r| r.protocol == Protocol::Frozen && r.update == u).map(|r| r.t);
+    let (dqn, mlp) =
+        (frozen("dqn").context("no frozen dqn row")?, frozen("dqn_mlp").context("no dqn_mlp row")?);
+    let (ratio, by_cpu) =
+        (dqn.rate() / mlp.rate(), (mlp.cpu / mlp.calls as f64) / (dqn.cpu / dqn.calls as f64));
+    say!(
+        rep,
+        "frozen: the DQN update with stored beliefs makes {:.0} % of the bare MLP update's rate \
+        ({:.0}–{:.0} % over {} alternating rounds; {:.0} % by CPU per update; goal ≥ 80 %).\n",
+        100.0 * ratio,
+        100.0 * lo,
+        100.0 * hi,
+        ratios.len(),
+        100.0 * by_cpu
+    );
+    rep.record(json!({
+        "part": "ratio", "name": "dqn_over_dqn_mlp", "protocol": "frozen", "value": ratio,
+        "min": lo, "max": hi, "rounds": ratios.len(), "by_cpu": by_cpu, "goal": 0.8,
+    }))?;
+    Ok(rss)
+}
+
+/// The joint protocol's rows: each update alone on `replay.sample(64)`, then `iterate()`.
+fn joint_updates(secs: f64) -> anyhow::Result<Vec<UpdateRow>> {
+    let mut cfg = config(Protocol::Joint);
+    cfg.learner.wm_warmup = 0;
+    // an actor acting randomly (no weights) fills the replay: the joint protocol ships no beliefs
+    let mut learner = filled_learner(&cfg, &mut ActorCore::new(&cfg, ACTOR_ID, 1, Device::Cpu)?)?;
+    let bs = cfg.learner.batch_size;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut rows = Vec::new();
+    type Step = fn(&mut Trainers, &learner::replay::Sample) -> anyhow::Result<()>;
+    let steps: [(&'static str, &str, Step); 3] = [
+        ("world_model", "world model", |t, s| {
+            t.wm_step(s);
+            Ok(())
+        }),
+        ("bridge", "bridge", |t, s| {
+            t.bridge_step(s);
+            Ok(())
+        }),
+        ("dqn", "DQN (features of s and s′ recomputed + update)", |t, s| {
+            t.dqn_step(s)?;
+            Ok(())
+        }),
+    ];
+    for (update, label, step) in steps {
+        eprintln!("[mbbench] 3. learner (joint): {label}");
+        let mut call = || {
+            let (sample, sampling) = timed_sample(&learner.replay, bs, &mut rng);
+            step(&mut learner.trainers, &sample)?;
+            anyhow::Ok(sampling)
+        };
+        call()?; // first libtorch calls allocate
+        let t = timed(secs, call)?;
+        rows.push(UpdateRow {
+            protocol: cfg.protocol,
+            update,
+            label: label.into(),
+            t,
+            samples: true,
+            iterate: None,
+        });
+    }
+    rows.push(iterate_row(&mut learner, secs)?);
+    Ok(rows)
+}
+
+/// The frozen protocol's rows: the DQN update with stored beliefs and the bare MLP update in
+/// alternating rounds, then `iterate()`; the ratio of their rates per round; and this process's
+/// memory with that learner alive.
+fn frozen_updates(secs: f64) -> anyhow::Result<(Vec<UpdateRow>, Vec<f64>, LearnerRss)> {
+    let mut cfg = config(Protocol::Frozen);
+    cfg.actor.num_envs = 64;
+    // an `sb` actor with the learner's (frozen, untrained) models ships the beliefs
+    let weights = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?;
+    let mut learner = filled_learner(&cfg, &mut loaded_actor(&cfg, &weights)?)?;
+    let bs = cfg.learner.batch_size;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    // the bare MLP update: the same network and optimiser on ready tensors of the same shape
+    let mut mlp = Dqn::new(cfg.dqn.clone(), Device::Cpu)?;
+    let (b, d) = (bs as i64, cfg.dqn.input_dim as i64);
+    let opts = (Kind::Float, Device::Cpu);
+    let batch = DqnBatch {
+        obs: Tensor::randn([b, d], opts),
+        action: Tensor::randint(cfg.dqn.n_actions as i64, [b], (Kind::Int64, Device::Cpu)),
+        reward: Tensor::randn([b], opts),
+        next_obs: Tensor::randn([b, d], opts),
+        terminated: Tensor::zeros([b], opts),
+        discount: None,
+        weights: None,
+    };
+    // as `iterate()` does it: indices, then the update reads its columns from the ring
+    let mut dqn_step = || {
+        let t = Instant::now();
+        let idx = learner.replay.sample_indices(bs, &mut rng);
+        let drawing = t.elapsed().as_secs_f64();
+        learner.trainers.dqn_step_at(learner.replay.tuples(), &idx)?;
+        anyhow::Ok(drawing)
+    };
+    let mut mlp_step = || {
+        let _flush = FlushSubnormals::on(); // the floating-point mode `dqn_step` updates in
+        mlp.train_step(&batch);
+        anyhow::Ok(0.0)
+    };
+    dqn_step()?; // first libtorch calls allocate
+    mlp_step()?;
+    let (mut dqn, mut bare, mut ratios) =
+        (Timed::default(), Timed::default(), Vec::with_capacity(LEARNER_ROUNDS));
+    for round in 0..LEARNER_ROUNDS {
+        eprintln!("[mbbench] 3. learner (frozen): DQN with stored beliefs vs bare MLP, round {}", round + 1);
+        let x = timed(secs / LEARNER_ROUNDS as f64, &mut dqn_step)?;
+        let y = timed(secs / LEARNER_ROUNDS as f64, &mut mlp_step)?;
+        ratios.push(x.rate() / y.rate());
+        dqn.add(x);
+        bare.add(y);
+    }
+    let row = |update, label: String, t, samples| UpdateRow {
+        protocol: Protocol::Frozen,
+        update,
+        label,
+        t,
+        samples,
+        iterate: None,
+    };
+    let rows = vec![
+        row(
+            "dqn",
+            "DQN (stored beliefs and pose features of s and s′ read from the ring + update)".into(),
+            dqn,
+            true,
+        ),
+        row(
+            "dqn_mlp",
+            format!("bare MLP: `Dqn::train_step` on ready random tensors [{b}, {d}]"),
+            bare,
+            false,
+        ),
+        iterate_row(&mut learner, secs)?,
+    ];
+    let rss = LearnerRss {
+        rss: node::metrics::rss_bytes(),
+        capacity: cfg.learner.replay_capacity,
+        filled: learner.replay.len(),
+    };
+    Ok((rows, ratios, rss))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -751,18 +1244,19 @@ struct ActorRun {
 /// (`connect/exit_on_failure` only applies to peers), so a bare peer session of this process
 /// listens where the actor connects; with `weights` it also answers the latest-weights query as the
 /// learner does, so that the actor runs its `sb` inference instead of acting randomly.
-fn run_actor(exe: &std::path::Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> {
-    let cfg = base_config();
+fn run_actor(exe: &Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> {
+    // without weights the frozen protocol's actor would wait for them without stepping
+    let protocol = if weights { Protocol::Frozen } else { Protocol::Joint };
+    let cfg = config(protocol);
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow!("run id: {e}"))?;
     let port = free_port()?;
     let connect = format!("tcp/127.0.0.1:{port}");
     let stand_in = node::net::open(&Join::Listen(vec![connect.clone()]))?;
     let queryable = if weights {
-        let trainers = Trainers::new(&cfg, Device::Cpu)?;
-        let mut latest = Vec::new();
-        for model in ModelId::ALL {
-            latest.push((keys.weights_latest(model), proto::encode(&trainers.message(model, 1)?)));
-        }
+        let latest: Vec<_> = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?
+            .iter()
+            .map(|msg| (keys.weights_latest(msg.model), proto::encode(msg)))
+            .collect();
         let q = stand_in
             .declare_queryable(keys.weights_latest_all())
             .callback(move |query| {
@@ -782,7 +1276,9 @@ fn run_actor(exe: &std::path::Path, steps: u64, weights: bool) -> anyhow::Result
     let max_steps = steps.to_string();
     let mut child = Command::new(exe)
         .args(["--connect", connect.as_str(), "--max-steps", max_steps.as_str()])
-        .args(["--set", "actor.steps_per_second=0", "--set", "actor.num_envs=16", "--metrics-file"])
+        .args(["--set", "actor.steps_per_second=0", "--set", "actor.num_envs=16"])
+        .args((protocol == Protocol::Joint).then_some("--joint"))
+        .arg("--metrics-file")
         .arg(&metrics_file)
         .stdout(Stdio::null())
         .stderr(log)
@@ -821,11 +1317,11 @@ fn run_actor(exe: &std::path::Path, steps: u64, weights: bool) -> anyhow::Result
     Ok(ActorRun { peak, samples, seconds })
 }
 
-fn memory(learner_rss: Option<u64>, quick: bool) -> anyhow::Result<()> {
+fn memory(rep: &mut Report, learner_rss: Option<LearnerRss>, quick: bool) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("locating the mbbench executable")?.with_file_name("actor");
     if !exe.is_file() {
         bail!(
-            "the actor binary is missing at {}: build it beside mbbench (cargo build --release -p learner \
+            "the actor binary is missing at {}: build it beside mbbench (cargo build --release -p harness \
             -p actor --bins)",
             exe.display()
         );
@@ -836,22 +1332,24 @@ fn memory(learner_rss: Option<u64>, quick: bool) -> anyhow::Result<()> {
         rows.push((weights, steps, run_actor(&exe, steps, weights)?));
     }
     let me = Mem::of("self").context("reading /proc/self/status")?;
-    let mib = |x: u64| format!("{:.1}", x as f64 / MIB);
-    println!("## 4. Memory per process (RSS)\n");
-    println!(
+    let mib = |x: u64| x as f64 / MIB;
+    say!(rep, "## 4. Memory per process (RSS)\n");
+    say!(
+        rep,
         "| process | RSS (MiB) | peak RSS, VmHWM (MiB) | private, RssAnon (MiB) | shared files, RssFile \
         (MiB) | how |"
     );
-    println!("|---|---:|---:|---:|---:|---|");
+    say!(rep, "|---|---:|---:|---:|---:|---|");
     for (weights, steps, r) in rows {
         let what = if weights {
-            "weights from a stand-in queryable: `sb` inference every step"
+            "frozen protocol, weights from a stand-in queryable: `sb` inference every step"
         } else {
-            "no learner: random actions, models built"
+            "`--joint`, no learner: random actions, models built"
         };
-        println!(
-            "| actor (`actor --max-steps {steps}`, 16 envs, unpaced; {what}) | {} | {} | {} | {} | largest \
-            of {} samples of /proc/<pid>/status over its {:.1} s |",
+        say!(
+            rep,
+            "| actor (`actor --max-steps {steps}`, 16 envs, unpaced; {what}) | {:.1} | {:.1} | {:.1} | {:.1} | \
+            largest of {} samples of /proc/<pid>/status over its {:.1} s |",
             mib(r.peak.rss),
             mib(r.peak.hwm),
             mib(r.peak.anon),
@@ -859,18 +1357,32 @@ fn memory(learner_rss: Option<u64>, quick: bool) -> anyhow::Result<()> {
             r.samples,
             r.seconds
         );
+        rep.record(json!({
+            "part": "memory", "process": "actor", "protocol": if weights { "frozen" } else { "joint" },
+            "weights": weights, "steps": steps, "rss_mib": mib(r.peak.rss), "hwm_mib": mib(r.peak.hwm),
+            "anon_mib": mib(r.peak.anon), "file_mib": mib(r.peak.file), "samples": r.samples,
+            "seconds": r.seconds,
+        }))?;
     }
-    if let Some(learner_rss) = learner_rss {
-        println!(
-            "| learner-like (this process after part 3: three trainers, replay of {} tuples, plus parts 1–2) | \
-            {} | {} | {} | {} | /proc/self/status (RSS right after part 3; the rest now) |",
-            base_config().learner.replay_capacity,
-            mib(learner_rss),
+    if let Some(l) = learner_rss {
+        say!(
+            rep,
+            "| learner-like (this process at the end of part 3: frozen-protocol trainers, replay capacity {} \
+            tuples with beliefs, {} filled; plus parts 1–2) | {:.1} | {:.1} | {:.1} | {:.1} | \
+            /proc/self/status (RSS at the end of part 3; the rest now) |",
+            l.capacity,
+            l.filled,
+            mib(l.rss),
             mib(me.hwm),
             mib(me.anon),
             mib(me.file)
         );
+        rep.record(json!({
+            "part": "memory", "process": "learner_like", "protocol": "frozen",
+            "replay_capacity": l.capacity, "replay_filled": l.filled, "rss_mib": mib(l.rss),
+            "hwm_mib": mib(me.hwm), "anon_mib": mib(me.anon), "file_mib": mib(me.file),
+        }))?;
     }
-    println!();
+    say!(rep);
     Ok(())
 }

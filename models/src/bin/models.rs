@@ -50,6 +50,11 @@ enum Cmd {
         /// a string).
         #[arg(long = "wm", value_name = "KEY=VALUE")]
         wm_overrides: Vec<String>,
+        /// Override a task setting, KEY=VALUE (repeatable; keys as in `PersonFollowingConfig`,
+        /// e.g. `--task see_through=false`): the rollouts are collected on that task. A learner
+        /// given these weights needs the same task (`--set task.KEY=VALUE`).
+        #[arg(long = "task", value_name = "KEY=VALUE")]
+        task_overrides: Vec<String>,
     },
     /// Decision-time latency of the belief providers and the exact bridge; updates/s.
     Bench {
@@ -82,6 +87,7 @@ fn main() -> Result<()> {
             log_every,
             constant_lr,
             wm_overrides,
+            task_overrides,
         } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -104,8 +110,11 @@ fn main() -> Result<()> {
                 }
                 .with_overrides(&wm_overrides)
                 .map_err(|e| anyhow::anyhow!("--wm: {e}"))?,
+                task: models::settings::with_overrides(&PretrainConfig::default().task, &task_overrides)
+                    .map_err(|e| anyhow::anyhow!("--task: {e}"))?,
                 ..PretrainConfig::default()
             };
+            cfg.task.validate().map_err(|e| anyhow::anyhow!("--task: {e}"))?;
             let report = run(&cfg).context("pre-training")?;
             println!("{}", report.table());
             println!(

@@ -214,7 +214,7 @@ mod tests {
             let mut moved = first.clone();
             moved.leader.vx[0] += 1;
             let xm = ObsTensors::new(&moved, Device::Cpu);
-            cache.estimate(&*provider, &models, &moved, &xm).unwrap();
+            let _ = cache.estimate(&*provider, &models, &moved, &xm).unwrap();
             assert_eq!(cache.stats.misses, distinct + 1, "{c}: a moved leader was answered from the cache");
             // new weights empty it
             cache.sync(2, 1);

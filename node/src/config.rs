@@ -317,7 +317,8 @@ impl RunConfig {
             return bad("dqn.input_dim must be 2·N·K + 8 of the world model".into());
         }
         let d = &self.dqn;
-        if !(d.reward_scale.is_finite() && d.reward_scale > 0.0) || !(0.0..=1.0).contains(&d.target_tau) {
+        let scale_ok = d.reward_scale.is_finite() && d.reward_scale > 0.0;
+        if !scale_ok || !(0.0..=1.0).contains(&d.target_tau) {
             return bad(format!(
                 "dqn: reward_scale must be finite and > 0 (got {}), target_tau in [0, 1] (got {})",
                 d.reward_scale, d.target_tau

@@ -25,6 +25,9 @@
 //!    reference, under both protocols: `frozen` (the default; the actor also copies the beliefs
 //!    into the batch it ships) and `joint`. This is the actor's ceiling when
 //!    `actor.steps_per_second` does not pace it; the ratio `sb`/`none` at B = 64 is printed.
+//!    Each row's window starts with an empty perspective-shift cache (`models::cache`, "cold");
+//!    at B = 64 a second, "warm" row follows 50 000 untimed env steps (2 000 with `--quick`),
+//!    a running actor's steady state, with the cache's hit rate in the window beside it.
 //! 3. **Learner updates/s.** On a full replay (200 000 tuples: an actor's batches until
 //!    `min_replay`, then the same batches again; what a sample costs depends on how far apart its
 //!    rows lie, not on their content). Under the joint protocol each of the three updates alone
@@ -146,7 +149,7 @@ fn main() -> anyhow::Result<()> {
         transport(&mut rep, secs)?;
     }
     if part("actor") {
-        actor_inference(&mut rep, secs)?;
+        actor_inference(&mut rep, secs, if args.quick { 2_000 } else { WARM_ENV_STEPS })?;
     }
     // the learner-like RSS row of part 4 is this process after part 3
     let learner_rss = if part("learner") { Some(learner_updates(&mut rep, secs)?) } else { None };
@@ -703,6 +706,10 @@ struct ActorRow {
     protocol: Protocol,
     belief: Condition,
     b: usize,
+    /// "cold": the window starts with an empty shift cache; "warm": after `WARM_ENV_STEPS`.
+    cache: &'static str,
+    /// Share of the window's rows the shift cache answered (NaN for providers it passes by).
+    hit_rate: f64,
     steps: u64,
     batches: u64,
     seconds: f64,
@@ -718,8 +725,11 @@ impl ActorRow {
 
 /// Batch sizes of the actor table.
 const ACTOR_B: [usize; 3] = [1, 16, 64];
+/// Untimed env steps before the "warm" rows at the largest B: a running actor's shift cache
+/// (`models::cache`) is warm, so the rows of its steady state come after this many.
+const WARM_ENV_STEPS: u64 = 50_000;
 
-fn actor_inference(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
+fn actor_inference(rep: &mut Report, secs: f64, warm_env_steps: u64) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     for protocol in [Protocol::Frozen, Protocol::Joint] {
         for belief in [Condition::Sb, Condition::NoBelief] {
@@ -734,45 +744,34 @@ fn actor_inference(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
                 for _ in 0..2 {
                     core.step()?; // first libtorch calls allocate
                 }
-                let mut row = ActorRow {
-                    protocol,
-                    belief,
-                    b,
-                    steps: 0,
-                    batches: 0,
-                    seconds: 0.0,
-                    inference: Duration::ZERO,
-                    shift: Duration::ZERO,
-                };
-                let t0 = Instant::now();
-                while row.steps < 3 || t0.elapsed().as_secs_f64() < secs {
-                    let out = core.step()?;
-                    let t = out.timing.context("the actor acted randomly although its weights are loaded")?;
-                    row.inference += t.inference;
-                    row.shift += t.shift;
-                    row.batches += out.batch.is_some() as u64;
-                    row.steps += 1;
+                rows.push(time_actor(&mut core, protocol, belief, b, "cold", secs)?);
+                if b == ACTOR_B[ACTOR_B.len() - 1] {
+                    eprintln!("[mbbench] 2. actor: warming the shift cache for {warm_env_steps} env steps");
+                    while core.env_steps < warm_env_steps {
+                        core.step()?;
+                    }
+                    rows.push(time_actor(&mut core, protocol, belief, b, "warm", secs)?);
                 }
-                row.seconds = t0.elapsed().as_secs_f64();
-                rows.push(row);
             }
         }
     }
     say!(rep, "## 2. Actor: env steps/s with inference (`ActorCore::step`, unpaced, send_every 16)\n");
     say!(
         rep,
-        "| protocol | belief | B | batched steps | batches | batched steps/s | env steps/s | inference (ms, \
-        mean) | of which shift (ms) |"
+        "| protocol | belief | B | shift cache | hit rate | batched steps | batches | batched steps/s | env \
+        steps/s | inference (ms, mean) | of which shift (ms) |"
     );
-    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    say!(rep, "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
     for r in &rows {
         let per_step = |d: Duration| d.as_secs_f64() * 1e3 / r.steps as f64;
+        let hits = if r.hit_rate.is_nan() { "—".to_string() } else { format!("{:.0} %", 100.0 * r.hit_rate) };
         say!(
             rep,
-            "| {} | {} | {} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} |",
+            "| {} | {} | {} | {} | {hits} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} |",
             r.protocol.as_str(),
             r.belief,
             r.b,
+            r.cache,
             r.steps,
             r.batches,
             r.steps as f64 / r.seconds,
@@ -782,6 +781,7 @@ fn actor_inference(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
         );
         rep.record(json!({
             "part": "actor", "protocol": r.protocol.as_str(), "belief": r.belief.as_str(), "b": r.b,
+            "cache": r.cache, "cache_hit_rate": if r.hit_rate.is_nan() { None } else { Some(r.hit_rate) },
             "batched_steps": r.steps, "batches": r.batches, "batched_steps_per_s": r.steps as f64 / r.seconds,
             "env_steps_per_s": r.env_steps_per_s(), "inference_ms": per_step(r.inference),
             "shift_ms": per_step(r.shift),
@@ -790,25 +790,67 @@ fn actor_inference(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
     say!(rep);
     let b = ACTOR_B[ACTOR_B.len() - 1];
     for protocol in [Protocol::Frozen, Protocol::Joint] {
-        let rate = |belief| {
-            rows.iter()
-                .find(|r| r.protocol == protocol && r.belief == belief && r.b == b)
-                .map_or(f64::NAN, ActorRow::env_steps_per_s)
-        };
-        let ratio = rate(Condition::Sb) / rate(Condition::NoBelief);
-        say!(
-            rep,
-            "{}: `sb` makes {:.1} % of `none`'s env steps/s at B = {b} (goal ≥ 25 %).",
-            protocol.as_str(),
-            100.0 * ratio
-        );
-        rep.record(json!({
-            "part": "ratio", "name": "actor_sb_over_none", "protocol": protocol.as_str(), "b": b,
-            "value": ratio, "goal": 0.25,
-        }))?;
+        for cache in ["cold", "warm"] {
+            let rate = |belief| {
+                rows.iter()
+                    .find(|r| r.protocol == protocol && r.belief == belief && r.b == b && r.cache == cache)
+                    .map_or(f64::NAN, ActorRow::env_steps_per_s)
+            };
+            let ratio = rate(Condition::Sb) / rate(Condition::NoBelief);
+            say!(
+                rep,
+                "{}, {cache} cache: `sb` makes {:.1} % of `none`'s env steps/s at B = {b} (goal ≥ 25 %).",
+                protocol.as_str(),
+                100.0 * ratio
+            );
+            rep.record(json!({
+                "part": "ratio", "name": "actor_sb_over_none", "protocol": protocol.as_str(), "b": b,
+                "cache": cache, "value": ratio, "goal": 0.25,
+            }))?;
+        }
     }
     say!(rep);
     Ok(())
+}
+
+/// Times `core` for about `secs` (at least 3 steps) from where it is.
+fn time_actor(
+    core: &mut ActorCore,
+    protocol: Protocol,
+    belief: Condition,
+    b: usize,
+    cache: &'static str,
+    secs: f64,
+) -> anyhow::Result<ActorRow> {
+    let before = core.cache_stats().unwrap_or_default();
+    let mut row = ActorRow {
+        protocol,
+        belief,
+        b,
+        cache,
+        hit_rate: f64::NAN,
+        steps: 0,
+        batches: 0,
+        seconds: 0.0,
+        inference: Duration::ZERO,
+        shift: Duration::ZERO,
+    };
+    let t0 = Instant::now();
+    while row.steps < 3 || t0.elapsed().as_secs_f64() < secs {
+        let out = core.step()?;
+        let t = out.timing.context("the actor acted randomly although its weights are loaded")?;
+        row.inference += t.inference;
+        row.shift += t.shift;
+        row.batches += out.batch.is_some() as u64;
+        row.steps += 1;
+    }
+    row.seconds = t0.elapsed().as_secs_f64();
+    let after = core.cache_stats().unwrap_or_default();
+    let (hits, misses) = (after.hits - before.hits, after.misses - before.misses);
+    if hits + misses > 0 {
+        row.hit_rate = hits as f64 / (hits + misses) as f64;
+    }
+    Ok(row)
 }
 
 // ---------------------------------------------------------------------------------------------

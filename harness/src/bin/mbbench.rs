@@ -764,7 +764,8 @@ fn actor_inference(rep: &mut Report, secs: f64, warm_env_steps: u64) -> anyhow::
     say!(rep, "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
     for r in &rows {
         let per_step = |d: Duration| d.as_secs_f64() * 1e3 / r.steps as f64;
-        let hits = if r.hit_rate.is_nan() { "—".to_string() } else { format!("{:.0} %", 100.0 * r.hit_rate) };
+        let hits =
+            if r.hit_rate.is_nan() { "—".to_string() } else { format!("{:.0} %", 100.0 * r.hit_rate) };
         say!(
             rep,
             "| {} | {} | {} | {} | {hits} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} |",

@@ -1,8 +1,8 @@
 //! The batched step allocates nothing (SPEC §1 speed goal, issue: "a test that counts
 //! allocations"). A counting global allocator wraps the system one and counts only the
 //! allocations of the thread being measured: the test harness's own thread may allocate while a
-//! test runs (seen once in CI under load: 4 allocations in 320 000 steps, none on the stepping
-//! thread when rerun), and those are not the step's.
+//! test runs. Seen once in CI under load: 4 allocations counted in a run that is deterministic
+//! (fixed seed and actions) and counts 0 every other time, so they were not the step's.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -27,7 +27,10 @@ pub enum ApplyError {
 }
 
 impl ApplyError {
-    /// Bounded metric label.
+    /// Every label [`ApplyError::reason`] gives.
+    pub const REASONS: [&'static str; 3] = ["arch_mismatch", "stale", "bad_weights"];
+
+    /// Bounded metric label (one of [`ApplyError::REASONS`]).
     pub fn reason(&self) -> &'static str {
         match self {
             ApplyError::Arch { .. } => "arch_mismatch",

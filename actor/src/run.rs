@@ -63,7 +63,7 @@ struct ActorMetrics {
 impl ActorMetrics {
     fn new() -> ActorMetrics {
         let set = MetricSet::new("actor");
-        ActorMetrics {
+        let m = ActorMetrics {
             env_steps: set.counter("env_steps_total", "Environment steps taken"),
             episodes: set.counter("episodes_total", "Episodes finished"),
             episode_return: set.histogram("episode_return", "Return of finished episodes", return_buckets()),
@@ -94,7 +94,14 @@ impl ActorMetrics {
             ),
             rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             set,
+        };
+        // every refusal reason is exported from the start (at 0), so that dashboards and alerts
+        // see the series before the first refusal
+        let reasons = proto::RejectReason::ALL.map(|r| r.label());
+        for reason in reasons.iter().chain(&crate::model_set::ApplyError::REASONS) {
+            m.rejected.with_label_values(&[reason]).inc_by(0);
         }
+        m
     }
 }
 

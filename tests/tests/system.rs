@@ -58,6 +58,38 @@ fn wait_metric(addr: &str, name: &str, labels: &str, at_least: f64, timeout: Dur
     })
 }
 
+/// Every `mindbridge_*` series name in the `expr` of a panel target of deploy/grafana-dashboard.json.
+fn dashboard_metrics() -> std::collections::BTreeSet<String> {
+    fn exprs(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    match x {
+                        serde_json::Value::String(e) if k == "expr" => out.push(e.clone()),
+                        _ => exprs(x, out),
+                    }
+                }
+            }
+            serde_json::Value::Array(a) => a.iter().for_each(|x| exprs(x, out)),
+            _ => {}
+        }
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/grafana-dashboard.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let json: serde_json::Value = serde_json::from_str(&text).expect("the dashboard is JSON");
+    let mut all = Vec::new();
+    exprs(&json, &mut all);
+    let mut names = std::collections::BTreeSet::new();
+    for e in &all {
+        for (i, _) in e.match_indices("mindbridge_") {
+            let rest = &e[i..];
+            let end = rest.find(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).unwrap_or(rest.len());
+            names.insert(rest[..end].to_string());
+        }
+    }
+    names
+}
+
 fn tail(s: &str, n: usize) -> String {
     let lines: Vec<&str> = s.lines().collect();
     lines[lines.len().saturating_sub(n)..].join("\n")
@@ -117,6 +149,16 @@ fn learner_and_two_actors_train_over_zenoh() {
     ] {
         assert!(at.contains(name), "actor metrics lack {name}");
     }
+    // every series the shipped Grafana dashboard queries is exported by the learner or an actor
+    let exported =
+        |name: &str| [&text, &at].iter().any(|t| t.lines().any(|l| l.split(['{', ' ']).next() == Some(name)));
+    let queried = dashboard_metrics();
+    assert!(queried.len() >= 20, "the dashboard queries only {} metrics: {queried:?}", queried.len());
+    let missing: Vec<&String> = queried.iter().filter(|n| !exported(n)).collect();
+    assert!(
+        missing.is_empty(),
+        "deploy/grafana-dashboard.json queries metrics no process exports: {missing:?}"
+    );
     let inf = metric(&at, "mindbridge_inference_latency_seconds_sum", "").unwrap()
         / metric(&at, "mindbridge_inference_latency_seconds_count", "").unwrap();
     assert!(inf > 0.0 && inf < 1.0, "mean inference latency {inf} s");

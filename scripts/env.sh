@@ -69,6 +69,13 @@ mb_setup_zenohd() {
         --root "$MINDBRIDGE_CACHE/zenohd" --target-dir "$MINDBRIDGE_CACHE/zenohd-target"
 }
 
+# A real Prometheus for the scrape test (issue 10): Debian's package (prometheus and promtool).
+mb_setup_prometheus() {
+    command -v prometheus >/dev/null && command -v promtool >/dev/null && return 0
+    mb_log "installing Debian's prometheus (the scrape test runs it; about 20 MB) ..."
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq prometheus >/dev/null
+}
+
 # The learner's charts read their font at run time (learner/src/plot.rs); without it they have no text.
 MB_FONT=/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf
 mb_setup_font() {

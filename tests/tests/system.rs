@@ -58,6 +58,70 @@ fn wait_metric(addr: &str, name: &str, labels: &str, at_least: f64, timeout: Dur
     })
 }
 
+/// Runs Debian's `prometheus` with deploy/prometheus.yml (`promtool check config` first), its
+/// example targets replaced by this run's learner and actors, and checks through its HTTP API
+/// that every process is `up` and that `mindbridge_env_steps_total` rises between two scrapes.
+fn prometheus_scrapes(dir: &Path, learner: &str, actors: &[&str]) {
+    let check = |file: &Path| {
+        let out = std::process::Command::new("promtool")
+            .args(["check", "config"])
+            .arg(file)
+            .output()
+            .expect("promtool not found: run scripts/setup (it installs Debian's prometheus)");
+        let said = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "promtool check config {}:\n{said}", file.display());
+    };
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/prometheus.yml");
+    check(&shipped);
+    let quoted: Vec<String> = actors.iter().map(|a| format!("\"{a}\"")).collect();
+    let text = std::fs::read_to_string(&shipped).unwrap();
+    let cfg = text.replace("[\"127.0.0.1:9464\"]", &format!("[\"{learner}\"]")).replace(
+        "[\"127.0.0.1:9465\", \"127.0.0.1:9466\", \"127.0.0.1:9467\", \"127.0.0.1:9468\"]",
+        &format!("[{}]", quoted.join(", ")),
+    );
+    assert!(
+        cfg.contains(learner) && actors.iter().all(|a| cfg.contains(a)),
+        "deploy/prometheus.yml's example targets changed: update this test"
+    );
+    let file = dir.join("prometheus.yml");
+    std::fs::write(&file, cfg).unwrap();
+    check(&file);
+    let addr = format!("127.0.0.1:{}", free_port());
+    let args = vec![
+        format!("--config.file={}", file.display()),
+        format!("--storage.tsdb.path={}", dir.join("prometheus-data").display()),
+        format!("--web.listen-address={addr}"),
+    ];
+    let mut prom = Proc::spawn(Path::new("prometheus"), &args, &dir.join("prometheus.log"));
+    let query = |q: &str| -> Option<Vec<serde_json::Value>> {
+        let body = http_get(&addr, &format!("/api/v1/query?query={q}"))?;
+        let json = &body[body.find('{')?..=body.rfind('}')?];
+        let v: serde_json::Value = serde_json::from_str(json).ok()?;
+        v["data"]["result"].as_array().cloned()
+    };
+    let value = |r: &serde_json::Value| r["value"][1].as_str().and_then(|x| x.parse::<f64>().ok());
+    let want = 1 + actors.len();
+    let up = wait_for(Duration::from_secs(60), || {
+        query("up").filter(|r| r.len() == want && r.iter().all(|x| value(x) == Some(1.0)))
+    });
+    let Some(up) = up else {
+        let last = query("up");
+        let log = std::fs::read_to_string(dir.join("prometheus.log")).unwrap_or_default();
+        prom.terminate(Duration::from_secs(10));
+        panic!("Prometheus never saw all {want} targets up (last: {last:?}); its log:\n{}", tail(&log, 20));
+    };
+    for r in &up {
+        eprintln!("prometheus: up{{job={}, instance={}}} = 1", r["metric"]["job"], r["metric"]["instance"]);
+    }
+    let steps = || query("sum(mindbridge_env_steps_total)").and_then(|r| r.first().and_then(value));
+    let first =
+        wait_for(Duration::from_secs(30), steps).expect("Prometheus has no mindbridge_env_steps_total");
+    let later = wait_for(Duration::from_secs(30), || steps().filter(|&v| v > first));
+    prom.terminate(Duration::from_secs(10));
+    let later = later.unwrap_or_else(|| panic!("mindbridge_env_steps_total stayed at {first} in Prometheus"));
+    eprintln!("prometheus: sum(mindbridge_env_steps_total) rose from {first} to {later}");
+}
+
 /// Every `mindbridge_*` series name in the `expr` of a panel target of deploy/grafana-dashboard.json.
 fn dashboard_metrics() -> std::collections::BTreeSet<String> {
     fn exprs(v: &serde_json::Value, out: &mut Vec<String>) {
@@ -159,6 +223,8 @@ fn learner_and_two_actors_train_over_zenoh() {
         missing.is_empty(),
         "deploy/grafana-dashboard.json queries metrics no process exports: {missing:?}"
     );
+    // a real Prometheus, configured from deploy/prometheus.yml, scrapes all three processes
+    prometheus_scrapes(&dir, &l.metrics, &[&a0, &a1]);
     let inf = metric(&at, "mindbridge_inference_latency_seconds_sum", "").unwrap()
         / metric(&at, "mindbridge_inference_latency_seconds_count", "").unwrap();
     assert!(inf > 0.0 && inf < 1.0, "mean inference latency {inf} s");

@@ -32,11 +32,11 @@ impl ApplyError {
 
     /// Bounded metric label (one of [`ApplyError::REASONS`]).
     pub fn reason(&self) -> &'static str {
-        match self {
-            ApplyError::Arch { .. } => "arch_mismatch",
-            ApplyError::Stale { .. } => "stale",
-            ApplyError::Weights(_) => "bad_weights",
-        }
+        Self::REASONS[match self {
+            ApplyError::Arch { .. } => 0,
+            ApplyError::Stale { .. } => 1,
+            ApplyError::Weights(_) => 2,
+        }]
     }
 }
 

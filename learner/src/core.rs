@@ -241,8 +241,8 @@ impl Learner {
             return Ok(Iteration::default());
         }
         let idx = self.replay.sample_indices(bs, &mut self.rng);
-        // the frozen protocol's DQN reads its columns straight from the ring; the joint
-        // protocol's world model and bridge need the rows gathered
+        // the DQN reads what it needs straight from the ring; the joint protocol's world model
+        // and bridge need the rows gathered
         let sample = (!frozen).then(|| self.replay.tuples().gather(&idx));
         if let Some(sample) = &sample
             && i.is_multiple_of(l.wm_every)
@@ -263,10 +263,7 @@ impl Learner {
         }
         if dqn_due {
             let t0 = Instant::now();
-            let s = match &sample {
-                Some(sample) => self.trainers.dqn_step(sample)?,
-                None => self.trainers.dqn_step_at(self.replay.tuples(), &idx)?,
-            };
+            let s = self.trainers.dqn_step_at(self.replay.tuples(), &idx)?;
             self.record_update(ModelId::Dqn, s.loss, t0);
             self.counters.dqn_updates += 1;
             self.limiter.record(bs);

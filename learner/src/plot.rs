@@ -210,7 +210,8 @@ const GAP: u32 = 5;
 /// Opacity of a band's shading.
 const BAND_ALPHA: f64 = 0.2;
 
-const INK: RGBColor = RGBColor(25, 25, 25);
+/// The text and line colour of every chart (and of the harness's Fig. 2(a)).
+pub const INK: RGBColor = RGBColor(25, 25, 25);
 const FRAME: RGBColor = RGBColor(60, 60, 60);
 const GRID: RGBColor = RGBColor(228, 228, 228);
 const ZERO_LINE: RGBColor = RGBColor(175, 175, 175);

@@ -15,7 +15,7 @@ use std::cell::RefCell;
 use std::num::NonZeroUsize;
 
 use models::bridge::{BridgeStats, BridgeTrainer};
-use models::cache::{BeliefCache, CacheStats};
+use models::cache::BeliefCache;
 use models::dqn::{Dqn, DqnBatch, DqnStats};
 use models::policy::{Policy, stored_dqn_input};
 use models::tensors::{ObsTensors, world_model_batch};
@@ -83,11 +83,6 @@ impl Trainers {
             c.borrow_mut().sync(self.wm.step, self.bridge.step);
         }
         Policy { cache: self.eval_cache.as_ref(), ..self.policy() }
-    }
-
-    /// What the evaluation's cache has answered (`None` when it is off).
-    pub fn eval_cache_stats(&self) -> Option<CacheStats> {
-        self.eval_cache.as_ref().map(|c| c.borrow().stats)
     }
 
     /// One DQN update on the sample `s` (see [`Trainers::dqn_step_at`]).

@@ -13,11 +13,11 @@
 use std::num::NonZeroUsize;
 
 use lru::LruCache;
-use obs::{Observations, flags};
+use obs::Observations;
 use tch::{Device, Kind, Tensor};
 
 use crate::belief::{BeliefProvider, Models, ProviderError};
-use crate::tensors::ObsTensors;
+use crate::tensors::{ObsTensors, pose_row};
 
 /// What the cache has answered since it was made.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -58,7 +58,7 @@ impl std::fmt::Debug for BeliefCache {
 }
 
 impl BeliefCache {
-    /// A cache of at most `capacity` rows (each holds N·K f32 and about 40 key bytes).
+    /// A cache of at most `capacity` rows (each holds N·K f32 and about 70 key bytes).
     pub fn new(capacity: NonZeroUsize) -> BeliefCache {
         BeliefCache { map: LruCache::new(capacity), versions: None, stats: CacheStats::default() }
     }
@@ -101,18 +101,17 @@ impl BeliefCache {
         }
         let cfg = &models.world_model.cfg;
         let (b, nk) = (obs.len(), (cfg.n * cfg.k) as usize);
-        let keys: Vec<Box<[u8]>> = (0..b).map(|i| key(obs, i)).collect();
+        let mut keys: Vec<Box<[u8]>> = (0..b).map(|i| key(obs, i)).collect();
         let mut out = vec![0f32; b * nk];
         // rows not held, each distinct input once: (row to compute, rows that share its input)
         let mut missing: Vec<(usize, Vec<usize>)> = Vec::new();
-        let mut first = std::collections::HashMap::new();
+        let mut first: std::collections::HashMap<&[u8], usize> = std::collections::HashMap::new();
         for (i, k) in keys.iter().enumerate() {
             if let Some(row) = self.map.get(k) {
                 out[i * nk..(i + 1) * nk].copy_from_slice(row);
                 self.stats.hits += 1;
-            } else if let Some(&m) = first.get(k) {
-                let shared: &mut (usize, Vec<usize>) = &mut missing[m];
-                shared.1.push(i);
+            } else if let Some(&m) = first.get(&**k) {
+                missing[m].1.push(i);
                 self.stats.hits += 1;
             } else {
                 first.insert(k, missing.len());
@@ -135,7 +134,7 @@ impl BeliefCache {
                 for &r in std::iter::once(i).chain(same) {
                     out[r * nk..(r + 1) * nk].copy_from_slice(row);
                 }
-                self.map.put(keys[*i].clone(), row.into());
+                self.map.put(std::mem::take(&mut keys[*i]), row.into());
             }
         }
         Ok(Tensor::from_slice(&out).view([b as i64, cfg.n, cfg.k]).to_device(x.ego.device()))
@@ -143,21 +142,16 @@ impl BeliefCache {
 }
 
 /// Everything a cacheable provider reads of row `i`: the follower's view ids, the plan, and the
-/// raw inputs of the pose features (relative column and row, heading, visibility, age capped as
-/// [`crate::tensors::pose_features`] caps it).
+/// pose features ([`pose_row`], the very values the provider's pose tensor holds).
 fn key(obs: &Observations, i: usize) -> Box<[u8]> {
     let (cells, h) = (obs.view_size as usize * obs.view_size as usize, obs.horizon as usize);
     let image = &obs.ego_image[i * cells * 3..(i + 1) * cells * 3];
     let plan = &obs.plan[i * h..(i + 1) * h];
-    let p = &obs.leader;
-    let mut k = Vec::with_capacity(cells + plan.len() + 12);
+    let pose = pose_row(obs, i);
+    let mut k = Vec::with_capacity(cells + plan.len() + 4 * pose.len());
     k.extend(image.chunks_exact(3).map(|cell| cell[0]));
     k.extend_from_slice(plan);
-    k.extend_from_slice(&p.vx[i].to_le_bytes());
-    k.extend_from_slice(&p.vy[i].to_le_bytes());
-    k.push(p.heading[i]);
-    k.push(obs.flag(i, flags::VISIBLE) as u8);
-    k.push(p.age[i].min(16) as u8);
+    k.extend(pose.iter().flat_map(|x| x.to_le_bytes()));
     k.into_boxed_slice()
 }
 

@@ -300,12 +300,12 @@ impl Dqn {
         let target_updated = if tau > 0.0 {
             self.soft_update_target(tau);
             true
-        } else {
-            self.updates.is_multiple_of(self.config.target_period.max(1))
-        };
-        if target_updated && tau <= 0.0 {
+        } else if self.updates.is_multiple_of(self.config.target_period.max(1)) {
             self.update_target();
-        }
+            true
+        } else {
+            false
+        };
         DqnStats {
             loss: loss.double_value(&[]),
             mean_q: q_sa.detach().mean(Kind::Float).double_value(&[]) / self.config.reward_scale,

@@ -8,6 +8,7 @@ use gridworld::grid::Pose;
 use gridworld::object::{Color as CellColor, Kind};
 use gridworld::render::{self, Frame, Marker, RenderOptions};
 use gridworld::task::plan::{FORWARD, LEFT, RIGHT, STAY};
+use learner::plot::INK;
 use models::belief::Condition;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -43,7 +44,6 @@ const MARGIN: i32 = 28;
 const GAP: i32 = 44;
 /// Room for a panel's caption above it.
 const CAPTION: i32 = 40;
-const INK: RGBColor = RGBColor(25, 25, 25);
 const MUTED: RGBColor = RGBColor(110, 110, 110);
 /// The plan's path on the map.
 const PATH: RGBColor = RGBColor(255, 150, 0);

@@ -26,6 +26,13 @@ struct Args {
     /// A Zenoh JSON5 config instead of --connect (cluster: broker-config/actor-client.json5).
     #[arg(long)]
     zenoh_config: Option<String>,
+    /// The run's credentials file (SPEC §6): this actor logs in as `actor-<id>`. Default: the
+    /// credentials.toml beside --config (the learner writes RUN_DIR/credentials.toml), if there is one.
+    #[arg(long, value_name = "FILE")]
+    credentials: Option<PathBuf>,
+    /// Join without a login: only for a learner or router that runs open (--insecure there too).
+    #[arg(long)]
+    insecure: bool,
     /// Prometheus endpoint address; port 0 picks a free port (logged).
     #[arg(long, default_value = "127.0.0.1:0")]
     metrics_addr: String,
@@ -49,10 +56,27 @@ fn main() -> anyhow::Result<()> {
         (None, false) => Join::Connect(args.connect.clone()),
         (None, true) => Join::Connect(vec![cfg.net.listen.clone()]),
     };
+    let beside_config = args
+        .run
+        .config
+        .as_ref()
+        .and_then(|c| c.parent())
+        .map(|d| d.join(node::security::CREDENTIALS_FILE))
+        .filter(|p| p.exists());
+    let credentials = args.credentials.clone().or(beside_config);
+    let security = node::security::client(
+        args.insecure,
+        credentials.as_deref(),
+        &cfg.run_id,
+        node::security::Role::Actor(args.id),
+        &join,
+    )
+    .with_context(|| format!("actor {}", args.id))?;
     let opts = ActorOptions {
         id: args.id,
         num_actors: args.num_actors,
         join,
+        security,
         metrics_addr: args.metrics_addr,
         max_steps: args.max_steps,
         metrics_file: args.metrics_file,

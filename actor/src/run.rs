@@ -35,6 +35,8 @@ pub struct ActorOptions {
     /// Actors in the run (for the Ape-X ε schedule).
     pub num_actors: usize,
     pub join: Join,
+    /// Its login (or `--insecure`).
+    pub security: node::security::Security,
     pub metrics_addr: String,
     /// Stop after this many batched steps (0 = run until stopped).
     pub max_steps: u64,
@@ -135,7 +137,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let mut core = ActorCore::new(&cfg, opts.id, opts.num_actors, device).context("building the actor")?;
-    let session = node::net::open(&opts.join)?;
+    let session = node::net::open(&opts.join, &opts.security)?;
     let limits = Limits::default();
     let _token = session
         .liveliness()

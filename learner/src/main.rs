@@ -55,6 +55,22 @@ struct Args {
     /// Endpoint for --send-ctl, e.g. tcp/127.0.0.1:7447 (default: net.listen).
     #[arg(long)]
     connect: Option<String>,
+    /// The run's logins (SPEC §6) for a cluster learner (--zenoh-config) and --send-ctl; the
+    /// embedded learner makes RUN_DIR/credentials.toml itself.
+    #[arg(long, value_name = "FILE")]
+    credentials: Option<PathBuf>,
+    /// No logins and no access control: anyone who reaches the endpoint may read experience, push
+    /// weights and stop actors. Never the default.
+    #[arg(long)]
+    insecure: bool,
+    /// Instead of training: write a cluster's logins for run_id and net.max_actors actor ids into DIR
+    /// (credentials.toml, the router's zenoh-users.txt; with --router-template also router.json5
+    /// with the access-control list), then exit.
+    #[arg(long, value_name = "DIR")]
+    make_credentials: Option<PathBuf>,
+    /// The zenohd config --make-credentials completes (broker-config/router.json5).
+    #[arg(long, value_name = "FILE", requires = "make_credentials")]
+    router_template: Option<PathBuf>,
 }
 
 /// Publishes one control message and exits.
@@ -73,7 +89,19 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
     };
     let target = proto::CtlTarget::parse(&args.ctl_target)
         .ok_or_else(|| anyhow::anyhow!("--ctl-target {:?}: use `all` or an actor id", args.ctl_target))?;
-    let session = node::net::open(&join)?;
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
+    let credentials = args
+        .credentials
+        .clone()
+        .or_else(|| Some(run_dir.join(node::security::CREDENTIALS_FILE)).filter(|p| p.exists()));
+    let security = node::security::client(
+        args.insecure,
+        credentials.as_deref(),
+        &cfg.run_id,
+        node::security::Role::Learner,
+        &join,
+    )?;
+    let session = node::net::open(&join, &security)?;
     let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     // give the session a moment to learn the actors' subscriptions
     std::thread::sleep(std::time::Duration::from_millis(500));
@@ -99,6 +127,20 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(command) = &args.send_ctl {
         return send_ctl(&cfg, &args, command);
+    }
+    if let Some(dir) = &args.make_credentials {
+        let files = node::security::make_cluster(
+            dir,
+            &cfg.run_id,
+            cfg.net.max_actors,
+            args.router_template.as_deref(),
+        )?;
+        println!("logins of run {:?} for the learner and actor ids 0..{}:", cfg.run_id, cfg.net.max_actors);
+        for f in files {
+            println!("  {}", f.display());
+        }
+        println!("keep them private (mode 0600); give each process credentials.toml with --credentials");
+        return Ok(());
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
     if args.serial {
@@ -132,6 +174,8 @@ fn main() -> anyhow::Result<()> {
             fresh: args.fresh,
             actor_args,
             actor_metrics_port_base: args.actor_metrics_port_base,
+            insecure: args.insecure,
+            credentials: args.credentials.clone(),
         },
     )
 }

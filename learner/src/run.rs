@@ -41,6 +41,50 @@ pub struct LearnerOptions {
     pub actor_args: Vec<String>,
     /// Local actor i serves metrics on 127.0.0.1:(base + i); 0 = any free port.
     pub actor_metrics_port_base: u16,
+    /// `--insecure`: no logins, no access control (SPEC §6 makes this an explicit choice).
+    pub insecure: bool,
+    /// `--credentials FILE`: the run's logins in a cluster (the embedded learner makes its own).
+    pub credentials: Option<PathBuf>,
+}
+
+/// The learner's session security and the flags that give its local actors theirs.
+fn security(
+    cfg: &RunConfig,
+    opts: &LearnerOptions,
+    keys: &Keys,
+) -> anyhow::Result<(node::security::Security, Vec<String>)> {
+    use node::security::{self, Credentials, Security};
+    if opts.insecure {
+        return Ok((Security::Insecure, vec!["--insecure".into()]));
+    }
+    match &opts.join {
+        Join::Listen(_) => {
+            // the embedded default: this run's own logins, and the access-control list enforced here
+            let actors = cfg.net.max_actors.max(opts.actors as u32);
+            let creds = Credentials::load_or_create(&opts.run_dir, &cfg.run_id, actors)?;
+            let dictionary = creds.write_dictionary(&opts.run_dir)?;
+            let acl = security::acl(keys, creds.actors.len() as u32);
+            let file = opts.run_dir.join(security::CREDENTIALS_FILE);
+            Ok((
+                Security::Guard { dictionary, acl },
+                vec!["--credentials".into(), file.display().to_string()],
+            ))
+        }
+        join => {
+            let s = security::client(
+                false,
+                opts.credentials.as_deref(),
+                &cfg.run_id,
+                security::Role::Learner,
+                join,
+            )?;
+            let flags = match &opts.credentials {
+                Some(file) => vec!["--credentials".into(), file.display().to_string()],
+                None => vec![],
+            };
+            Ok((s, flags))
+        }
+    }
 }
 
 /// Writes the config (with the git revision) into the run directory; returns its path.
@@ -94,7 +138,8 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     std::fs::write(endpoints.join("learner"), metrics_addr.to_string())?;
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
-    let session = node::net::open(&opts.join)?;
+    let (security, actor_security) = security(&cfg, &opts, &keys)?;
+    let session = node::net::open(&opts.join, &security)?;
     let limits = Limits::default();
     let experience = session
         .declare_subscriber(keys.experience_all())
@@ -164,6 +209,8 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     broadcast(&mut learner)?;
 
     let mut launcher = if opts.actors > 0 {
+        let mut actor_args = opts.actor_args.clone();
+        actor_args.extend(actor_security);
         let connect = match &opts.join {
             Join::Listen(eps) => eps.first().cloned().unwrap_or_else(|| cfg.net.listen.clone()),
             _ => cfg.net.listen.clone(),
@@ -175,7 +222,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             &run_dir,
             cfg.learner.max_actor_restarts,
             opts.actor_metrics_port_base,
-            &opts.actor_args,
+            &actor_args,
         )?)
     } else {
         None

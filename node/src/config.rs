@@ -227,11 +227,14 @@ pub struct NetConfig {
     /// A Zenoh JSON5 config file (e.g. `broker-config/learner-client.json5`) used instead of the
     /// embedded set-up; empty = embedded.
     pub zenoh_config: String,
+    /// Actor ids `0..max_actors` get a login in the run's credentials (SPEC §6): the embedded learner
+    /// admits no other actor, and `learner --make-credentials` writes this many for a cluster.
+    pub max_actors: u32,
 }
 
 impl Default for NetConfig {
     fn default() -> Self {
-        NetConfig { listen: "tcp/127.0.0.1:7447".into(), zenoh_config: String::new() }
+        NetConfig { listen: "tcp/127.0.0.1:7447".into(), zenoh_config: String::new(), max_actors: 64 }
     }
 }
 
@@ -281,6 +284,9 @@ impl RunConfig {
         }
         if let Err(e) = self.task.validate() {
             return bad(format!("task: {e}"));
+        }
+        if self.net.max_actors == 0 || self.net.max_actors > 4096 {
+            return bad(format!("net.max_actors = {} must be in 1..=4096", self.net.max_actors));
         }
         let a = &self.actor;
         if a.num_envs == 0 || a.num_envs > 1024 || a.send_every == 0 || a.send_every > 1024 {

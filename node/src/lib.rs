@@ -7,6 +7,7 @@ pub mod config;
 pub mod logging;
 pub mod metrics;
 pub mod net;
+pub mod security;
 pub mod shutdown;
 
 pub use config::{Protocol, RunConfig};

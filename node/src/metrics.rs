@@ -28,6 +28,8 @@ impl MetricSet {
         let set = MetricSet { registry: Registry::new() };
         let info = set.gauge_vec("build_info", "Build of this process (value 1)", &["version", "role"]);
         info.with_label_values(&[env!("CARGO_PKG_VERSION"), role]).set(1);
+        // what this process's Zenoh refused (counted by the logging layer, process-wide)
+        set.register(crate::security::refusals().clone());
         set
     }
 

@@ -6,11 +6,16 @@
 //! * the embedded learner: a peer listening on `net.listen` (loopback by default);
 //! * an actor of the embedded run: a client connecting to the learner's endpoint;
 //! * a cluster: both read a JSON5 file (`broker-config/*.json5`) naming the `zenohd` router.
+//!
+//! Each shape is secured by a [`Security`] (SPEC §6): logins and the access-control list, or the
+//! explicit `--insecure`.
 
 use std::path::Path;
 
 use anyhow::Context;
 use zenoh::{Config, Session, Wait};
+
+use crate::security::{Security, config_has_login, insecure_refusal};
 
 /// How this process joins.
 #[derive(Clone, Debug)]
@@ -23,8 +28,8 @@ pub enum Join {
     File(String),
 }
 
-/// The Zenoh config for `join`.
-pub fn zenoh_config(join: &Join) -> anyhow::Result<Config> {
+/// The Zenoh config for `join`, secured by `security`.
+pub fn zenoh_config(join: &Join, security: &Security) -> anyhow::Result<Config> {
     let json = |v: &[String]| serde_json_list(v);
     let mut cfg = match join {
         Join::File(path) => Config::from_file(Path::new(path))
@@ -61,6 +66,10 @@ pub fn zenoh_config(join: &Join) -> anyhow::Result<Config> {
             "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }",
         )?;
     }
+    security.apply(&mut cfg)?;
+    if matches!(security, Security::FromFile) && !config_has_login(&cfg) {
+        return Err(insecure_refusal(&format!("{join:?} sets no transport.auth.usrpwd")));
+    }
     Ok(cfg)
 }
 
@@ -70,8 +79,14 @@ fn serde_json_list(v: &[String]) -> String {
 }
 
 /// Opens the session (blocking).
-pub fn open(join: &Join) -> anyhow::Result<Session> {
-    let cfg = zenoh_config(join)?;
+pub fn open(join: &Join, security: &Security) -> anyhow::Result<Session> {
+    let cfg = zenoh_config(join, security)?;
+    if matches!(security, Security::Insecure) {
+        tracing::warn!(
+            "--insecure: this Zenoh session ({join:?}) has no login and no access control; anyone who \
+             reaches it can read experience, push weights and stop actors"
+        );
+    }
     zenoh::open(cfg).wait().map_err(|e| anyhow::anyhow!("opening the Zenoh session ({join:?}): {e}")).context(
         "is the endpoint free (learner) / well-formed, e.g. tcp/127.0.0.1:7447? For a cluster pass --zenoh-config",
     )

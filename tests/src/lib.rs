@@ -180,3 +180,22 @@ pub fn small_run(run_id: &str) -> Vec<String> {
     .flat_map(|s| ["--set".to_string(), s])
     .collect()
 }
+
+/// The Python of the reference venv (`scripts/setup` makes it; `MINDBRIDGE_PYTHON` names it).
+pub fn python() -> PathBuf {
+    let path = std::env::var_os("MINDBRIDGE_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/mindbridge/venv/bin/python")
+    });
+    assert!(path.exists(), "the reference venv's python {} is missing: run scripts/setup", path.display());
+    path
+}
+
+/// A script of the repository's `python/` folder.
+pub fn python_script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../python").join(name)
+}
+
+/// Lowercase hex of `bytes` (for passing an encoded message on a command line).
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}

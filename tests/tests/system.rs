@@ -322,8 +322,14 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     wait_metric(&l2.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l2.proc);
     assert!(l2.proc.output().contains("resumed"), "no resume line:\n{}", tail(&l2.proc.output(), 20));
     // a `ctl` stop through the learner ends the orphaned actors cleanly
-    let mut ctl: Vec<String> =
-        vec!["--send-ctl".into(), "stop".into(), "--connect".into(), format!("tcp/127.0.0.1:{port}")];
+    let mut ctl: Vec<String> = vec![
+        "--send-ctl".into(),
+        "stop".into(),
+        "--connect".into(),
+        format!("tcp/127.0.0.1:{port}"),
+        "--credentials".into(),
+        dir.join("credentials.toml").display().to_string(),
+    ];
     ctl.extend(small_run("systest-faults"));
     let out = std::process::Command::new(bin("learner")).args(&ctl).output().unwrap();
     assert!(out.status.success(), "--send-ctl failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -338,14 +344,29 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     assert!(state(&dir)["counters"]["version"].as_f64().unwrap() > saved_version);
 }
 
-/// A raw Zenoh client (not our node crate) connected to the learner.
-fn raw_client(port: u16) -> zenoh::Session {
+/// The run's logins (`RUN_DIR/credentials.toml`): `user` → password.
+fn logins(run_dir: &Path) -> std::collections::BTreeMap<String, String> {
+    let text = std::fs::read_to_string(run_dir.join("credentials.toml")).expect("the run's credentials.toml");
+    let v: toml::Value = toml::from_str(&text).unwrap();
+    let mut out = std::collections::BTreeMap::new();
+    for l in std::iter::once(&v["learner"]).chain(v["actor"].as_array().unwrap()) {
+        out.insert(l["user"].as_str().unwrap().to_string(), l["password"].as_str().unwrap().to_string());
+    }
+    out
+}
+
+/// A raw Zenoh client (not our node crate) connected to the learner, logged in as `user` of the run
+/// in `run_dir`.
+fn raw_client(port: u16, run_dir: &Path, user: &str) -> zenoh::Session {
     use zenoh::Wait;
+    let password = logins(run_dir)[user].clone();
     let mut cfg = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
         ("connect/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
         ("scouting/multicast/enabled", "false".into()),
+        ("transport/auth/usrpwd/user", format!("{user:?}")),
+        ("transport/auth/usrpwd/password", format!("{password:?}")),
     ] {
         cfg.insert_json5(k, &v).unwrap();
     }
@@ -370,9 +391,11 @@ fn bad_input_is_rejected_counted_and_survived() {
     let port = free_port();
     let run = "systest-bad";
     let mut l = start_learner(&dir, port, 0, run, true);
-    let session = raw_client(port);
+    // bad input from clients that logged in as actors 5, 6 and 7 (each may put on its own key only)
+    let sessions: Vec<zenoh::Session> =
+        (5..8).map(|id| raw_client(port, &dir, &format!("actor-{id}"))).collect();
     let put = |actor: u32, bytes: Vec<u8>| {
-        session
+        sessions[actor as usize - 5]
             .put(format!("mindbridge/{run}/experience/{actor}"), bytes)
             .congestion_control(CongestionControl::Block)
             .wait()
@@ -440,8 +463,118 @@ fn bad_input_is_rejected_counted_and_survived() {
     assert!(log.contains("rejected experience"), "rejections are not logged");
     // logged once per reason and peer, not once per message
     assert!(log.matches("wrong_schema").count() <= 2, "{log}");
-    drop(session);
+    drop(sessions);
     assert!(l.proc.terminate(Duration::from_secs(30)).is_some_and(|s| s.success()));
+}
+
+/// What python/rogue_zenoh.py (eclipse-zenoh from PyPI) managed against the run: one JSON object.
+fn rogue(
+    port: u16,
+    run: &str,
+    login: Option<(&str, &str)>,
+    ctl_hex: Option<&str>,
+    weights: &Path,
+) -> serde_json::Value {
+    let mut cmd = std::process::Command::new(python());
+    cmd.arg(python_script("rogue_zenoh.py")).args([
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--run",
+        run,
+    ]);
+    cmd.args(["--seconds", "3"]).arg("--weights-file").arg(weights);
+    if let Some(ctl) = ctl_hex {
+        cmd.args(["--ctl-hex", ctl]);
+    }
+    if let Some((user, password)) = login {
+        cmd.args(["--user", user, "--password", password]);
+    }
+    let out = cmd.output().expect("running the reference venv's python");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "rogue client failed: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("rogue output {text:?}: {e}"))
+}
+
+/// The attack of issue 10: the run's latest DQN weights, fetched from the learner's queryable, with
+/// their version raised by 1000 (a valid message an actor would apply and then keep, every later
+/// broadcast being older).
+fn tampered_weights(port: u16, run_dir: &Path, run: &str) -> Vec<u8> {
+    use zenoh::Wait;
+    let session = raw_client(port, run_dir, "learner");
+    let replies = session.get(format!("mindbridge/{run}/weights/dqn/latest")).wait().unwrap();
+    let reply = replies.recv_timeout(Duration::from_secs(10)).unwrap().expect("a latest-weights reply");
+    let bytes = reply.result().expect("weights").payload().to_bytes().to_vec();
+    let mut msg = proto::decode_weights(&bytes, &proto::Limits::default()).unwrap();
+    msg.version += 1000;
+    proto::encode(&msg)
+}
+
+#[test]
+fn the_default_run_refuses_strangers_and_wrong_roles() {
+    use std::os::unix::fs::PermissionsExt;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("security");
+    let port = free_port();
+    let run = "systest-sec";
+    // neither process opens an unsecured session unless told to
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let mut args = vec!["--connect".to_string(), ep.clone(), "--max-steps".into(), "1".into()];
+    args.extend(small_run(run));
+    let out = std::process::Command::new(bin("actor")).args(&args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--insecure") && err.contains("--credentials"), "{err}");
+    let mut ctl = vec!["--send-ctl".to_string(), "stop".into(), "--connect".into(), ep.clone()];
+    ctl.extend(small_run(run));
+    let out = std::process::Command::new(bin("learner")).args(&ctl).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--insecure"));
+
+    // the README's default command: the run makes its own logins, private to its owner
+    let l = start_learner(&dir, port, 1, run, true);
+    let a0 = actor_endpoint(&dir, 0);
+    wait_metric(&a0, "mindbridge_weights_version", "model=\"dqn\"", 2.0, STARTUP, &l.proc);
+    for f in ["credentials.toml", "zenoh-users.txt"] {
+        let mode = std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{f} has mode {mode:o}");
+    }
+    let logins = logins(&dir);
+    let stop = hex(&proto::encode(&proto::Control::new(run, proto::ControlCommand::Stop)));
+    let weights = dir.join("tampered-weights.bin");
+    std::fs::write(&weights, tampered_weights(port, &dir, run)).unwrap();
+    let dqn_version = || scrape(&a0, "mindbridge_weights_version", "model=\"dqn\"").unwrap();
+
+    // 1. no login, and a wrong password: the session is refused, and the learner counts it
+    for login in [None, Some(("actor-0", "not-the-password"))] {
+        let r = rogue(port, run, login, Some(&stop), &weights);
+        assert_eq!(r["connected"], false, "{login:?}: {r}");
+        println!("refused: login {:?} → {}", login.map(|l| l.0), r["error"]);
+    }
+    wait_metric(&l.metrics, "mindbridge_zenoh_refusals_total", "kind=\"auth\"", 2.0, STARTUP, &l.proc);
+
+    // 2. an actor's own login: it gets in, but reads no experience or stats, and its tampered
+    // weights and its stop reach no actor
+    let pid = actor_pid(&dir, 0);
+    let r = rogue(port, run, Some(("actor-0", &logins["actor-0"])), Some(&stop), &weights);
+    println!("with actor-0's login: {r}");
+    assert_eq!(r["connected"], true, "{r}");
+    assert_eq!((r["experience"].as_u64(), r["stats"].as_u64()), (Some(0), Some(0)), "{r}");
+    let refusals =
+        wait_metric(&l.metrics, "mindbridge_zenoh_refusals_total", "kind=\"acl\"", 1.0, STARTUP, &l.proc);
+    let steps = scrape(&a0, "mindbridge_env_steps_total", "").unwrap();
+    wait_metric(&a0, "mindbridge_env_steps_total", "", steps + 20.0, STARTUP, &l.proc);
+    assert!(pid_alive(pid), "actor 0 stopped on a stranger's ctl");
+    assert!(dqn_version() < 1000.0, "the tampered weights reached actor 0: version {}", dqn_version());
+    let log = l.proc.output();
+    assert!(log.contains("Zenoh refused: peer") && log.contains("/weights/dqn"), "{}", tail(&log, 30));
+    println!("the learner counted {refusals} denied messages");
+
+    // 3. the control: the learner's login does get what the list withholds from actors, so the
+    // zeros above are refusals, not a blind probe
+    let r = rogue(port, run, Some(("learner", &logins["learner"])), None, &weights);
+    println!("with the learner's login: {r}");
+    assert!(r["experience"].as_u64().unwrap() > 0, "{r}");
+    wait_metric(&a0, "mindbridge_weights_version", "model=\"dqn\"", 1000.0, Duration::from_secs(20), &l.proc);
+    rogue(port, run, Some(("learner", &logins["learner"])), Some(&stop), &weights);
+    assert!(wait_for(Duration::from_secs(20), || (!pid_alive(pid)).then_some(())).is_some(), "no stop");
 }
 
 fn serial_run(dir: &Path) -> (String, String) {

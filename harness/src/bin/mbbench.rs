@@ -80,6 +80,7 @@ use learner::trainer::{FlushSubnormals, Trainers};
 use models::belief::Condition;
 use models::dqn::{Dqn, DqnBatch};
 use node::net::Join;
+use node::security::{Credentials, Security};
 use node::{Protocol, RunConfig};
 use proto::{ExperienceBatch, Keys, ModelId, WeightsMessage};
 use rand::{RngCore, SeedableRng};
@@ -316,13 +317,22 @@ impl Link {
     fn open(keys: &Keys) -> anyhow::Result<Link> {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let sub_session = node::net::open(&Join::Listen(vec![endpoint.clone()]))?;
+        // secured as the embedded default is (SPEC §6): logins checked, the access-control list
+        // enforced on every message, so the figures include what security costs
+        let secrets = std::env::temp_dir().join(format!("mbbench-secrets-{}-{port}", std::process::id()));
+        let creds = Credentials::generate(keys.run(), ACTOR_ID + 1);
+        let dictionary = creds.write_dictionary(&secrets)?;
+        let guard =
+            Security::Guard { dictionary: dictionary.clone(), acl: node::security::acl(keys, ACTOR_ID + 1) };
+        let sub_session = node::net::open(&Join::Listen(vec![endpoint.clone()]), &guard)?;
+        let _ = std::fs::remove_dir_all(&secrets);
         let subscriber = sub_session
             .declare_subscriber(keys.experience_all())
             .with(FifoChannel::new(256))
             .wait()
             .map_err(|e| anyhow!("declaring the benchmark subscriber: {e}"))?;
-        let pub_session = node::net::open(&Join::Connect(vec![endpoint]))?;
+        let login = Security::Login(creds.actor(ACTOR_ID)?.clone());
+        let pub_session = node::net::open(&Join::Connect(vec![endpoint]), &login)?;
         let publisher = pub_session
             .declare_publisher(keys.experience(ACTOR_ID))
             .congestion_control(CongestionControl::Block)
@@ -1294,7 +1304,8 @@ fn run_actor(exe: &Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow!("run id: {e}"))?;
     let port = free_port()?;
     let connect = format!("tcp/127.0.0.1:{port}");
-    let stand_in = node::net::open(&Join::Listen(vec![connect.clone()]))?;
+    // a memory measurement: the session is open (the actor is started with --insecure too)
+    let stand_in = node::net::open(&Join::Listen(vec![connect.clone()]), &Security::Insecure)?;
     let queryable = if weights {
         let latest: Vec<_> = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?
             .iter()
@@ -1318,7 +1329,7 @@ fn run_actor(exe: &Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> 
     let log = std::fs::File::create(&log_file).with_context(|| format!("creating {}", log_file.display()))?;
     let max_steps = steps.to_string();
     let mut child = Command::new(exe)
-        .args(["--connect", connect.as_str(), "--max-steps", max_steps.as_str()])
+        .args(["--connect", connect.as_str(), "--max-steps", max_steps.as_str(), "--insecure"])
         .args(["--set", "actor.steps_per_second=0", "--set", "actor.num_envs=16"])
         .args((protocol == Protocol::Joint).then_some("--joint"))
         .arg("--metrics-file")

@@ -9,7 +9,8 @@ security tests (SPEC §6). It does what the attack in issue 10 did, and says in 
 3. put the bytes of --weights-file (a tampered weights message), or junk, on `weights/dqn`, and, with
    --ctl-hex, the given bytes (an encoded stop) on `ctl/all`, each once a subscriber is known
    (`weights_matching`, `ctl_matching`) or after 3 s;
-4. query `weights/**/latest` and count the replies: `weights_replies`.
+4. query `weights/**/latest` and count the replies: `weights_replies` (--dump-weights F: write the
+   DQN's reply to F).
 
 Exit status 0 whatever was refused: the caller judges the JSON.
 """
@@ -33,6 +34,7 @@ def main():
     ap.add_argument("--key")
     ap.add_argument("--ctl-hex")
     ap.add_argument("--weights-file")
+    ap.add_argument("--dump-weights")
     ap.add_argument("--seconds", type=float, default=4.0)
     a = ap.parse_args()
 
@@ -52,6 +54,7 @@ def main():
     if a.ca:
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(a.ca))
     if a.cert:
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
         conf.insert_json5("transport/link/tls/connect_certificate", json.dumps(a.cert))
         conf.insert_json5("transport/link/tls/connect_private_key", json.dumps(a.key))
 
@@ -97,6 +100,9 @@ def main():
     for reply in session.get(f"{root}/weights/**/latest", timeout=2.0):
         if reply.ok is not None:
             out["weights_replies"] += 1
+            if a.dump_weights and str(reply.ok.key_expr).endswith("/weights/dqn/latest"):
+                with open(a.dump_weights, "wb") as f:
+                    f.write(reply.ok.payload.to_bytes())
     time.sleep(a.seconds)
     for s in subs:
         s.undeclare()

@@ -76,6 +76,15 @@ mb_setup_prometheus() {
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq prometheus >/dev/null
 }
 
+# The multi-host test (tests/tests/cluster.rs) makes network namespaces: ip and ss (iproute2), and curl to
+# scrape metrics inside them; make-test-ca needs openssl.
+mb_setup_netns() {
+    command -v ip >/dev/null && command -v ss >/dev/null && command -v curl >/dev/null &&
+        command -v openssl >/dev/null && return 0
+    mb_log "installing iproute2, curl and openssl (the network-namespace and TLS tests use them) ..."
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 curl openssl >/dev/null
+}
+
 # The learner's charts read their font at run time (learner/src/plot.rs); without it they have no text.
 MB_FONT=/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf
 mb_setup_font() {

@@ -199,3 +199,89 @@ pub fn python_script(name: &str) -> PathBuf {
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
+
+/// The real router: `zenohd` 1.10.2 built by `scripts/setup` into the cache (`MINDBRIDGE_ZENOHD`).
+pub fn zenohd() -> PathBuf {
+    let path = std::env::var("MINDBRIDGE_ZENOHD").map(PathBuf::from).unwrap_or_else(|_| {
+        PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/mindbridge/zenohd/bin/zenohd")
+    });
+    assert!(
+        path.exists(),
+        "zenohd not found at {}: run scripts/setup (it builds zenohd 1.10.2)",
+        path.display()
+    );
+    path
+}
+
+/// The files of a secured cluster made the way `broker-config/README.md` says.
+pub struct SecureCluster {
+    /// `zenohd -c` this.
+    pub router: PathBuf,
+    /// `--zenoh-config` of the learner and of the actors.
+    pub learner: PathBuf,
+    pub actor: PathBuf,
+    /// `--credentials` of every process (all logins of the run).
+    pub credentials: PathBuf,
+    /// The test CA and certificates (`make-test-ca`).
+    pub certs: PathBuf,
+}
+
+/// Runs `program args`, panicking with its output unless it succeeds; returns stdout.
+pub fn run_ok(program: &Path, args: &[&str]) -> String {
+    let out =
+        Command::new(program).args(args).output().unwrap_or_else(|e| panic!("{}: {e}", program.display()));
+    assert!(
+        out.status.success(),
+        "{} {args:?} failed:\n{}{}",
+        program.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A secured cluster for run `run_id` with its router at `host:port`, as broker-config/README.md
+/// makes one: the test CA (`make-test-ca DIR/certs HOST`), the run's logins and access-control list
+/// (`learner --make-credentials DIR/secrets --router-template broker-config/router.json5`), and the
+/// placeholders ROUTER_HOST, CERTS_DIR and the listen endpoint filled in. `mtls` switches on mutual
+/// TLS in the router.
+pub fn secure_cluster(dir: &Path, run_id: &str, host: &str, port: u16, mtls: bool) -> SecureCluster {
+    let broker = Path::new(env!("CARGO_MANIFEST_DIR")).join("../broker-config");
+    let certs = dir.join("certs");
+    let secrets = dir.join("secrets");
+    run_ok(&broker.join("make-test-ca"), &[certs.to_str().unwrap(), host]);
+    let template = broker.join("router.json5");
+    let run = format!("run_id={run_id:?}");
+    run_ok(
+        &bin("learner"),
+        &[
+            "--make-credentials",
+            secrets.to_str().unwrap(),
+            "--router-template",
+            template.to_str().unwrap(),
+            "--set",
+            &run,
+        ],
+    );
+    let fill = |text: String| {
+        let text = text
+            .replace("CERTS_DIR", certs.to_str().unwrap())
+            .replace("tls/0.0.0.0:7447", &format!("tls/{host}:{port}"))
+            .replace("tls/ROUTER_HOST:7447", &format!("tls/{host}:{port}"));
+        if mtls { text.replace("enable_mtls: false", "enable_mtls: true") } else { text }
+    };
+    let router = secrets.join("router.json5");
+    std::fs::write(&router, fill(std::fs::read_to_string(&router).unwrap())).unwrap();
+    let client = |name: &str| {
+        let out = dir.join(name);
+        std::fs::write(&out, fill(std::fs::read_to_string(broker.join(name)).unwrap())).unwrap();
+        out
+    };
+    SecureCluster {
+        router,
+        learner: client("learner-client.json5"),
+        actor: client("actor-client.json5"),
+        credentials: secrets.join("credentials.toml"),
+        certs,
+    }
+}

@@ -230,7 +230,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let uid =
         Command::new("id").arg("-u").output().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-    if uid.as_deref() != Ok("0") && std::env::var_os("MINDBRIDGE_REQUIRE_NETNS").is_none() {
+    if uid.ok().as_deref() != Some("0") && std::env::var_os("MINDBRIDGE_REQUIRE_NETNS").is_none() {
         // scripts/test (CI) runs as root and sets MINDBRIDGE_REQUIRE_NETNS, so there this never skips
         say("skipped: network namespaces need root (scripts/test runs this test as root)");
         return;

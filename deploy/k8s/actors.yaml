@@ -1,0 +1,100 @@
+# The actors: a StatefulSet, so that every pod has a stable ordinal (mindbridge-actor-0, -1, ...) that the
+# entrypoint takes as its actor id (MB_ORDINAL_FROM_HOSTNAME) and so its login actor-<id>. Actors are stateless
+# (no volume) and start in parallel. Scale up to the net.max_actors of the Secret's credentials, and keep
+# --num-actors (the Ape-X exploration schedule) equal to replicas.
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: mindbridge-actor
+  labels:
+    app.kubernetes.io/name: mindbridge
+    app.kubernetes.io/component: actor
+spec:
+  serviceName: mindbridge-actors
+  replicas: 2
+  podManagementPolicy: Parallel
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: mindbridge
+      app.kubernetes.io/component: actor
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: mindbridge
+        app.kubernetes.io/component: actor
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9465"
+        prometheus.io/path: /metrics
+    spec:
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+        - name: actor
+          image: mindbridge:local
+          imagePullPolicy: IfNotPresent
+          args: ["run-actor", "--config", "/etc/mindbridge/run.toml", "--num-actors", "2"]
+          env:
+            - {name: MB_ROUTER_HOST, value: mindbridge-router}
+            - {name: MB_ORDINAL_FROM_HOSTNAME, value: "1"}
+          ports:
+            - name: metrics
+              containerPort: 9465
+          readinessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            periodSeconds: 10
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
+          resources:
+            requests: {cpu: 500m, memory: 512Mi}
+            limits: {memory: 2Gi}
+          volumeMounts:
+            - {name: secrets, mountPath: /run/secrets, readOnly: true}
+            - {name: private, mountPath: /run/mindbridge}
+            - {name: config, mountPath: /etc/mindbridge, readOnly: true}
+            - {name: tmp, mountPath: /tmp}
+      volumes:
+        - name: secrets
+          secret:
+            secretName: mindbridge-secrets
+            defaultMode: 0440
+            items:
+              - {key: credentials.toml, path: credentials.toml}
+              - {key: ca.pem, path: ca.pem}
+              - {key: actor.pem, path: actor.pem}
+              - {key: actor-key.pem, path: actor-key.pem}
+        - name: private
+          emptyDir:
+            medium: Memory
+            sizeLimit: 1Mi
+        - name: config
+          configMap:
+            name: mindbridge-run
+        - name: tmp
+          emptyDir: {}
+---
+# The actors' governing Service (headless): one DNS record per pod.
+apiVersion: v1
+kind: Service
+metadata:
+  name: mindbridge-actors
+  labels:
+    app.kubernetes.io/name: mindbridge
+    app.kubernetes.io/component: actor
+spec:
+  clusterIP: None
+  selector:
+    app.kubernetes.io/name: mindbridge
+    app.kubernetes.io/component: actor
+  ports:
+    - name: metrics
+      port: 9465
+      targetPort: metrics

@@ -575,6 +575,13 @@ fn the_default_run_refuses_strangers_and_wrong_roles() {
     wait_metric(&a0, "mindbridge_weights_version", "model=\"dqn\"", 1000.0, Duration::from_secs(20), &l.proc);
     rogue(port, run, Some(("learner", &logins["learner"])), Some(&stop), &weights);
     assert!(wait_for(Duration::from_secs(20), || (!pid_alive(pid)).then_some(())).is_some(), "no stop");
+    // a graceful stop also stops the actor the learner restarted
+    let mut l = l;
+    assert!(
+        l.proc.terminate(Duration::from_secs(30)).is_some_and(|s| s.success()),
+        "{}",
+        tail(&l.proc.output(), 30)
+    );
 }
 
 fn serial_run(dir: &Path) -> (String, String) {

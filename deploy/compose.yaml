@@ -26,7 +26,7 @@ services:
     image: *image
     command: ["run-learner", "--config", "/etc/mindbridge/run.toml"]
     depends_on: [router]
-    secrets: [credentials.toml, ca.pem, learner.pem, learner-key.pem]
+    secrets: [learner.toml, ca.pem, learner.pem, learner-key.pem]
     tmpfs: ["/run/mindbridge"]
     volumes:
       - ${MB_STACK:?set MB_STACK to the folder deploy/make-stack wrote}/run.toml:/etc/mindbridge/run.toml:ro
@@ -41,7 +41,7 @@ services:
     image: *image
     command: ["run-actor", "--config", "/etc/mindbridge/run.toml", "--num-actors", "${MB_ACTORS:-2}"]
     depends_on: [router]
-    secrets: [credentials.toml, ca.pem, actor.pem, actor-key.pem]
+    secrets: [actors.toml, ca.pem, actor.pem, actor-key.pem]
     tmpfs: ["/run/mindbridge"]
     volumes:
       - ${MB_STACK}/run.toml:/etc/mindbridge/run.toml:ro
@@ -78,7 +78,8 @@ services:
     networks: [mindbridge]
 
 secrets:
-  credentials.toml: {file: "${MB_STACK}/credentials.toml"}
+  learner.toml: {file: "${MB_STACK}/learner.toml"}
+  actors.toml: {file: "${MB_STACK}/actors.toml"}
   zenoh-users.txt: {file: "${MB_STACK}/zenoh-users.txt"}
   router.json5: {file: "${MB_STACK}/router.json5"}
   ca.pem: {file: "${MB_STACK}/ca.pem"}

@@ -67,7 +67,7 @@ spec:
             secretName: mindbridge-secrets
             defaultMode: 0440
             items:
-              - {key: credentials.toml, path: credentials.toml}
+              - {key: actors.toml, path: actors.toml}
               - {key: ca.pem, path: ca.pem}
               - {key: actor.pem, path: actor.pem}
               - {key: actor-key.pem, path: actor-key.pem}

@@ -66,7 +66,7 @@ spec:
             secretName: mindbridge-secrets
             defaultMode: 0440
             items:
-              - {key: credentials.toml, path: credentials.toml}
+              - {key: learner.toml, path: learner.toml}
               - {key: ca.pem, path: ca.pem}
               - {key: learner.pem, path: learner.pem}
               - {key: learner-key.pem, path: learner-key.pem}

@@ -4,8 +4,9 @@
 #   deploy/make-stack "$STACK" --actors 8 --router-host mindbridge-router
 #   kubectl create secret generic mindbridge-secrets --from-file="$STACK" --dry-run=client -o yaml | kubectl apply -f -
 #
-# (run.toml in that folder is not secret: it belongs in configmap.yaml.) Each pod mounts only the keys it
-# needs; the image's entrypoint copies them into a private in-memory volume with mode 0600.
+# (run.toml in that folder is not secret: it belongs in configmap.yaml; nor does credentials.toml, which holds
+# every login, belong in the cluster: delete it from the Secret.) Each pod mounts only the keys it needs (the
+# learner learner.toml, the actors actors.toml: no actor pod ever holds the learner's password); the image's entrypoint copies them into a private in-memory volume with mode 0600.
 apiVersion: v1
 kind: Secret
 metadata:
@@ -14,7 +15,8 @@ metadata:
     app.kubernetes.io/name: mindbridge
 type: Opaque
 stringData:
-  credentials.toml: "PLACEHOLDER: the run's credentials.toml from learner --make-credentials"
+  learner.toml: "PLACEHOLDER: the learner's login, learner.toml from learner --make-credentials"
+  actors.toml: "PLACEHOLDER: every actor's login (not the learner's), actors.toml from learner --make-credentials"
   zenoh-users.txt: "PLACEHOLDER: the router's dictionary from learner --make-credentials"
   router.json5: "PLACEHOLDER: router.json5 from learner --make-credentials /run/mindbridge"
   ca.pem: "PLACEHOLDER: the CA certificate"

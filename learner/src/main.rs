@@ -64,8 +64,8 @@ struct Args {
     #[arg(long)]
     insecure: bool,
     /// Instead of training: write a cluster's logins for run_id and net.max_actors actor ids into DIR
-    /// (credentials.toml, the router's zenoh-users.txt; with --router-template also router.json5
-    /// with the access-control list), then exit.
+    /// (credentials.toml with all, learner.toml, actors.toml, actors/actor-<id>.toml, the router's
+    /// zenoh-users.txt; with --router-template also router.json5 with the access-control list), then exit.
     #[arg(long, value_name = "DIR")]
     make_credentials: Option<PathBuf>,
     /// The zenohd config --make-credentials completes (broker-config/router.json5).
@@ -139,7 +139,16 @@ fn main() -> anyhow::Result<()> {
         for f in files {
             println!("  {}", f.display());
         }
-        println!("keep them private (mode 0600); give each process credentials.toml with --credentials");
+        println!(
+            "keep them private (mode 0600) and give each host only its own with --credentials: the learner \
+             {}, an actor {}/actor-<id>.toml (or {}, shared by replicas), the router {} and router.json5; \
+             {} holds every login (one host running the learner and its actors)",
+            node::security::LEARNER_FILE,
+            node::security::ACTORS_DIR,
+            node::security::ACTORS_FILE,
+            node::security::DICTIONARY_FILE,
+            node::security::CREDENTIALS_FILE
+        );
         return Ok(());
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));

@@ -29,6 +29,12 @@ use serde_json::{Value, json};
 pub const CREDENTIALS_FILE: &str = "credentials.toml";
 /// The Zenoh user/password dictionary a listener reads (same directory, same mode).
 pub const DICTIONARY_FILE: &str = "zenoh-users.txt";
+/// What `learner --make-credentials` writes for the learner's host: its login only.
+pub const LEARNER_FILE: &str = "learner.toml";
+/// ... and for actor hosts that share one secret (replicas take their ids at start): every actor's
+/// login, not the learner's. `ACTORS_DIR/actor-<id>.toml` holds one actor's.
+pub const ACTORS_FILE: &str = "actors.toml";
+pub const ACTORS_DIR: &str = "actors";
 /// The learner's user name.
 pub const LEARNER_USER: &str = "learner";
 /// Characters of a generated password (alphanumeric: about 190 bits).
@@ -62,8 +68,11 @@ pub struct ActorLogin {
 #[serde(deny_unknown_fields)]
 pub struct Credentials {
     pub run_id: String,
-    pub learner: Login,
-    #[serde(rename = "actor")]
+    /// Absent in the files an actor host gets (`actors.toml`, `actors/actor-<id>.toml`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learner: Option<Login>,
+    /// By increasing id; the ids need not be contiguous (one actor's own file has one entry).
+    #[serde(rename = "actor", default)]
     pub actors: Vec<ActorLogin>,
 }
 
@@ -81,7 +90,7 @@ impl Credentials {
     pub fn generate(run_id: &str, actors: u32) -> Credentials {
         Credentials {
             run_id: run_id.into(),
-            learner: Login { user: LEARNER_USER.into(), password: password() },
+            learner: Some(Login { user: LEARNER_USER.into(), password: password() }),
             actors: (0..actors)
                 .map(|id| ActorLogin { id, login: Login { user: actor_user(id), password: password() } })
                 .collect(),
@@ -109,9 +118,16 @@ impl Credentials {
                 a.id,
                 a.login.user
             );
-            anyhow::ensure!(a.id as usize == i, "actor entries must be ids 0, 1, 2, … in order");
+            anyhow::ensure!(
+                i == 0 || self.actors[i - 1].id < a.id,
+                "actor entries must be in increasing order of id, each id once"
+            );
         }
-        for l in std::iter::once(&self.learner).chain(self.actors.iter().map(|a| &a.login)) {
+        if let Some(l) = &self.learner {
+            anyhow::ensure!(l.user == LEARNER_USER, "the learner's user is {:?}, not {LEARNER_USER:?}", l.user);
+        }
+        anyhow::ensure!(self.learner.is_some() || !self.actors.is_empty(), "it holds no login");
+        for l in self.logins() {
             // the dictionary is `user:password` lines
             let ok = |s: &str| !s.is_empty() && !s.contains([':', '\n', '\r']);
             anyhow::ensure!(
@@ -128,7 +144,7 @@ impl Credentials {
     pub fn write(&self, path: &Path) -> anyhow::Result<()> {
         let text = format!(
             "# Zenoh logins of mindbridge run {:?}: whoever reads this file can join the run.\n\
-             # Keep it private (mode 0600). Made by the learner; actors read their own entry.\n{}",
+             # Keep it private (mode 0600). Made by the learner; each process reads its own entry.\n{}",
             self.run_id,
             toml::to_string(self).expect("credentials serialise")
         );
@@ -142,8 +158,10 @@ impl Credentials {
         if path.exists() {
             let creds = Credentials::load(&path)?;
             anyhow::ensure!(
-                creds.run_id == run_id && creds.actors.len() >= actors as usize,
-                "{} is for run {:?} with {} actor logins, not run {run_id:?} with {actors}: \
+                creds.run_id == run_id
+                    && creds.learner.is_some()
+                    && (0..actors).all(|id| creds.actor(id).is_ok()),
+                "{} is for run {:?} with {} actor logins, not run {run_id:?} with the learner's and {actors}: \
                  delete it to make new logins",
                 path.display(),
                 creds.run_id,
@@ -159,19 +177,67 @@ impl Credentials {
 
     /// Actor `id`'s login, or an error that says which ids the file admits.
     pub fn actor(&self, id: u32) -> anyhow::Result<&Login> {
-        self.actors.get(id as usize).map(|a| &a.login).ok_or_else(|| {
-            anyhow::anyhow!(
-                "the credentials of run {:?} admit actor ids 0..{}, not {id} (raise net.max_actors)",
+        match self.actors.binary_search_by_key(&id, |a| a.id) {
+            Ok(i) => Ok(&self.actors[i].login),
+            Err(_) => Err(anyhow::anyhow!(
+                "the credentials of run {:?} hold the logins of actor ids {}, not {id} \
+                 (a cluster's come from `learner --make-credentials`; raise net.max_actors for more)",
                 self.run_id,
-                self.actors.len()
+                self.id_ranges()
+            )),
+        }
+    }
+
+    /// The learner's login, or an error that says which file to use instead.
+    pub fn learner(&self) -> anyhow::Result<&Login> {
+        self.learner.as_ref().ok_or_else(|| {
+            anyhow::anyhow!(
+                "they hold no learner login (an actor host's file): give the learner \
+                 {LEARNER_FILE} or {CREDENTIALS_FILE} from `learner --make-credentials`"
             )
         })
+    }
+
+    /// Every login, the learner's first.
+    pub fn logins(&self) -> impl Iterator<Item = &Login> {
+        self.learner.iter().chain(self.actors.iter().map(|a| &a.login))
+    }
+
+    /// The actor ids, as ranges: `0..3, 7` (or `none`).
+    fn id_ranges(&self) -> String {
+        let mut parts: Vec<String> = Vec::new();
+        let mut i = 0;
+        while i < self.actors.len() {
+            let mut j = i;
+            while j + 1 < self.actors.len() && self.actors[j + 1].id == self.actors[j].id + 1 {
+                j += 1;
+            }
+            let (a, b) = (self.actors[i].id, self.actors[j].id);
+            parts.push(if a == b { a.to_string() } else { format!("{a}..{}", b + 1) });
+            i = j + 1;
+        }
+        if parts.is_empty() { "none".into() } else { parts.join(", ") }
+    }
+
+    /// The same run with only the learner's login (`learner.toml`).
+    pub fn only_learner(&self) -> Credentials {
+        Credentials { run_id: self.run_id.clone(), learner: self.learner.clone(), actors: vec![] }
+    }
+
+    /// The same run with only the actors' logins whose ids `keep` accepts (`actors.toml`,
+    /// `actors/actor-<id>.toml`): an actor host never holds the learner's password.
+    pub fn only_actors(&self, keep: impl Fn(u32) -> bool) -> Credentials {
+        Credentials {
+            run_id: self.run_id.clone(),
+            learner: None,
+            actors: self.actors.iter().filter(|a| keep(a.id)).cloned().collect(),
+        }
     }
 
     /// Zenoh's user/password dictionary: `user:password` lines.
     pub fn dictionary(&self) -> String {
         let mut out = String::new();
-        for l in std::iter::once(&self.learner).chain(self.actors.iter().map(|a| &a.login)) {
+        for l in self.logins() {
             let _ = writeln!(out, "{}:{}", l.user, l.password);
         }
         out
@@ -188,10 +254,13 @@ impl Credentials {
 /// The placeholder a router template uses for the directory `learner --make-credentials` writes.
 pub const SECRETS_DIR: &str = "SECRETS_DIR";
 
-/// What `learner --make-credentials DIR` writes for a cluster: `DIR/credentials.toml` (every login;
-/// the learner's and actors' `--credentials`), `DIR/zenoh-users.txt` (the router's dictionary) and,
-/// from a router template, `DIR/router.json5`: the template with `SECRETS_DIR` replaced by `DIR`
-/// and the run's access-control list added. Refuses to overwrite existing logins.
+/// What `learner --make-credentials DIR` writes for a cluster, every file mode 0600:
+/// `DIR/credentials.toml` (every login: for one host that runs the learner and its actors),
+/// `DIR/learner.toml` (the learner's login only), `DIR/actors.toml` (every actor's, not the
+/// learner's: a secret shared by actor replicas), `DIR/actors/actor-<id>.toml` (one actor's),
+/// `DIR/zenoh-users.txt` (the router's dictionary) and, from a router template, `DIR/router.json5`:
+/// the template with `SECRETS_DIR` replaced by `DIR` and the run's access-control list added.
+/// Refuses to overwrite existing logins.
 pub fn make_cluster(
     dir: &Path,
     run_id: &str,
@@ -210,6 +279,14 @@ pub fn make_cluster(
     let creds = Credentials::generate(run_id, actors);
     let mut written = vec![creds_path.clone()];
     creds.write(&creds_path)?;
+    for (name, part) in [(LEARNER_FILE, creds.only_learner()), (ACTORS_FILE, creds.only_actors(|_| true))] {
+        part.write(&dir.join(name))?;
+        written.push(dir.join(name));
+    }
+    for id in 0..actors {
+        creds.only_actors(|a| a == id).write(&dir.join(ACTORS_DIR).join(format!("{}.toml", actor_user(id))))?;
+    }
+    written.push(dir.join(ACTORS_DIR));
     written.push(creds.write_dictionary(&dir)?);
     if let Some(template) = router_template {
         let text = std::fs::read_to_string(template)
@@ -421,10 +498,11 @@ pub fn client(
         path.display(),
         creds.run_id
     );
-    Ok(Security::Login(match role {
-        Role::Learner => creds.learner.clone(),
-        Role::Actor(id) => creds.actor(id)?.clone(),
-    }))
+    let login = match role {
+        Role::Learner => creds.learner(),
+        Role::Actor(id) => creds.actor(id),
+    };
+    Ok(Security::Login(login.with_context(|| format!("the credentials file {}", path.display()))?.clone()))
 }
 
 /// Whether a Zenoh config (a `--zenoh-config` file) logs in or checks logins by itself.
@@ -582,7 +660,8 @@ mod tests {
         let c = Credentials::generate("run-1", 3);
         assert_eq!(c.actors.len(), 3);
         assert_ne!(c.actor(0).unwrap().password, c.actor(1).unwrap().password);
-        assert_eq!(c.learner.password.len(), PASSWORD_LEN);
+        let learner = c.learner().unwrap().clone();
+        assert_eq!(learner.password.len(), PASSWORD_LEN);
         c.write(&path).unwrap();
         assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
         assert_eq!(Credentials::load(&path).unwrap(), c);
@@ -591,15 +670,15 @@ mod tests {
         let err = Credentials::load_or_create(dir.path(), "run-2", 2).unwrap_err().to_string();
         assert!(err.contains("delete it"), "{err}");
         let err = c.actor(3).unwrap_err().to_string();
-        assert!(err.contains("0..3") && err.contains("net.max_actors"), "{err}");
+        assert!(err.contains("ids 0..3,") && err.contains("net.max_actors"), "{err}");
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
         let err = Credentials::load(&path).unwrap_err().to_string();
         assert!(err.contains("chmod 600"), "{err}");
         // the Debug form never shows a password
-        assert!(!format!("{c:?}").contains(&c.learner.password));
+        assert!(!format!("{c:?}").contains(&learner.password));
         let dict = c.dictionary();
         assert_eq!(dict.lines().count(), 4);
-        assert!(dict.starts_with(&format!("learner:{}\n", c.learner.password)));
+        assert!(dict.starts_with(&format!("learner:{}\n", learner.password)));
     }
 
     #[test]
@@ -655,7 +734,7 @@ mod tests {
         let out = dir.path().join("secrets");
         let template = Path::new(env!("CARGO_MANIFEST_DIR")).join("../broker-config/router.json5");
         let files = make_cluster(&out, "r", 3, Some(&template)).unwrap();
-        assert_eq!(files.len(), 3);
+        assert_eq!(files.len(), 6, "{files:?}");
         let router = std::fs::read_to_string(out.join("router.json5")).unwrap();
         let cfg = zenoh::Config::from_json5(&router).unwrap();
         assert_eq!(cfg.get_json("access_control/enabled").unwrap(), "true");
@@ -663,6 +742,22 @@ mod tests {
         assert!(dict.contains(&out.display().to_string()) && dict.contains(DICTIONARY_FILE), "{dict}");
         let creds = Credentials::load(&out.join(CREDENTIALS_FILE)).unwrap();
         assert_eq!(creds.actors.len(), 3);
+        // each host gets only its own: the learner's file has no actor's login, no actor file the learner's
+        let learner = Credentials::load(&out.join(LEARNER_FILE)).unwrap();
+        assert_eq!((learner.learner(), learner.actors.len()), (creds.learner(), 0));
+        let actors = Credentials::load(&out.join(ACTORS_FILE)).unwrap();
+        assert_eq!((&actors.learner, &actors.actors), (&None, &creds.actors));
+        let one = Credentials::load(&out.join(ACTORS_DIR).join("actor-2.toml")).unwrap();
+        assert_eq!(one.actor(2).unwrap(), creds.actor(2).unwrap());
+        let err = one.actor(1).unwrap_err().to_string();
+        assert!(err.contains("actor ids 2, not 1"), "{err}");
+        let join = crate::net::Join::File("unused".into());
+        let path = out.join(ACTORS_DIR).join("actor-2.toml");
+        assert!(matches!(client(false, Some(&path), "r", Role::Actor(2), &join), Ok(Security::Login(_))));
+        let err = format!("{:#}", client(false, Some(&path), "r", Role::Learner, &join).unwrap_err());
+        assert!(err.contains("no learner login") && err.contains(LEARNER_FILE), "{err}");
+        let err = format!("{:#}", client(false, Some(&path), "r", Role::Actor(0), &join).unwrap_err());
+        assert!(err.contains("actor-2.toml") && err.contains("not 0"), "{err}");
         // never over existing logins
         let err = make_cluster(&out, "r", 3, None).unwrap_err().to_string();
         assert!(err.contains("delete it yourself"), "{err}");

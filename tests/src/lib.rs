@@ -220,8 +220,12 @@ pub struct SecureCluster {
     /// `--zenoh-config` of the learner and of the actors.
     pub learner: PathBuf,
     pub actor: PathBuf,
-    /// `--credentials` of every process (all logins of the run).
+    /// `--credentials` with every login of the run (one host running the learner and its actors).
     pub credentials: PathBuf,
+    /// `--credentials` of the learner's host: its login only.
+    pub learner_credentials: PathBuf,
+    /// Where the secrets are: `actors/actor-<id>.toml` is the `--credentials` of actor `id`'s host.
+    pub secrets: PathBuf,
     /// The test CA and certificates (`make-test-ca`).
     pub certs: PathBuf,
 }
@@ -282,6 +286,15 @@ pub fn secure_cluster(dir: &Path, run_id: &str, host: &str, port: u16, mtls: boo
         learner: client("learner-client.json5"),
         actor: client("actor-client.json5"),
         credentials: secrets.join("credentials.toml"),
+        learner_credentials: secrets.join("learner.toml"),
+        secrets,
         certs,
+    }
+}
+
+impl SecureCluster {
+    /// `--credentials` of actor `id`'s host: that actor's login only.
+    pub fn actor_credentials(&self, id: u32) -> PathBuf {
+        self.secrets.join("actors").join(format!("actor-{id}.toml"))
     }
 }

@@ -206,10 +206,16 @@ fn rogue(net: &Net, router: &str, run: &str, extra: &[String]) -> serde_json::Va
     serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("rogue output {text:?}: {e}"))
 }
 
-fn login_args(creds: &Path, user: &str) -> Vec<String> {
+/// The logins in a credentials file (the learner's first, when it holds one).
+fn logins(creds: &Path) -> Vec<toml::Value> {
     let v: toml::Value = toml::from_str(&std::fs::read_to_string(creds).unwrap()).unwrap();
-    let all = std::iter::once(&v["learner"]).chain(v["actor"].as_array().unwrap());
-    let l = all.into_iter().find(|l| l["user"].as_str() == Some(user)).expect("a login");
+    let actors = v.get("actor").and_then(|a| a.as_array()).cloned().unwrap_or_default();
+    v.get("learner").cloned().into_iter().chain(actors).collect()
+}
+
+/// `--user USER --password P` for the rogue client, P read from the credentials file `creds`.
+fn login_args(creds: &Path, user: &str) -> Vec<String> {
+    let l = logins(creds).into_iter().find(|l| l["user"].as_str() == Some(user)).expect("a login");
     vec!["--user".into(), user.into(), "--password".into(), l["password"].as_str().unwrap().into()]
 }
 
@@ -249,6 +255,13 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         net.prefix
     ));
     let c = secure_cluster(&dir, run, &router_ip, 7447, true);
+    let learner_password = login_args(&c.credentials, "learner").pop().unwrap();
+    for id in 0..2 {
+        let own = std::fs::read_to_string(c.actor_credentials(id)).unwrap();
+        assert!(!own.contains(&learner_password), "actor host {id} would hold the learner's password");
+        assert_eq!(logins(&c.actor_credentials(id)).len(), 1, "actor host {id} holds others' logins");
+    }
+    say("secrets: the learner host gets learner.toml, each actor host only its own actors/actor-<id>.toml");
     say("router: zenohd with TLS, mutual TLS, user/password logins and the run's access-control list");
     let router_args = vec!["-c".to_string(), c.router.display().to_string()];
     let mut router = net.spawn("router", &zenohd(), &router_args, &dir.join("zenohd.log"));
@@ -269,7 +282,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         "--zenoh-config".into(),
         c.learner.display().to_string(),
         "--credentials".into(),
-        c.credentials.display().to_string(),
+        c.learner_credentials.display().to_string(),
         "--metrics-addr".into(),
         format!("127.0.0.1:{LEARNER_PORT}"),
     ];
@@ -285,7 +298,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
                 "--zenoh-config".into(),
                 c.actor.display().to_string(),
                 "--credentials".into(),
-                c.credentials.display().to_string(),
+                c.actor_credentials(id).display().to_string(),
                 "--config".into(),
                 config.display().to_string(),
                 "--id".into(),
@@ -423,7 +436,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
 
     // 4. rogue clients from the rogue host
     let weights = dir.join("weights.bin");
-    let with_learner = [login_args(&c.credentials, "learner"), tls_args(&c.certs, "learner")].concat();
+    let with_learner = [login_args(&c.learner_credentials, "learner"), tls_args(&c.certs, "learner")].concat();
     let mut args = with_learner.clone();
     args.extend(["--dump-weights".into(), weights.display().to_string()]);
     let r = rogue(&net, &router_ip, run, &args);
@@ -444,7 +457,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         &net,
         &router_ip,
         run,
-        &[login_args(&c.credentials, "actor-1"), tls_args(&c.certs, "actor"), attack.clone()].concat(),
+        &[login_args(&c.actor_credentials(1), "actor-1"), tls_args(&c.certs, "actor"), attack.clone()].concat(),
     );
     assert_eq!(r["connected"], true, "{r}");
     assert_eq!((r["experience"].as_u64(), r["stats"].as_u64()), (Some(0), Some(0)), "{r}");
@@ -463,7 +476,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     );
     let mut cross = tls_args(&other, "actor");
     cross[1] = c.certs.join("ca.pem").display().to_string(); // it trusts the router, but its own certificate is foreign
-    let r = rogue(&net, &router_ip, run, &[login_args(&c.credentials, "actor-1"), cross, attack].concat());
+    let r = rogue(&net, &router_ip, run, &[login_args(&c.actor_credentials(1), "actor-1"), cross, attack].concat());
     assert_eq!(r["connected"], false, "a client certificate from another CA: {r}");
     say(&format!(
         "rogue 3, a valid login with a client certificate from another CA: refused by mutual TLS ({})",

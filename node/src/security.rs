@@ -124,7 +124,11 @@ impl Credentials {
             );
         }
         if let Some(l) = &self.learner {
-            anyhow::ensure!(l.user == LEARNER_USER, "the learner's user is {:?}, not {LEARNER_USER:?}", l.user);
+            anyhow::ensure!(
+                l.user == LEARNER_USER,
+                "the learner's user is {:?}, not {LEARNER_USER:?}",
+                l.user
+            );
         }
         anyhow::ensure!(self.learner.is_some() || !self.actors.is_empty(), "it holds no login");
         for l in self.logins() {
@@ -284,7 +288,9 @@ pub fn make_cluster(
         written.push(dir.join(name));
     }
     for id in 0..actors {
-        creds.only_actors(|a| a == id).write(&dir.join(ACTORS_DIR).join(format!("{}.toml", actor_user(id))))?;
+        creds
+            .only_actors(|a| a == id)
+            .write(&dir.join(ACTORS_DIR).join(format!("{}.toml", actor_user(id))))?;
     }
     written.push(dir.join(ACTORS_DIR));
     written.push(creds.write_dictionary(&dir)?);
@@ -744,7 +750,7 @@ mod tests {
         assert_eq!(creds.actors.len(), 3);
         // each host gets only its own: the learner's file has no actor's login, no actor file the learner's
         let learner = Credentials::load(&out.join(LEARNER_FILE)).unwrap();
-        assert_eq!((learner.learner(), learner.actors.len()), (creds.learner(), 0));
+        assert_eq!((learner.learner().unwrap(), learner.actors.len()), (creds.learner().unwrap(), 0));
         let actors = Credentials::load(&out.join(ACTORS_FILE)).unwrap();
         assert_eq!((&actors.learner, &actors.actors), (&None, &creds.actors));
         let one = Credentials::load(&out.join(ACTORS_DIR).join("actor-2.toml")).unwrap();

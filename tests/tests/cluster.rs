@@ -436,7 +436,8 @@ fn three_hosts_in_network_namespaces_survive_faults() {
 
     // 4. rogue clients from the rogue host
     let weights = dir.join("weights.bin");
-    let with_learner = [login_args(&c.learner_credentials, "learner"), tls_args(&c.certs, "learner")].concat();
+    let with_learner =
+        [login_args(&c.learner_credentials, "learner"), tls_args(&c.certs, "learner")].concat();
     let mut args = with_learner.clone();
     args.extend(["--dump-weights".into(), weights.display().to_string()]);
     let r = rogue(&net, &router_ip, run, &args);
@@ -457,7 +458,8 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         &net,
         &router_ip,
         run,
-        &[login_args(&c.actor_credentials(1), "actor-1"), tls_args(&c.certs, "actor"), attack.clone()].concat(),
+        &[login_args(&c.actor_credentials(1), "actor-1"), tls_args(&c.certs, "actor"), attack.clone()]
+            .concat(),
     );
     assert_eq!(r["connected"], true, "{r}");
     assert_eq!((r["experience"].as_u64(), r["stats"].as_u64()), (Some(0), Some(0)), "{r}");
@@ -476,7 +478,12 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     );
     let mut cross = tls_args(&other, "actor");
     cross[1] = c.certs.join("ca.pem").display().to_string(); // it trusts the router, but its own certificate is foreign
-    let r = rogue(&net, &router_ip, run, &[login_args(&c.actor_credentials(1), "actor-1"), cross, attack].concat());
+    let r = rogue(
+        &net,
+        &router_ip,
+        run,
+        &[login_args(&c.actor_credentials(1), "actor-1"), cross, attack].concat(),
+    );
     assert_eq!(r["connected"], false, "a client certificate from another CA: {r}");
     say(&format!(
         "rogue 3, a valid login with a client certificate from another CA: refused by mutual TLS ({})",

@@ -243,7 +243,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
     let (mut inserting, mut last_pace) = (true, Instant::now());
-    let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, BTreeSet::<u32>::new());
+    let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, Alive::new());
     let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
     let reason;
     loop {
@@ -285,16 +285,11 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         }
         while let Ok(Some(sample)) = alive_sub.try_recv() {
             if let Some(id) = proto::actor_from_key(sample.key_expr().as_str()) {
-                match sample.kind() {
-                    SampleKind::Put => alive.insert(id),
-                    SampleKind::Delete => {
-                        tracing::warn!(actor = id, "actor left (liveliness token gone)");
-                        alive.remove(&id)
-                    }
-                };
+                alive.event(id, sample.kind() == SampleKind::Put);
             }
-            learner.metrics.actors_alive.set(alive.len() as i64);
         }
+        alive.resync(&session, &keys);
+        learner.metrics.actors_alive.set(alive.ids.len() as i64);
         if let Some(launcher) = launcher.as_mut() {
             let n = launcher.supervise();
             learner.metrics.actor_restarts.inc_by(n as u64);
@@ -332,7 +327,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                 records.episodes(),
                 records.median_recent(),
                 c.version,
-                alive.len(),
+                alive.ids.len(),
                 learner.replay.len(),
                 c.wm_updates,
                 c.bridge_updates,
@@ -364,4 +359,72 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         run_dir.join("returns.png").display()
     );
     Ok(())
+}
+
+/// The actors that hold a liveliness token. Kept from the liveliness subscriber's events, and
+/// replaced every [`Alive::RESYNC`] by the answer of a liveliness query, so that an event Zenoh
+/// never delivered (seen through a router that closed a cut actor's session: the token's delete
+/// arrived late and under another id) leaves the count wrong for seconds, not for the rest of the
+/// run (DECISIONS 78).
+struct Alive {
+    ids: BTreeSet<u32>,
+    query: Option<(zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>, BTreeSet<u32>)>,
+    next: Instant,
+}
+
+impl Alive {
+    const RESYNC: Duration = Duration::from_secs(2);
+
+    fn new() -> Alive {
+        Alive { ids: BTreeSet::new(), query: None, next: Instant::now() + Alive::RESYNC }
+    }
+
+    fn event(&mut self, id: u32, put: bool) {
+        // a query under way may have answered before this event: its answer must include it
+        if let Some((_, seen)) = self.query.as_mut() {
+            if put {
+                seen.insert(id);
+            } else {
+                seen.remove(&id);
+            }
+        }
+        if put {
+            self.ids.insert(id);
+        } else if self.ids.remove(&id) {
+            tracing::warn!(actor = id, "actor left (liveliness token gone)");
+        }
+    }
+
+    /// Starts a liveliness query when one is due; takes its answer once Zenoh has finished it.
+    fn resync(&mut self, session: &zenoh::Session, keys: &Keys) {
+        if self.query.is_none() && Instant::now() >= self.next {
+            self.next = Instant::now() + Alive::RESYNC;
+            match session.liveliness().get(keys.actors_all()).timeout(Alive::RESYNC / 2).wait() {
+                Ok(rx) => self.query = Some((rx, BTreeSet::new())),
+                Err(e) => tracing::debug!("liveliness query: {e}"),
+            }
+        }
+        let Some((rx, seen)) = self.query.as_mut() else { return };
+        loop {
+            match rx.try_recv() {
+                Ok(Some(reply)) => {
+                    if let Ok(sample) = reply.result()
+                        && let Some(id) = proto::actor_from_key(sample.key_expr().as_str())
+                    {
+                        seen.insert(id);
+                    }
+                }
+                Ok(None) => return,
+                Err(_) => break, // the query is finished
+            }
+        }
+        let (_, seen) = self.query.take().expect("a query");
+        for id in self.ids.difference(&seen) {
+            tracing::warn!(actor = id, "actor left (its liveliness token is gone from the query's answer)");
+        }
+        for id in seen.difference(&self.ids) {
+            tracing::info!(actor = id, "actor alive (seen by the liveliness query)");
+        }
+        self.ids = seen;
+    }
 }

@@ -342,11 +342,18 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     std::thread::sleep(Duration::from_secs(30).saturating_sub(cut_at.elapsed()));
     let steps_cut = am(1, "mindbridge_env_steps_total", "").unwrap();
     net.restore("actor1");
+    // Whether the learner sees the actor leave depends on whether the router's session to it ends
+    // within the cut: zenohd closes it once its queue to the actor stays full for 5 s, but a write
+    // stuck on the dead TCP connection can hold the close until the link comes back (DECISIONS 78).
+    // Not a requirement of the fault; the recovery below is.
     say(&format!(
-        "  during the cut: the learner {} actor1 leave; actor1 stepped on its last weights ({steps_before} → {steps_cut} env steps)",
-        if dropped.is_some() { "saw" } else { "did not see" }
+        "  during the cut: {}; actor1 stepped on its last weights ({steps_before} → {steps_cut} env steps)",
+        if dropped.is_some() {
+            "the learner saw actor1 leave"
+        } else {
+            "the learner did not see actor1 leave (the router still held its session)"
+        }
     ));
-    assert!(dropped.is_some(), "the learner never noticed actor1's cut link");
     assert!(steps_cut > steps_before + 50.0, "actor1 stopped stepping without its link");
     say("  link restored");
     wait_value(

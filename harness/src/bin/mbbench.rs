@@ -110,6 +110,10 @@ struct Args {
     /// stdout and the tables to stderr).
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
+    /// Transport without logins and access control (`--insecure`'s sessions): what security costs,
+    /// against a run without this flag.
+    #[arg(long)]
+    insecure_transport: bool,
 }
 
 /// Experience batch shapes (E streams × T steps) of the transport table; views and plans are the
@@ -147,7 +151,7 @@ fn main() -> anyhow::Result<()> {
     machine_facts(&mut rep, secs, args.quick)?;
     let part = |name: &str| args.only.is_empty() || args.only.iter().any(|p| p == name);
     if part("transport") {
-        transport(&mut rep, secs)?;
+        transport(&mut rep, secs, args.insecure_transport)?;
     }
     if part("actor") {
         actor_inference(&mut rep, secs, if args.quick { 2_000 } else { WARM_ENV_STEPS })?;
@@ -314,7 +318,7 @@ struct Link {
 }
 
 impl Link {
-    fn open(keys: &Keys) -> anyhow::Result<Link> {
+    fn open(keys: &Keys, insecure: bool) -> anyhow::Result<Link> {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
         // secured as the embedded default is (SPEC §6): logins checked, the access-control list
@@ -322,8 +326,10 @@ impl Link {
         let secrets = std::env::temp_dir().join(format!("mbbench-secrets-{}-{port}", std::process::id()));
         let creds = Credentials::generate(keys.run(), ACTOR_ID + 1);
         let dictionary = creds.write_dictionary(&secrets)?;
-        let guard =
-            Security::Guard { dictionary: dictionary.clone(), acl: node::security::acl(keys, ACTOR_ID + 1) };
+        let guard = match insecure {
+            true => Security::Insecure,
+            false => Security::Guard { dictionary, acl: node::security::acl(keys, ACTOR_ID + 1) },
+        };
         let sub_session = node::net::open(&Join::Listen(vec![endpoint.clone()]), &guard)?;
         let _ = std::fs::remove_dir_all(&secrets);
         let subscriber = sub_session
@@ -331,7 +337,10 @@ impl Link {
             .with(FifoChannel::new(256))
             .wait()
             .map_err(|e| anyhow!("declaring the benchmark subscriber: {e}"))?;
-        let login = Security::Login(creds.actor(ACTOR_ID)?.clone());
+        let login = match insecure {
+            true => Security::Insecure,
+            false => Security::Login(creds.actor(ACTOR_ID)?.clone()),
+        };
         let pub_session = node::net::open(&Join::Connect(vec![endpoint]), &login)?;
         let publisher = pub_session
             .declare_publisher(keys.experience(ACTOR_ID))
@@ -489,12 +498,13 @@ where
     })
 }
 
-fn transport(rep: &mut Report, secs: f64) -> anyhow::Result<()> {
+fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> {
     // the joint protocol's batches (no shipped beliefs), as this table has always measured
     let cfg = config(Protocol::Joint);
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow!("run id: {e}"))?;
-    eprintln!("[mbbench] 1. transport: opening two Zenoh sessions over TCP loopback");
-    let link = Link::open(&keys)?;
+    let how = if insecure { "without logins or access control (--insecure-transport)" } else { "secured" };
+    eprintln!("[mbbench] 1. transport: opening two Zenoh sessions over TCP loopback, {how}");
+    let link = Link::open(&keys, insecure)?;
     let mut learner = Learner::new(&cfg, Device::Cpu)?;
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut seq = 0u64; // one increasing sequence across all transfers: the learner counts gaps

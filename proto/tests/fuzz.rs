@@ -404,3 +404,25 @@ fn a_declared_trillion_element_vector_fails_fast() {
     }
     println!("2^40-element claims rejected in {:?} in all", start.elapsed());
 }
+
+/// Every input of the coverage-guided campaigns' kept corpus (`fuzz/corpus/<target>/`, made by
+/// `scripts/fuzz`) through all four decoders, under the same checks: the regression suite of what
+/// libFuzzer found interesting. Fails if the corpus is missing, so it cannot pass by reading nothing.
+#[test]
+fn the_kept_fuzz_corpus_replays() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus");
+    let mut f = Fuzz::new(15);
+    for target in ["experience", "weights", "report", "control"] {
+        let dir = root.join(target);
+        let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        let (mut n, mut accepted) = (0, 0);
+        for entry in entries {
+            let input = std::fs::read(entry.unwrap().path()).unwrap();
+            accepted += f.case(&input).is_some() as usize;
+            n += 1;
+        }
+        assert!(n >= 4, "{}: {n} inputs; run scripts/fuzz to make the corpus", dir.display());
+        assert!(accepted >= 1, "{}: no input of {n} decodes: the corpus lost its valid seeds", dir.display());
+        println!("{target}: {n} corpus inputs replayed, {accepted} decode");
+    }
+}

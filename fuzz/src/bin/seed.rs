@@ -1,0 +1,30 @@
+//! Writes the seed inputs of every fuzz target into `DIR/<target>/`: valid encodings of the sample
+//! messages (`proto::sample`), so that a campaign starts from real structure.
+//!
+//!     cargo run --release --bin seed -- fuzz/corpus
+
+use std::path::PathBuf;
+
+use proto::{BatchShape, ControlCommand, ModelId, encode, sample};
+
+fn main() -> std::io::Result<()> {
+    let dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "corpus".into()));
+    let small = BatchShape { num_envs: 2, steps: 3, view_size: 3, horizon: 2, belief_dim: 0 };
+    let seeds: Vec<(&str, Vec<u8>)> = vec![
+        ("experience", encode(&sample::experience(sample::TINY, 1))),
+        ("experience", encode(&sample::experience(small, 2))),
+        ("weights", encode(&sample::weights(ModelId::WorldModel, 64, 3))),
+        ("weights", encode(&sample::weights(ModelId::Dqn, 10, 4))),
+        ("report", encode(&sample::hello(5))),
+        ("report", encode(&sample::stats(3, 6))),
+        ("control", encode(&sample::control(ControlCommand::Stop))),
+        ("control", encode(&sample::control(ControlCommand::Resume))),
+    ];
+    for (i, (target, bytes)) in seeds.iter().enumerate() {
+        let d = dir.join(target);
+        std::fs::create_dir_all(&d)?;
+        std::fs::write(d.join(format!("seed-{i}")), bytes)?;
+    }
+    println!("wrote {} seeds into {}", seeds.len(), dir.display());
+    Ok(())
+}

@@ -364,6 +364,9 @@ fn raw_client(port: u16, run_dir: &Path, user: &str) -> zenoh::Session {
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
         ("connect/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        // the learner may still be opening its listener (its metrics endpoint comes first): retry
+        // for up to 30 s, as an actor does, instead of a client's default single attempt
+        ("connect/timeout_ms", "30000".into()),
         ("scouting/multicast/enabled", "false".into()),
         ("transport/auth/usrpwd/user", format!("{user:?}")),
         ("transport/auth/usrpwd/password", format!("{password:?}")),

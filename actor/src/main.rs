@@ -57,13 +57,8 @@ fn main() -> anyhow::Result<()> {
         (None, false) => Join::Connect(args.connect.clone()),
         (None, true) => Join::Connect(vec![cfg.net.listen.clone()]),
     };
-    let beside_config = args
-        .run
-        .config
-        .as_ref()
-        .and_then(|c| c.parent())
-        .map(|d| d.join(node::security::CREDENTIALS_FILE))
-        .filter(|p| p.exists());
+    let beside_config =
+        args.run.config.as_ref().and_then(|c| c.parent()).and_then(node::security::credentials_in);
     let credentials = args.credentials.clone().or(beside_config);
     let security = node::security::client(
         args.insecure,

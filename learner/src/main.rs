@@ -90,10 +90,7 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
     let target = proto::CtlTarget::parse(&args.ctl_target)
         .ok_or_else(|| anyhow::anyhow!("--ctl-target {:?}: use `all` or an actor id", args.ctl_target))?;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
-    let credentials = args
-        .credentials
-        .clone()
-        .or_else(|| Some(run_dir.join(node::security::CREDENTIALS_FILE)).filter(|p| p.exists()));
+    let credentials = args.credentials.clone().or_else(|| node::security::credentials_in(&run_dir));
     let security = node::security::client(
         args.insecure,
         credentials.as_deref(),

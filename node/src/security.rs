@@ -27,6 +27,12 @@ use serde_json::{Value, json};
 
 /// The credentials file's name in a run directory.
 pub const CREDENTIALS_FILE: &str = "credentials.toml";
+/// `DIR/credentials.toml` if it exists: the default `--credentials` of a process that knows its
+/// run directory (`learner --send-ctl`) or its run config's (an actor started by hand).
+pub fn credentials_in(dir: &Path) -> Option<PathBuf> {
+    Some(dir.join(CREDENTIALS_FILE)).filter(|p| p.exists())
+}
+
 /// The Zenoh user/password dictionary a listener reads (same directory, same mode).
 pub const DICTIONARY_FILE: &str = "zenoh-users.txt";
 /// What `learner --make-credentials` writes for the learner's host: its login only.
@@ -281,9 +287,12 @@ pub fn make_cluster(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let dir = std::path::absolute(dir)?;
     let creds = Credentials::generate(run_id, actors);
-    let mut written = vec![creds_path.clone()];
-    creds.write(&creds_path)?;
-    for (name, part) in [(LEARNER_FILE, creds.only_learner()), (ACTORS_FILE, creds.only_actors(|_| true))] {
+    let mut written = Vec::new();
+    for (name, part) in [
+        (CREDENTIALS_FILE, creds.clone()),
+        (LEARNER_FILE, creds.only_learner()),
+        (ACTORS_FILE, creds.only_actors(|_| true)),
+    ] {
         part.write(&dir.join(name))?;
         written.push(dir.join(name));
     }

@@ -181,18 +181,14 @@ pub fn small_run(run_id: &str) -> Vec<String> {
     .collect()
 }
 
-/// The Python of the reference venv (`scripts/setup` makes it; `MINDBRIDGE_PYTHON` names it).
+/// The Python of the reference venv (`gridworld::reference::python`, panicking with its advice).
 pub fn python() -> PathBuf {
-    let path = std::env::var_os("MINDBRIDGE_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/mindbridge/venv/bin/python")
-    });
-    assert!(path.exists(), "the reference venv's python {} is missing: run scripts/setup", path.display());
-    path
+    gridworld::reference::python().unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// A script of the repository's `python/` folder.
 pub fn python_script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../python").join(name)
+    gridworld::reference::scripts_dir().join(name)
 }
 
 /// Lowercase hex of `bytes` (for passing an encoded message on a command line).

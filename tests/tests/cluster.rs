@@ -47,6 +47,18 @@ fn wait_value(
     })
 }
 
+/// The flags of a learner that is a client of the router: its run directory, Zenoh config and
+/// credentials, and the small run's settings.
+fn cluster_learner(run_dir: &Path, zenoh_config: &Path, credentials: &Path, run: &str) -> Vec<String> {
+    let mut args: Vec<String> = ["--run-dir", "--zenoh-config", "--credentials"]
+        .into_iter()
+        .zip([run_dir, zenoh_config, credentials])
+        .flat_map(|(flag, path)| [flag.to_string(), path.display().to_string()])
+        .collect();
+    args.extend(small_run(run));
+    args
+}
+
 #[test]
 fn secured_cluster_on_loopback() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -61,18 +73,8 @@ fn secured_cluster_on_loopback() {
     // learner and its two actors are all clients of the router (no peer listens anywhere); the
     // local actors get the learner's --credentials and the actor-side config
     let run_dir = dir.join("run");
-    let mut args: Vec<String> = vec![
-        "--run-dir".into(),
-        run_dir.display().to_string(),
-        "--zenoh-config".into(),
-        c.learner.display().to_string(),
-        "--credentials".into(),
-        c.credentials.display().to_string(),
-        "--actors".into(),
-        "2".into(),
-        "--fresh".into(),
-    ];
-    args.extend(small_run(run));
+    let mut args = cluster_learner(&run_dir, &c.learner, &c.credentials, run);
+    args.extend(["--actors".into(), "2".into(), "--fresh".into()]);
     let mut l = Proc::spawn(&bin("learner"), &args, &dir.join("learner.log"));
     let metrics = read_endpoint(&run_dir.join("endpoints/learner"), STARTUP).expect("learner endpoint");
     let m = |name: &'static str, labels: &'static str| {
@@ -276,17 +278,8 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     );
 
     let run_dir = dir.join("run");
-    let mut learner_args: Vec<String> = vec![
-        "--run-dir".into(),
-        run_dir.display().to_string(),
-        "--zenoh-config".into(),
-        c.learner.display().to_string(),
-        "--credentials".into(),
-        c.learner_credentials.display().to_string(),
-        "--metrics-addr".into(),
-        format!("127.0.0.1:{LEARNER_PORT}"),
-    ];
-    learner_args.extend(small_run(run));
+    let mut learner_args = cluster_learner(&run_dir, &c.learner, &c.learner_credentials, run);
+    learner_args.extend(["--metrics-addr".into(), format!("127.0.0.1:{LEARNER_PORT}")]);
     let mut fresh = learner_args.clone();
     fresh.push("--fresh".into());
     let mut learner = net.spawn("learner", &bin("learner"), &fresh, &dir.join("learner-1.log"));

@@ -197,6 +197,13 @@ impl ActorCore {
         }
     }
 
+    /// Makes the next batch carry sequence number `next` (a restarted actor continues its
+    /// ledger's sequence, [`crate::ledger`]).
+    pub fn continue_sequence(&mut self, next: u64) {
+        self.seq = next;
+        self.batch.seq = next;
+    }
+
     /// Seals the full batch and starts the next one with its last observation.
     fn finish_batch(&mut self) -> ExperienceBatch {
         let mut next = empty_batch(&self.cfg, self.id, self.seq + 1);

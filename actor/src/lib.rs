@@ -5,6 +5,7 @@
 //! and moves bytes.
 
 pub mod core;
+pub mod ledger;
 pub mod model_set;
 pub mod run;
 

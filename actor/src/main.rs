@@ -43,6 +43,11 @@ struct Args {
     /// Stop after this many batched steps (0 = until stopped).
     #[arg(long, default_value_t = 0)]
     max_steps: u64,
+    /// The sequence ledger (actor/src/ledger.rs): the last experience batch's sequence number, kept
+    /// so that this actor restarted continues its sequence and the learner counts the batches in
+    /// flight at a crash as lost. `learner --actors N` gives its actors RUN_DIR/ledger/actor-<id>.seq.
+    #[arg(long, value_name = "FILE")]
+    seq_file: Option<PathBuf>,
     /// Log JSON lines instead of text.
     #[arg(long)]
     log_json: bool,
@@ -76,6 +81,7 @@ fn main() -> anyhow::Result<()> {
         metrics_addr: args.metrics_addr,
         max_steps: args.max_steps,
         metrics_file: args.metrics_file,
+        seq_file: args.seq_file,
     };
     run(cfg, opts)
 }

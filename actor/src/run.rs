@@ -27,6 +27,7 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
 use crate::core::ActorCore;
+use crate::ledger::Ledger;
 
 /// Options of one actor process beyond the run config.
 #[derive(Clone, Debug)]
@@ -42,6 +43,8 @@ pub struct ActorOptions {
     pub max_steps: u64,
     /// Where to write the bound metrics address (the launching learner reads it).
     pub metrics_file: Option<std::path::PathBuf>,
+    /// The sequence ledger ([`crate::ledger`]); without one a restarted actor starts at 0.
+    pub seq_file: Option<std::path::PathBuf>,
 }
 
 /// The actor's metrics.
@@ -137,6 +140,17 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let mut core = ActorCore::new(&cfg, opts.id, opts.num_actors, device).context("building the actor")?;
+    let ledger = match &opts.seq_file {
+        Some(path) => {
+            let (ledger, next) = Ledger::open(path)?;
+            if next > 0 {
+                tracing::info!(actor = opts.id, next, "continuing the experience sequence of the ledger");
+            }
+            core.continue_sequence(next);
+            Some(ledger)
+        }
+        None => None,
+    };
     let session = node::net::open(&opts.join, &opts.security)?;
     let limits = Limits::default();
     let _token = session
@@ -266,6 +280,9 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             // the encoded buffer moves into the put (no copy); Block: never drop experience
             let bytes = proto::encode(&batch);
             metrics.batch_bytes.observe(bytes.len() as f64);
+            if let Some(ledger) = &ledger {
+                ledger.record(batch.seq)?;
+            }
             match publisher.put(bytes).wait() {
                 Ok(()) => {
                     metrics.batches.inc();

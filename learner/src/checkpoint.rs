@@ -98,6 +98,48 @@ pub fn restore(learner: &mut Learner, dir: &Path) -> anyhow::Result<f64> {
     Ok(state.wall_seconds)
 }
 
+/// Loads every checkpoint under `run_dir` into one learner (as a resume would), printing version
+/// and counters of each; an error names every one that did not load.
+pub fn check_all(cfg: &node::RunConfig, run_dir: &Path) -> anyhow::Result<()> {
+    let root = run_dir.join("checkpoints");
+    let mut names: Vec<String> = std::fs::read_dir(&root)
+        .with_context(|| format!("reading {}", root.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('v'))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        anyhow::bail!("no checkpoints in {}", root.display());
+    }
+    let mut learner = Learner::new(cfg, tch::Device::Cpu)?;
+    let mut failed = Vec::new();
+    for name in &names {
+        match restore(&mut learner, &root.join(name)) {
+            Ok(wall) => {
+                let c = &learner.counters;
+                println!(
+                    "ok   {name}: version {} env steps {} batches {} lost {} dqn updates {} wall {wall:.0} s",
+                    c.version, c.env_steps, c.batches, c.batches_lost, c.dqn_updates
+                );
+            }
+            Err(e) => {
+                println!("FAIL {name}: {e:#}");
+                failed.push(name.clone());
+            }
+        }
+    }
+    let latest = std::fs::read_to_string(root.join("LATEST")).unwrap_or_default();
+    if !names.iter().any(|n| n == latest.trim()) {
+        failed.push(format!("LATEST ({:?} names no checkpoint)", latest.trim()));
+    }
+    if !failed.is_empty() {
+        anyhow::bail!("{} of {} checkpoints did not load: {}", failed.len(), names.len(), failed.join(", "));
+    }
+    println!("all {} checkpoints load; LATEST = {}", names.len(), latest.trim());
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

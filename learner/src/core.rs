@@ -45,6 +45,12 @@ pub struct Counters {
     pub drawn: u64,
     /// Tuples inserted (the rate limiter's clock).
     pub inserted: u64,
+    /// Sequence number of the last batch accepted from each actor: saved with the rest, so that
+    /// after a resume the batches the lost learner received since its checkpoint, and those in
+    /// flight when it died, count as a gap (`batches_lost`), and sent − received = lost holds
+    /// exactly across crashes (actors keep their sequence in a ledger, `actor::ledger`).
+    #[serde(default)]
+    pub last_seq: BTreeMap<u32, u64>,
 }
 
 /// The learner.
@@ -56,8 +62,6 @@ pub struct Learner {
     pub counters: Counters,
     pub metrics: LearnerMetrics,
     rng: ChaCha8Rng,
-    /// Last sequence number per actor.
-    last_seq: BTreeMap<u32, u64>,
     /// Last losses, for the progress line.
     pub last_loss: PerModel<f64>,
     schedule: Schedule,
@@ -110,7 +114,6 @@ impl Learner {
             counters: Counters::default(),
             metrics: LearnerMetrics::new(),
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1ea2_4e20),
-            last_seq: BTreeMap::new(),
             last_loss: PerModel([f64::NAN; 3]),
             schedule: Schedule::default(),
             frozen_sent: false,
@@ -156,19 +159,22 @@ impl Learner {
     /// Checks a decoded batch against the run and inserts it.
     pub fn insert(&mut self, batch: ExperienceBatch, key_actor: Option<u32>) -> Result<usize, Reject> {
         self.check(&batch, key_actor).inspect_err(|e| self.reject(e))?;
-        // sequence numbers: count gaps; a restarted actor starts again from 0
-        match self.last_seq.get(&batch.actor_id) {
-            Some(&last) if batch.seq > last + 1 => {
-                let gap = batch.seq - last - 1;
-                self.counters.batches_lost += gap;
-                self.metrics.lost.inc_by(gap);
-            }
-            Some(&last) if batch.seq <= last => {
+        // sequence numbers (from 0 per actor): count gaps; an actor without a ledger starts again
+        // from 0 when restarted
+        let gap = match self.counters.last_seq.get(&batch.actor_id) {
+            Some(&last) if batch.seq > last => batch.seq - last - 1,
+            Some(_) => {
                 tracing::info!(actor = batch.actor_id, seq = batch.seq, "actor restarted its sequence");
+                0
             }
-            _ => {}
+            // the first batch this learner's lineage sees from the actor: everything before it is lost
+            None => batch.seq,
+        };
+        if gap > 0 {
+            self.counters.batches_lost += gap;
+            self.metrics.lost.inc_by(gap);
         }
-        self.last_seq.insert(batch.actor_id, batch.seq);
+        self.counters.last_seq.insert(batch.actor_id, batch.seq);
         if batch.behaviour.dqn > 0 {
             self.metrics.policy_lag.observe(self.counters.version.saturating_sub(batch.behaviour.dqn) as f64);
         }
@@ -303,6 +309,32 @@ impl Learner {
         }
         self.frozen_sent = true;
         Ok(out)
+    }
+
+    /// Takes note of the weights versions an actor reports using. A learner resumed from a
+    /// checkpoint may be behind what its lost incarnation broadcast since; actors refuse older
+    /// versions, so it continues above theirs (its next broadcast is newer than anything they hold).
+    pub fn actor_versions(&mut self, actor: u32, v: &proto::WeightVersions) {
+        /// More than this above the learner's version is no resume gap but a broken or hostile
+        /// report (an actor login may send stats): ignored, so nobody can push versions to overflow.
+        const MAX_JUMP: u64 = 1 << 20;
+        let top = ModelId::ALL.into_iter().map(|m| v.get(m)).max().unwrap_or(0);
+        if top > self.counters.version.saturating_add(MAX_JUMP) {
+            tracing::warn!(
+                actor,
+                actor_version = top,
+                version = self.counters.version,
+                "implausible weights version in a stats report; ignored"
+            );
+        } else if top > self.counters.version {
+            tracing::info!(
+                actor,
+                actor_version = top,
+                version = self.counters.version,
+                "an actor holds newer weights than this learner's checkpoint: versions continue above them"
+            );
+            self.counters.version = top;
+        }
     }
 
     /// Counts and records one episode actor `actor` finished: the one place episodes are counted.

@@ -1,7 +1,16 @@
 //! The embedded default: the learner starts N local `actor` processes itself and restarts any that
 //! die, a bounded number of times each. The `actor` binary is looked up beside the learner's own
 //! executable (both come out of the same `cargo build`).
+//!
+//! The actors live and die with their learner: each is started with `PR_SET_PDEATHSIG` = SIGTERM,
+//! so a learner killed by any means (`kill -9` included) takes its actors with it, and the same
+//! command run again (the README's resume) ends up with exactly its N actors, not N orphans plus N
+//! new ones. Before starting, the launcher also stops any actor of this run directory that a
+//! previous learner left running (its pid file names it; checked against the executable and the
+//! config path), for actors started by a learner without that guarantee.
 
+use std::os::unix::ffi::OsStrExt;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -23,11 +32,67 @@ pub struct Launcher {
     num: usize,
     logs: PathBuf,
     endpoints: PathBuf,
+    ledgers: PathBuf,
     /// Actor i serves metrics on 127.0.0.1:(base + i); 0 = any free port.
     pub metrics_port_base: u16,
     slots: Vec<Slot>,
     max_restarts: u32,
     last_check: Instant,
+}
+
+/// The folder of the local actors' sequence ledgers (`actor --seq-file`), under the run directory.
+pub const LEDGERS: &str = "ledger";
+
+/// Whether `pid` is a live `exe` process started with `config` among its arguments.
+fn is_our_actor(pid: u32, exe: &Path, config: &Path) -> bool {
+    let proc = PathBuf::from(format!("/proc/{pid}"));
+    let same_exe = std::fs::read_link(proc.join("exe")).is_ok_and(|p| {
+        // a rebuilt binary shows as "PATH (deleted)"
+        let p = p.to_string_lossy().trim_end_matches(" (deleted)").to_string();
+        std::fs::canonicalize(exe).is_ok_and(|e| Path::new(&p) == e)
+    });
+    let (Ok(config), Ok(cwd)) = (std::fs::canonicalize(config), std::fs::read_link(proc.join("cwd"))) else {
+        return false;
+    };
+    // its --config, however the previous learner spelled the path
+    same_exe
+        && std::fs::read(proc.join("cmdline")).is_ok_and(|c| {
+            c.split(|&b| b == 0).any(|arg| {
+                let arg = Path::new(std::ffi::OsStr::from_bytes(arg));
+                std::fs::canonicalize(cwd.join(arg)).is_ok_and(|a| a == config)
+            })
+        })
+}
+
+/// Stops the actors of this run directory that a previous learner left running.
+fn stop_leftovers(endpoints: &Path, exe: &Path, config: &Path) {
+    let Ok(entries) = std::fs::read_dir(endpoints) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with("actor-") && name.ends_with(".pid")) {
+            continue;
+        }
+        let Some(pid) = std::fs::read_to_string(entry.path()).ok().and_then(|t| t.trim().parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid == 0 || !is_our_actor(pid, exe, config) {
+            continue;
+        }
+        tracing::warn!(pid, file = %name, "an actor of a previous learner of this run is still running: stopping it");
+        unsafe {
+            libc::kill(pid as i32, libc::SIGTERM);
+        }
+        let t0 = Instant::now();
+        while is_our_actor(pid, exe, config) && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if is_our_actor(pid, exe, config) {
+            unsafe {
+                libc::kill(pid as i32, libc::SIGKILL);
+            }
+        }
+    }
 }
 
 /// The `actor` executable beside this one.
@@ -56,6 +121,7 @@ impl Launcher {
         std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
         let endpoints = run_dir.join("endpoints");
         std::fs::create_dir_all(&endpoints).with_context(|| format!("creating {}", endpoints.display()))?;
+        stop_leftovers(&endpoints, &exe, config);
         let mut args = vec![
             "--config".to_string(),
             config.display().to_string(),
@@ -71,6 +137,7 @@ impl Launcher {
             num,
             logs,
             endpoints,
+            ledgers: run_dir.join(LEDGERS),
             metrics_port_base,
             slots: Vec::new(),
             max_restarts,
@@ -89,7 +156,8 @@ impl Launcher {
             .append(true)
             .open(self.logs.join(format!("actor-{id}.log")))
             .context("opening the actor log")?;
-        let child = Command::new(&self.exe)
+        let mut command = Command::new(&self.exe);
+        command
             .args(&self.args)
             .args(["--id", &id.to_string()])
             .arg("--metrics-file")
@@ -99,11 +167,28 @@ impl Launcher {
                 0 => "127.0.0.1:0".to_string(),
                 base => format!("127.0.0.1:{}", base as u32 + id),
             })
+            .arg("--seq-file")
+            .arg(self.ledgers.join(format!("actor-{id}.seq")))
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {}", self.exe.display()))?;
+            .stderr(log);
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: between fork and exec the closure calls only async-signal-safe functions
+        // (prctl, getppid, raise) and allocates nothing.
+        unsafe {
+            command.pre_exec(move || {
+                // the actor gets SIGTERM when this learner dies, however it dies; if it already
+                // died before this line, the actor goes at once
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() != parent {
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
+        let child = command.spawn().with_context(|| format!("starting {}", self.exe.display()))?;
         tracing::info!(actor = id, pid = child.id(), "actor process started");
         let _ = std::fs::write(self.endpoints.join(format!("actor-{id}.pid")), child.id().to_string());
         Ok(child)

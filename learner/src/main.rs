@@ -68,6 +68,10 @@ struct Args {
     /// zenoh-users.txt; with --router-template also router.json5 with the access-control list), then exit.
     #[arg(long, value_name = "DIR")]
     make_credentials: Option<PathBuf>,
+    /// Instead of training: load every checkpoint of the run directory (weights and counters, as a
+    /// resume would), print one line each, and exit non-zero if any does not load.
+    #[arg(long)]
+    check_checkpoints: bool,
     /// The zenohd config --make-credentials completes (broker-config/router.json5).
     #[arg(long, value_name = "FILE", requires = "make_credentials")]
     router_template: Option<PathBuf>,
@@ -149,6 +153,9 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&cfg.run_id));
+    if args.check_checkpoints {
+        return learner::checkpoint::check_all(&cfg, &run_dir);
+    }
     if args.serial {
         anyhow::bail!(
             "serial mode is the `mbserial` binary now (same flags, without --serial): \

@@ -124,6 +124,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         wall_before = checkpoint::restore(&mut learner, &dir)?;
         tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
             env_steps = learner.counters.env_steps, "resumed");
+    } else {
+        // a new run: the local actors' sequences start again with its counters
+        let ledgers = run_dir.join(crate::launch::LEDGERS);
+        if ledgers.exists() {
+            std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
+        }
     }
     let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.belief))?;
 
@@ -271,7 +277,10 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         // 2. episode reports and liveliness
         while let Ok(Some(sample)) = stats.try_recv() {
             match proto::decode_report(&sample.payload().to_bytes(), &limits) {
-                Ok(ActorReport::Stats { run_id, actor_id, finished, .. }) if run_id == cfg.run_id => {
+                Ok(ActorReport::Stats { run_id, actor_id, finished, weights, .. })
+                    if run_id == cfg.run_id =>
+                {
+                    learner.actor_versions(actor_id, &weights);
                     for e in &finished {
                         learner.record_episode(&mut records, wall(t0), actor_id, e)?;
                     }
@@ -342,12 +351,26 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         }
     }
     tracing::info!(reason, "learner stopping");
+    // the local actors stop first and their last batches are taken in, so that the final
+    // checkpoint counts everything they sent (sent − received = lost, exactly)
+    if let Some(mut launcher) = launcher {
+        launcher.stop(Duration::from_secs(5));
+        let quiet = Duration::from_millis(300);
+        let (t_stop, mut last) = (Instant::now(), Instant::now());
+        while last.elapsed() < quiet && t_stop.elapsed() < Duration::from_secs(5) {
+            match experience.try_recv() {
+                Ok(Some(sample)) => {
+                    let key_actor = proto::actor_from_key(sample.key_expr().as_str());
+                    let _ = learner.accept(&sample.payload().to_bytes(), key_actor);
+                    last = Instant::now();
+                }
+                _ => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    }
     let done = learner.finish(&mut records, &run_dir, wall(t0))?;
     log_housekeeping(&done, "final greedy evaluation");
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
-    if let Some(mut launcher) = launcher {
-        launcher.stop(Duration::from_secs(5));
-    }
     let _ = session.close().wait();
     eprintln!(
         "mindbridge learner stopped ({reason}): {} env steps, {} episodes, median return of the last 100 {:.2}, version {}\n  checkpoint {}\n  curve {}",

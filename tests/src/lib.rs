@@ -103,6 +103,34 @@ pub fn pid_alive(pid: u32) -> bool {
         && !std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default().contains(") Z ")
 }
 
+/// Live `actor` processes whose arguments hold `run_dir`'s config (a run's actors, wherever they
+/// came from), by /proc.
+pub fn actor_processes(run_dir: &Path) -> Vec<u32> {
+    let config = std::fs::canonicalize(run_dir.join("config.toml")).ok();
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(exe) = std::fs::read_link(entry.path().join("exe")) else { continue };
+        if exe.file_name().is_none_or(|n| n != "actor") {
+            continue;
+        }
+        let (Ok(cmdline), Ok(cwd)) =
+            (std::fs::read(entry.path().join("cmdline")), std::fs::read_link(entry.path().join("cwd")))
+        else {
+            continue;
+        };
+        let ours = cmdline.split(|&b| b == 0).any(|arg| {
+            let arg = Path::new(std::str::from_utf8(arg).unwrap_or(""));
+            std::fs::canonicalize(cwd.join(arg)).ok() == config && config.is_some()
+        });
+        if ours {
+            out.push(pid);
+        }
+    }
+    out.sort();
+    out
+}
+
 /// `GET path` on `addr`; the body on 200.
 pub fn http_get(addr: &str, path: &str) -> Option<String> {
     let mut s = TcpStream::connect(addr).ok()?;

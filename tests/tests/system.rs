@@ -287,22 +287,21 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
     wait_metric(&l.metrics, "mindbridge_updates_total", "model=\"dqn\"", updates + 5.0, STARTUP, &l.proc);
     assert_ne!(actor_pid(&dir, 0), old_pid);
 
-    // kill -9 the learner: its actors (now orphans) keep stepping on their last weights
+    // kill -9 the learner: its actors go with it (no orphans)
     wait_for(Duration::from_secs(20), || dir.join("checkpoints/LATEST").exists().then_some(()));
     let pids = [actor_pid(&dir, 0), actor_pid(&dir, 1)];
-    let a1 = actor_endpoint(&dir, 1);
+    assert_eq!(actor_processes(&dir), {
+        let mut p = pids.to_vec();
+        p.sort();
+        p
+    });
     l.proc.kill9();
     let saved = state(&dir);
-    let steps_before = scrape(&a1, "mindbridge_env_steps_total", "").unwrap();
-    std::thread::sleep(Duration::from_secs(3));
-    let steps_after = scrape(&a1, "mindbridge_env_steps_total", "").unwrap();
-    assert!(
-        steps_after > steps_before,
-        "actor stopped stepping without its learner ({steps_before} → {steps_after})"
-    );
+    let gone = wait_for(Duration::from_secs(20), || actor_processes(&dir).is_empty().then_some(()));
+    assert!(gone.is_some(), "the killed learner's actors outlived it: {:?}", actor_processes(&dir));
 
-    // the restarted learner resumes from its checkpoint; the orphaned actors reconnect to it
-    let mut l2 = start_learner(&dir, port, 0, "systest-faults", false);
+    // the same command again resumes from the checkpoint with exactly its 2 actors
+    let mut l2 = start_learner(&dir, port, 2, "systest-faults", false);
     let saved_version = saved["counters"]["version"].as_f64().unwrap();
     let saved_steps = saved["counters"]["env_steps"].as_f64().unwrap();
     let saved_dqn = saved["counters"]["dqn_updates"].as_f64().unwrap();
@@ -316,35 +315,43 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
         &l2.proc,
     );
     assert!(v >= saved_version + 1.0);
-    // counters continue, and new experience from the reconnected actors adds to them
+    // counters continue, and new experience from the new actors adds to them
     wait_metric(&l2.metrics, "mindbridge_env_steps_total", "", saved_steps + 100.0, STARTUP, &l2.proc);
     wait_metric(&l2.metrics, "mindbridge_updates_total", "model=\"dqn\"", saved_dqn + 1.0, STARTUP, &l2.proc);
     wait_metric(&l2.metrics, "mindbridge_actors_alive", "", 2.0, STARTUP, &l2.proc);
     assert!(l2.proc.output().contains("resumed"), "no resume line:\n{}", tail(&l2.proc.output(), 20));
-    // a `ctl` stop through the learner ends the orphaned actors cleanly
-    let mut ctl: Vec<String> = vec![
-        "--send-ctl".into(),
-        "stop".into(),
-        "--connect".into(),
-        format!("tcp/127.0.0.1:{port}"),
-        "--credentials".into(),
-        dir.join("credentials.toml").display().to_string(),
-    ];
-    ctl.extend(small_run("systest-faults"));
-    let out = std::process::Command::new(bin("learner")).args(&ctl).output().unwrap();
-    assert!(out.status.success(), "--send-ctl failed: {}", String::from_utf8_lossy(&out.stderr));
-    for pid in pids {
-        if wait_for(Duration::from_secs(15), || (!pid_alive(pid)).then_some(())).is_none() {
-            signal(pid, 9);
-            panic!("orphaned actor {pid} ignored the ctl stop");
-        }
-    }
+    let now = actor_processes(&dir);
+    assert_eq!(now.len(), 2, "a resumed `--actors 2` run has {} actor processes: {now:?}", now.len());
+    assert!(now.iter().all(|p| !pids.contains(p)), "an old actor survived: {now:?} vs {pids:?}");
+    // the actors continued their sequences (ledger), so the batches lost to both kills are counted
+    wait_metric(
+        &l2.metrics,
+        "mindbridge_batches_received_total",
+        "",
+        saved["counters"]["batches"].as_f64().unwrap() + 20.0,
+        STARTUP,
+        &l2.proc,
+    );
+
+    // a clean stop leaves no actor behind, and sent − received = lost, exactly
     let status = l2.proc.terminate(Duration::from_secs(30)).expect("restarted learner did not stop");
     assert!(status.success());
-    assert!(state(&dir)["counters"]["version"].as_f64().unwrap() > saved_version);
+    assert!(actor_processes(&dir).is_empty(), "actors left after a clean stop: {:?}", actor_processes(&dir));
+    let end = state(&dir);
+    let c = &end["counters"];
+    assert!(c["version"].as_f64().unwrap() > saved_version);
+    assert_eq!(c["rejected"].as_object().map_or(0, |m| m.len()), 0, "rejections: {c}");
+    let sent: u64 = (0..2)
+        .map(|id| {
+            let text = std::fs::read_to_string(dir.join(format!("ledger/actor-{id}.seq"))).unwrap();
+            text.trim().parse::<u64>().unwrap() + 1
+        })
+        .sum();
+    let (received, lost) = (c["batches"].as_u64().unwrap(), c["batches_lost"].as_u64().unwrap());
+    assert_eq!(sent, received + lost, "sent {sent} batches, received {received}, counted lost {lost}");
+    eprintln!("[faults] sent {sent} batches, received {received}, counted lost {lost}");
 }
 
-/// The run's logins (`RUN_DIR/credentials.toml`): `user` → password.
 fn logins(run_dir: &Path) -> std::collections::BTreeMap<String, String> {
     let text = std::fs::read_to_string(run_dir.join("credentials.toml")).expect("the run's credentials.toml");
     let v: toml::Value = toml::from_str(&text).unwrap();

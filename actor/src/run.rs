@@ -190,8 +190,11 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?
     };
     let paused = Arc::new(AtomicBool::new(false));
-    // the learner's rate limiter holds the actors while inserts run ahead of its sampling
-    let held = Arc::new(AtomicBool::new(false));
+    // the learner's rate limiter holds the actors while inserts run ahead of its sampling; a new
+    // actor starts held until the learner's first pacing message (sent at its start, on every
+    // change and every 2 s): one that started stepping at once would flood a learner that is
+    // holding the others (seen in the chaos run: 230 000 random-action tuples in 2 s)
+    let held = Arc::new(AtomicBool::new(true));
     let _ctl_sub = {
         let (stop, paused, held, run, me) =
             (stop.clone(), paused.clone(), held.clone(), cfg.run_id.clone(), opts.id);

@@ -21,6 +21,9 @@ use anyhow::Context;
 struct Slot {
     id: u32,
     child: Option<Child>,
+    /// When the running child started.
+    started: Instant,
+    /// Restarts in a row of children that died young ([`HEALTHY`]).
     restarts: u32,
     gave_up: bool,
 }
@@ -95,6 +98,10 @@ fn stop_leftovers(endpoints: &Path, exe: &Path, config: &Path) {
     }
 }
 
+/// An actor that ran this long before it exited was healthy: its restart count starts again, so
+/// that only a crash loop reaches `learner.max_actor_restarts`, not a long run's occasional deaths.
+const HEALTHY: Duration = Duration::from_secs(60);
+
 /// The `actor` executable beside this one.
 pub fn actor_exe() -> anyhow::Result<PathBuf> {
     let me = std::env::current_exe().context("locating the learner executable")?;
@@ -145,7 +152,7 @@ impl Launcher {
         };
         for id in 0..num as u32 {
             let child = l.spawn(id)?;
-            l.slots.push(Slot { id, child: Some(child), restarts: 0, gave_up: false });
+            l.slots.push(Slot { id, child: Some(child), started: Instant::now(), restarts: 0, gave_up: false });
         }
         Ok(l)
     }
@@ -213,6 +220,9 @@ impl Launcher {
             };
             let id = self.slots[i].id;
             self.slots[i].child = None;
+            if self.slots[i].started.elapsed() >= HEALTHY {
+                self.slots[i].restarts = 0;
+            }
             if self.slots[i].restarts >= self.max_restarts {
                 if !self.slots[i].gave_up {
                     tracing::error!(actor = id, %status, "actor exited; restart limit reached, giving up on it");
@@ -225,6 +235,7 @@ impl Launcher {
             match self.spawn(id) {
                 Ok(c) => {
                     self.slots[i].child = Some(c);
+                    self.slots[i].started = Instant::now();
                     restarted += 1;
                 }
                 Err(e) => tracing::error!(actor = id, "restart failed: {e:#}"),

@@ -248,7 +248,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         .congestion_control(CongestionControl::Block)
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
-    let (mut inserting, mut last_pace) = (true, Instant::now());
+    // actors start held: the first pacing message goes out at once
+    let (mut inserting, mut last_pace) =
+        (true, Instant::now().checked_sub(Duration::from_secs(2)).unwrap_or_else(Instant::now));
     let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, Alive::new());
     let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
     let reason;

@@ -175,7 +175,8 @@ pub struct LearnerConfig {
     pub plot_every_s: f64,
     /// Subscriber queue of experience batches; the callback blocks when it is full (256).
     pub queue: usize,
-    /// Restarts per local actor before the learner gives up on it (5).
+    /// Restarts in a row per local actor (of actors that died within a minute of starting) before
+    /// the learner gives up on it (5).
     pub max_actor_restarts: u32,
     /// Highest actor id accepted (1 023): a batch from a larger id is rejected as `unknown_actor`.
     pub max_actor_id: u32,

@@ -94,6 +94,20 @@ mb_setup_font() {
         mb_log "could not install fonts-dejavu-core: charts will be drawn without text"
 }
 
+# Phase 1 with scripts/experiment --quick's sizes into DIR, once (scripts/chaos and scripts/soak run
+# the main job's frozen protocol on it): the release `models` binary in $CARGO_TARGET_DIR/release.
+mb_quick_pretrained() {
+    local dir=$1 log=$1.log
+    [ -f "$dir/report.md" ] && return 0
+    mb_log "phase 1 (quick sizes) into $dir, once (about 1.5 minutes) ..."
+    mkdir -p "$(dirname "$dir")"
+    rm -rf "$dir.partial"
+    "$CARGO_TARGET_DIR/release/models" pretrain --device cpu --threads 2 --out "$dir.partial" \
+        --tuples 4000 --held-out 600 --wm-steps 1200 --bridge-steps 150 > "$log" 2>&1 ||
+        { tail -n 20 "$log" >&2; mb_log "phase 1 failed; see $log"; return 1; }
+    mv "$dir.partial" "$dir"
+}
+
 mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python

@@ -11,6 +11,9 @@ pub struct LearnerMetrics {
     pub rejected: IntCounterVec,
     pub lost: IntCounter,
     pub batch_bytes: Histogram,
+    /// Experience messages taken from the subscriber queue in one drain (≤ learner.queue + those
+    /// that arrive during the drain): the queue's depth as the loop finds it.
+    pub queue_depth: Histogram,
     pub env_steps: IntCounter,
     pub replay_size: IntGauge,
     pub updates: IntCounterVec,
@@ -45,6 +48,11 @@ impl LearnerMetrics {
                 "batch_bytes",
                 "Size of received experience messages, bytes",
                 prometheus::exponential_buckets(1024.0, 2.0, 16).unwrap(),
+            ),
+            queue_depth: set.histogram(
+                "experience_queue_depth",
+                "Experience messages waiting in the subscriber queue when the loop drained it (drains that found any)",
+                prometheus::exponential_buckets(1.0, 2.0, 11).unwrap(),
             ),
             env_steps: set.counter("env_steps_total", "Environment steps received (one per tuple)"),
             replay_size: set.gauge("replay_size", "Tuples in replay"),

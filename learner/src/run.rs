@@ -268,13 +268,18 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             break;
         }
         // 1. experience
+        let mut drained = 0u32;
         while let Ok(Some(sample)) = experience.try_recv() {
+            drained += 1;
             let key_actor = proto::actor_from_key(sample.key_expr().as_str());
             if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
                 && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
             {
                 tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
             }
+        }
+        if drained > 0 {
+            learner.metrics.queue_depth.observe(drained as f64);
         }
         // 2. episode reports and liveliness
         while let Ok(Some(sample)) = stats.try_recv() {

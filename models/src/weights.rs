@@ -432,6 +432,35 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// The coverage-guided campaign's kept corpus of the weights reader (`fuzz/corpus/weights_file/`,
+    /// `scripts/fuzz`) replayed into the fuzz target's model (fuzz/src/lib.rs: a DQN with input 6 and
+    /// one hidden layer of 4): no input panics, a refused one leaves the model as it was, and the
+    /// valid seeds still load. Fails on a missing corpus.
+    #[test]
+    fn the_kept_fuzz_corpus_of_the_weights_reader_replays() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/weights_file");
+        let cfg = crate::dqn::DqnConfig { input_dim: 6, hidden: vec![4], ..Default::default() };
+        let mut dqn = crate::dqn::Dqn::new(cfg.clone(), Device::Cpu).unwrap();
+        let hash = arch_hash(dqn.online_vs(), &cfg.arch());
+        let export = |d: &crate::dqn::Dqn| {
+            to_bytes(d.online_vs(), &WeightsMeta::new("dqn", d.online_vs(), &cfg.arch())).unwrap()
+        };
+        let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        let (mut n, mut loaded) = (0, 0);
+        for entry in entries {
+            let bytes = std::fs::read(entry.unwrap().path()).unwrap();
+            let _ = peek_meta(&bytes);
+            let before = export(&dqn);
+            match from_bytes(dqn.online_vs_mut(), &bytes, &hash) {
+                Ok(_) => loaded += 1,
+                Err(_) => assert!(before == export(&dqn), "a refused load changed the model"),
+            }
+            n += 1;
+        }
+        assert!(n >= 4, "{}: {n} inputs; run scripts/fuzz weights_file", dir.display());
+        assert!(loaded >= 1, "{}: no input of {n} loads: the corpus lost its valid seeds", dir.display());
+    }
+
     /// A small model: two linear layers (f32) and a non-trainable i64 buffer.
     fn model(hidden: i64) -> nn::VarStore {
         let vs = nn::VarStore::new(Device::Cpu);

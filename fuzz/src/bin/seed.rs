@@ -20,6 +20,22 @@ fn main() -> std::io::Result<()> {
         ("control", encode(&sample::control(ControlCommand::Stop))),
         ("control", encode(&sample::control(ControlCommand::Resume))),
     ];
+    // the weights reader's seeds: the small model's file at three initialisations, and one with a
+    // version, a step and a config
+    let mut seeds = seeds;
+    for k in 0..3 {
+        tch::manual_seed(k);
+        seeds.push(("weights_file", mindbridge_fuzz::Target::new().export()));
+    }
+    let t = mindbridge_fuzz::Target::new();
+    let vs = t.dqn.online_vs();
+    let meta = models::weights::WeightsMeta {
+        version: 7,
+        step: 1234,
+        config: Some("{\"hidden\":[4]}".into()),
+        ..models::weights::WeightsMeta::new("dqn", vs, &t.arch)
+    };
+    seeds.push(("weights_file", models::weights::to_bytes(vs, &meta).expect("exporting")));
     for (i, (target, bytes)) in seeds.iter().enumerate() {
         let d = dir.join(target);
         std::fs::create_dir_all(&d)?;

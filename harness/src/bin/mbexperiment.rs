@@ -4,6 +4,7 @@
 //! ```sh
 //! mbexperiment summarize experiments/fig2b
 //! mbexperiment shift --pretrained experiments/fig2b/pretrained --seed 1 --step 4 --out fig2a.png
+//! mbexperiment soak-plot --samples soak/default/rss.csv --out soak/default/rss.png
 //! ```
 //!
 //! `summarize` writes `summary.csv`, `fig2b.png` and `fig2b.svg` into the experiment directory,
@@ -62,6 +63,54 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
+    /// RSS over time of a soak run (scripts/soak): one line per process of SAMPLES (a CSV with the
+    /// columns t_s, process, pid, rss_mib) as a PNG (or SVG by OUT's extension).
+    SoakPlot {
+        #[arg(long)]
+        samples: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "Resident memory over the soak")]
+        title: String,
+    },
+}
+
+/// One row of scripts/soak's rss.csv.
+#[derive(serde::Deserialize)]
+struct RssRow {
+    t_s: f64,
+    process: String,
+    rss_mib: f64,
+}
+
+fn soak_plot(samples: &std::path::Path, out: &std::path::Path, title: &str) -> anyhow::Result<()> {
+    let mut by: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut reader = csv::Reader::from_path(samples).with_context(|| format!("reading {}", samples.display()))?;
+    for row in reader.deserialize() {
+        let r: RssRow = row.with_context(|| format!("a row of {}", samples.display()))?;
+        let point = (r.t_s / 60.0, r.rss_mib);
+        match by.iter_mut().find(|(p, _)| *p == r.process) {
+            Some((_, pts)) => pts.push(point),
+            None => by.push((r.process, vec![point])),
+        }
+    }
+    anyhow::ensure!(!by.is_empty(), "{} has no samples", samples.display());
+    const PALETTE: [[u8; 3]; 8] =
+        [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127]];
+    let series: Vec<learner::plot::Series> = by
+        .iter()
+        .enumerate()
+        .map(|(i, (label, points))| learner::plot::Series {
+            label,
+            points,
+            rgb: PALETTE[i % PALETTE.len()],
+            dashed: false,
+        })
+        .collect();
+    learner::plot::line_chart(out, title, "minutes", "RSS (MiB)", &series, 1000, 600)
+        .with_context(|| format!("writing {}", out.display()))?;
+    eprintln!("wrote {}", out.display());
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -93,6 +142,7 @@ fn main() -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&numbers)?);
             eprintln!("wrote {} and {}", out.display(), sidecar.display());
         }
+        Command::SoakPlot { samples, out, title } => soak_plot(&samples, &out, &title)?,
     }
     Ok(())
 }

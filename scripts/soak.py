@@ -55,6 +55,12 @@ def main():
 def soak(a, learner, run_dir, out):
     rss_rows, learner_rows, problems = [], [], []
     first_pids = {}
+    # the clock starts once every actor runs
+    started = time.monotonic()
+    while not all((p := mbproc.actor_pid_file(run_dir, i)) and mbproc.alive(p) for i in range(a.actors)):
+        if time.monotonic() - started > 120:
+            raise RuntimeError(f"not all {a.actors} actors started within 120 s; see {out / 'learner.log'}")
+        time.sleep(0.2)
     t0 = time.monotonic()
     duration = a.minutes * 60
     next_print = 60

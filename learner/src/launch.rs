@@ -152,7 +152,13 @@ impl Launcher {
         };
         for id in 0..num as u32 {
             let child = l.spawn(id)?;
-            l.slots.push(Slot { id, child: Some(child), started: Instant::now(), restarts: 0, gave_up: false });
+            l.slots.push(Slot {
+                id,
+                child: Some(child),
+                started: Instant::now(),
+                restarts: 0,
+                gave_up: false,
+            });
         }
         Ok(l)
     }

@@ -85,7 +85,8 @@ struct RssRow {
 
 fn soak_plot(samples: &std::path::Path, out: &std::path::Path, title: &str) -> anyhow::Result<()> {
     let mut by: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-    let mut reader = csv::Reader::from_path(samples).with_context(|| format!("reading {}", samples.display()))?;
+    let mut reader =
+        csv::Reader::from_path(samples).with_context(|| format!("reading {}", samples.display()))?;
     for row in reader.deserialize() {
         let r: RssRow = row.with_context(|| format!("a row of {}", samples.display()))?;
         let point = (r.t_s / 60.0, r.rss_mib);
@@ -95,8 +96,16 @@ fn soak_plot(samples: &std::path::Path, out: &std::path::Path, title: &str) -> a
         }
     }
     anyhow::ensure!(!by.is_empty(), "{} has no samples", samples.display());
-    const PALETTE: [[u8; 3]; 8] =
-        [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127]];
+    const PALETTE: [[u8; 3]; 8] = [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [227, 119, 194],
+        [127, 127, 127],
+    ];
     let series: Vec<learner::plot::Series> = by
         .iter()
         .enumerate()

@@ -89,6 +89,8 @@ def soak(a, learner, run_dir, out):
             "queue_depth_max": queue_max(m),
             "lost": mbproc.value(m, "mindbridge_batches_lost_total"),
             "alive": mbproc.value(m, "mindbridge_actors_alive"),
+            "eval_cache_rows": mbproc.value(m, "mindbridge_eval_cache_rows", 'kind="rows"'),
+            "learner_episodes": mbproc.value(m, "mindbridge_episodes_total"),
         })
         if t >= next_print:
             cur = {r["process"]: r["rss_mib"] for r in rss_rows if r["t_s"] == round(t, 1)}
@@ -160,12 +162,22 @@ def soak(a, learner, run_dir, out):
               f"{last.get('lost')} batches lost; per minute env steps "
               f"{min((d for _, d, _ in per_min), default=0):.0f}–{max((d for _, d, _ in per_min), default=0):.0f}, "
               f"DQN updates {min((u for _, _, u in per_min), default=0):.0f}–{max((u for _, _, u in per_min), default=0):.0f}.",
+              "", "What fills while the learner runs (its bounded parts): "
+              + "; ".join(f"minute {mm}: replay {at(learner_rows, mm, 'replay_size')}, evaluation cache "
+                          f"{at(learner_rows, mm, 'eval_cache_rows')} rows, {at(learner_rows, mm, 'learner_episodes')} episodes"
+                          for mm in sorted({1, a.baseline_minute, minutes})) + ".",
               "", "Plot: rss.png.", ""]
     lines.append("Problems: none." if not problems else "Problems:\n" + "\n".join(f"- {p}" for p in problems))
     md = "\n".join(lines) + "\n"
     (out / "soak.md").write_text(md)
     print(md)
     sys.exit(1 if problems else 0)
+
+
+def at(rows, minute, key):
+    """The last value of `key` sampled in `minute` (1-based), as an integer text."""
+    vals = [r[key] for r in rows if (minute - 1) * 60 <= r["t_s"] < minute * 60 and r.get(key) is not None]
+    return f"{vals[-1]:.0f}" if vals else "–"
 
 
 def queue_max(m):

@@ -361,6 +361,12 @@ impl Learner {
     pub fn evaluate(&mut self, records: &mut Records, wall_s: f64) -> anyhow::Result<EvalResult> {
         let r = evaluate(&self.trainers, &self.cfg, self.cfg.learner.eval_episodes)?;
         self.metrics.eval_return.set(r.mean_return);
+        if let Some((rows, stats)) = self.trainers.eval_cache_stats() {
+            let m = &self.metrics.eval_cache;
+            m.with_label_values(&["rows"]).set(rows as i64);
+            m.with_label_values(&["hit"]).set(stats.hits as i64);
+            m.with_label_values(&["miss"]).set(stats.misses as i64);
+        }
         let c = &self.counters;
         records.eval(wall_s, c.env_steps, c.iterations, c.dqn_updates, c.version, &r)?;
         self.schedule.eval_iteration = c.iterations;

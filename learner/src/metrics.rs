@@ -28,6 +28,8 @@ pub struct LearnerMetrics {
     pub episodes: IntCounter,
     pub episode_return: Histogram,
     pub eval_return: prometheus::Gauge,
+    /// The greedy evaluation's perspective-shift cache: rows held, hits and misses so far.
+    pub eval_cache: IntGaugeVec,
     pub actor_restarts: IntCounter,
     pub rss: IntGauge,
 }
@@ -80,6 +82,11 @@ impl LearnerMetrics {
             episode_return: set.histogram("episode_return", "Returns reported by actors", return_buckets()),
             eval_return: set
                 .float_gauge("eval_return", "Mean greedy return on held-out seeds, last evaluation"),
+            eval_cache: set.gauge_vec(
+                "eval_cache_rows",
+                "Greedy evaluation's perspective-shift cache (learner.eval_cache): rows held (kind=rows), answered from it (hit) and computed (miss) so far",
+                &["kind"],
+            ),
             actor_restarts: set.counter("actor_restarts_total", "Local actor processes restarted"),
             rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             set,

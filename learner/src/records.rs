@@ -16,7 +16,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::eval::{EvalResult, median};
-use crate::plot::{Series, line_chart, running_median};
+use crate::plot::{Series, line_chart};
 
 /// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
@@ -94,10 +94,66 @@ pub struct Records {
     dir: PathBuf,
     returns: csv::Writer<File>,
     eval: csv::Writer<File>,
-    points: Vec<(f64, f64)>,
+    curve: Curve,
     eval_points: Vec<(f64, f64)>,
     recent: VecDeque<f64>,
+    /// Episodes recorded (returns.csv's rows).
+    episodes: usize,
     title: String,
+}
+
+/// Most points a series of the returns chart keeps.
+const CURVE_POINTS: usize = 4096;
+
+/// The returns chart's three series, bounded however long the run: the raw returns, their running
+/// median over 100 episodes and their running mean over 1000 (the windows kept here, so each value
+/// is exact), recorded at every `stride`-th episode. When a series reaches [`CURVE_POINTS`], every
+/// other point goes and the stride doubles. Before, every episode stayed in memory and all of them
+/// were smoothed again at every refresh (every 15 s): memory and time that grew with the run
+/// (DECISIONS 88). returns.csv keeps every episode.
+#[derive(Debug, Default)]
+struct Curve {
+    raw: Vec<(f64, f64)>,
+    median: Vec<(f64, f64)>,
+    mean: Vec<(f64, f64)>,
+    last100: VecDeque<f64>,
+    last1000: VecDeque<f64>,
+    sum1000: f64,
+    stride: usize,
+    count: usize,
+}
+
+impl Curve {
+    fn push(&mut self, x: f64, y: f64) {
+        self.last100.push_back(y);
+        if self.last100.len() > 100 {
+            self.last100.pop_front();
+        }
+        self.last1000.push_back(y);
+        self.sum1000 += y;
+        if self.last1000.len() > 1000 {
+            self.sum1000 -= self.last1000.pop_front().unwrap_or(0.0);
+        }
+        let stride = self.stride.max(1);
+        if self.count.is_multiple_of(stride) {
+            let mut finite: Vec<f64> = self.last100.iter().copied().filter(|v| v.is_finite()).collect();
+            finite.sort_by(f64::total_cmp);
+            self.raw.push((x, y));
+            self.median.push((x, median(&finite)));
+            self.mean.push((x, self.sum1000 / self.last1000.len() as f64));
+            if self.raw.len() >= CURVE_POINTS {
+                for series in [&mut self.raw, &mut self.median, &mut self.mean] {
+                    let mut i = 0;
+                    series.retain(|_| {
+                        i += 1;
+                        i % 2 == 1
+                    });
+                }
+                self.stride = stride * 2;
+            }
+        }
+        self.count += 1;
+    }
 }
 
 /// The rows of a CSV file read by column name.
@@ -203,12 +259,25 @@ impl Records {
     /// Opens (or reopens, on resume) the files under `dir`.
     pub fn open(dir: &Path, title: &str) -> anyhow::Result<Records> {
         let (returns, rows) = open_csv::<ReturnRow>(&dir.join("returns.csv"), RETURNS_HEADER)?;
-        let points: Vec<(f64, f64)> =
-            rows.iter().map(|r| (r.env_steps as f64, r.episode_return.into())).collect();
+        let mut curve = Curve::default();
+        for r in &rows {
+            curve.push(r.env_steps as f64, r.episode_return.into());
+        }
+        let recent = rows.iter().rev().take(100).rev().map(|r| r.episode_return.into()).collect();
+        let episodes = rows.len();
+        drop(rows);
         let (eval, rows) = open_csv::<EvalRow>(&dir.join("eval.csv"), EVAL_HEADER)?;
         let eval_points = rows.iter().map(|r| (r.env_steps as f64, r.mean_return)).collect();
-        let recent = points.iter().rev().take(100).map(|p| p.1).collect();
-        Ok(Records { dir: dir.into(), returns, eval, points, eval_points, recent, title: title.into() })
+        Ok(Records {
+            dir: dir.into(),
+            returns,
+            eval,
+            curve,
+            eval_points,
+            recent,
+            episodes,
+            title: title.into(),
+        })
     }
 
     /// Records one reported episode.
@@ -231,7 +300,8 @@ impl Records {
             dqn_version: e.behaviour.dqn,
         })?;
         self.returns.flush()?;
-        self.points.push((env_steps as f64, e.episode_return as f64));
+        self.curve.push(env_steps as f64, e.episode_return as f64);
+        self.episodes += 1;
         self.recent.push_back(e.episode_return as f64);
         if self.recent.len() > 100 {
             self.recent.pop_front();
@@ -275,19 +345,18 @@ impl Records {
 
     /// Episodes recorded so far.
     pub fn episodes(&self) -> usize {
-        self.points.len()
+        self.episodes
     }
 
     /// Flushes the CSVs and redraws `returns.png` and `returns.svg`.
     pub fn refresh(&mut self) -> anyhow::Result<()> {
         self.returns.flush()?;
         self.eval.flush()?;
-        let smooth = running_median(&self.points, 100);
-        let mean = running_mean(&self.points, 1000);
+        let c = &self.curve;
         let series = [
-            Series { label: "episode return", points: &self.points, rgb: [200, 200, 215], dashed: false },
-            Series { label: "running median (100)", points: &smooth, rgb: [30, 90, 200], dashed: false },
-            Series { label: "running mean (1000)", points: &mean, rgb: [20, 150, 60], dashed: false },
+            Series { label: "episode return", points: &c.raw, rgb: [200, 200, 215], dashed: false },
+            Series { label: "running median (100)", points: &c.median, rgb: [30, 90, 200], dashed: false },
+            Series { label: "running mean (1000)", points: &c.mean, rgb: [20, 150, 60], dashed: false },
             Series {
                 label: "greedy eval (mean)",
                 points: &self.eval_points,
@@ -363,7 +432,7 @@ mod tests {
         r.eval(1.5, 200, 10, 6, 2, &eval).unwrap();
         drop(r);
         let mut r = Records::open(dir.path(), "t").unwrap();
-        assert_eq!(r.points, [(100.0, 1.5), (200.0, -2.0)]);
+        assert_eq!(r.curve.raw, [(100.0, 1.5), (200.0, -2.0)]);
         assert_eq!(r.eval_points, [(200.0, 3.0)]);
         assert_eq!(r.median_recent(), -0.25);
         r.episode(2.0, 300, 0, &episode(2, 4.0)).unwrap();
@@ -406,7 +475,7 @@ mod tests {
         )
         .unwrap();
         let mut r = Records::open(dir.path(), "t").unwrap();
-        assert_eq!(r.points, [(1000.0, 7.5), (2000.0, -1.0)]);
+        assert_eq!(r.curve.raw, [(1000.0, 7.5), (2000.0, -1.0)]);
         assert_eq!(r.eval_points, [(1500.0, 42.5)]);
         // The reordered files were rewritten in our order, so appended rows line up with the header.
         r.episode(14.0, 3000, 0, &episode(7, 2.0)).unwrap();
@@ -447,11 +516,31 @@ mod tests {
         let path = dir.path().join("returns.csv");
         std::fs::write(&path, format!("{RETURNS_HEADER}\n0.50,100,0,1,0,1.5,10,2,4\n1.00,200,1")).unwrap();
         let mut r = Records::open(dir.path(), "t").unwrap();
-        assert_eq!(r.points, [(100.0, 1.5)]);
+        assert_eq!(r.curve.raw, [(100.0, 1.5)]);
         r.episode(2.0, 300, 0, &episode(2, 4.0)).unwrap();
         drop(r);
         let r = Records::open(dir.path(), "t").unwrap();
-        assert_eq!(r.points, [(100.0, 1.5), (300.0, 4.0)]);
+        assert_eq!(r.curve.raw, [(100.0, 1.5), (300.0, 4.0)]);
+    }
+
+    #[test]
+    fn the_curve_stays_bounded_and_keeps_exact_values() {
+        let n = 3 * CURVE_POINTS + 17;
+        let pts: Vec<(f64, f64)> = (0..n).map(|i| (i as f64, ((i * 7919) % 101) as f64 - 50.0)).collect();
+        let mut c = Curve::default();
+        for &(x, y) in &pts {
+            c.push(x, y);
+        }
+        assert!(c.raw.len() < CURVE_POINTS && c.raw.len() > CURVE_POINTS / 4, "{} points", c.raw.len());
+        let (median, mean) = (crate::plot::running_median(&pts, 100), running_mean(&pts, 1000));
+        for ((r, m), a) in c.raw.iter().zip(&c.median).zip(&c.mean) {
+            let i = r.0 as usize;
+            assert_eq!(i % c.stride, 0);
+            assert!(r.1.total_cmp(&pts[i].1).is_eq());
+            assert_eq!(m.1, median[i].1, "median at {i}");
+            assert!((a.1 - mean[i].1).abs() < 1e-9, "mean at {i}");
+        }
+        assert_eq!(c.raw.last().unwrap().0 as usize % c.stride, 0);
     }
 
     #[test]

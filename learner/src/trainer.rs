@@ -85,6 +85,14 @@ impl Trainers {
         Policy { cache: self.eval_cache.as_ref(), ..self.policy() }
     }
 
+    /// Rows the greedy evaluation's cache holds now, and its hits and misses so far (None: off).
+    pub fn eval_cache_stats(&self) -> Option<(usize, models::cache::CacheStats)> {
+        self.eval_cache.as_ref().map(|c| {
+            let c = c.borrow();
+            (c.len(), c.stats)
+        })
+    }
+
     /// One DQN update on the sample `s` (see [`Trainers::dqn_step_at`]).
     pub fn dqn_step(&mut self, s: &Sample) -> anyhow::Result<DqnStats> {
         let all: Vec<usize> = (0..s.len()).collect();

@@ -1306,7 +1306,9 @@ struct ActorRun {
 /// its memory every 10 ms. Zenoh 1.10 will not open a client session while no endpoint answers
 /// (`connect/exit_on_failure` only applies to peers), so a bare peer session of this process
 /// listens where the actor connects; with `weights` it also answers the latest-weights query as the
-/// learner does, so that the actor runs its `sb` inference instead of acting randomly.
+/// learner does, so that the actor runs its `sb` inference instead of acting randomly. Like a
+/// learner's rate limiter with room to spare, it sends the actor a Release every 500 ms (an actor
+/// starts held until its learner paces it).
 fn run_actor(exe: &Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> {
     // without weights the frozen protocol's actor would wait for them without stepping
     let protocol = if weights { Protocol::Frozen } else { Protocol::Joint };
@@ -1351,7 +1353,13 @@ fn run_actor(exe: &Path, steps: u64, weights: bool) -> anyhow::Result<ActorRun> 
     let pid = child.id().to_string();
     let (mut peak, mut samples) = (Mem::default(), 0u32);
     let t0 = Instant::now();
+    let release = proto::encode(&proto::Control::new(&cfg.run_id, proto::ControlCommand::Release));
+    let mut released = None::<Instant>;
     let status = loop {
+        if released.is_none_or(|t| t.elapsed() >= Duration::from_millis(500)) {
+            let _ = stand_in.put(keys.ctl(proto::CtlTarget::All), release.clone()).wait();
+            released = Some(Instant::now());
+        }
         if let Some(m) = Mem::of(&pid) {
             peak = peak.max(m);
             samples += 1;

@@ -421,17 +421,21 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         am(0, "mindbridge_env_steps_total", "").unwrap() > steps,
         "actor0 stopped stepping without its learner"
     );
+    // what the dead learner broadcast last (a broadcast in flight at the kill has landed by now):
+    // the resumed learner's checkpoint is older, and its versions must still go above it
+    let v_dead = am(0, "mindbridge_weights_version", dqn).unwrap();
     learner = net.spawn("learner", &bin("learner"), &learner_args, &dir.join("learner-2.log"));
+    let resumed = wait_for(STARTUP, || learner.output().contains("resumed").then_some(()));
+    assert!(resumed.is_some(), "no resume line:\n{}", tail(&learner.output(), 20));
     let v_after = wait_value(
         "actor0's DQN version after the learner restart",
-        v_before + 1.0,
+        v_dead + 1.0,
         STARTUP,
         || am(0, "mindbridge_weights_version", dqn),
         &[&learner],
     );
-    assert!(learner.output().contains("resumed"), "no resume line:\n{}", tail(&learner.output(), 20));
     say(&format!(
-        "  recovered: the learner resumed from its checkpoint; weight versions continue upward ({v_before} → {v_after})"
+        "  recovered: the learner resumed from its checkpoint; weight versions continue upward ({v_before} → {v_dead} at the kill → {v_after})"
     ));
 
     // 4. rogue clients from the rogue host

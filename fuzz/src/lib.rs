@@ -36,6 +36,12 @@ impl Target {
         Target { dqn, arch: cfg.arch(), hash }
     }
 
+    /// The model's variables, by name, as f64 values (a file's bytes would not do: its metadata is a
+    /// hash map, serialised in no fixed order).
+    pub fn snapshot(&self) -> Vec<(String, Vec<f64>)> {
+        snapshot(self.dqn.online_vs())
+    }
+
     /// The model's weights as a file (metadata version 0).
     pub fn export(&self) -> Vec<u8> {
         let vs = self.dqn.online_vs();
@@ -69,7 +75,7 @@ pub fn check_weights_file(data: &[u8]) {
     TARGET.with(|t| {
         let t = &mut *t.borrow_mut();
         for (i, bytes) in inputs.iter().enumerate() {
-            let before = t.export();
+            let before = t.snapshot();
             match weights::from_bytes(t.dqn.online_vs_mut(), bytes, &t.hash) {
                 Ok(meta) => {
                     assert_eq!(Some(&meta), weights::peek_meta(bytes).ok().as_ref(), "peek and load disagree");
@@ -81,10 +87,22 @@ pub fn check_weights_file(data: &[u8]) {
                         assert_eq!(reloaded.ok().as_ref(), Some(&meta), "exported weights do not load back");
                     }
                 }
-                Err(_) => assert!(before == t.export(), "a refused load changed the model"),
+                Err(_) => assert!(before == t.snapshot(), "a refused load changed the model"),
             }
         }
     });
+}
+
+/// Every variable of `vs`, sorted by name, as f64 values.
+pub fn snapshot(vs: &tch::nn::VarStore) -> Vec<(String, Vec<f64>)> {
+    let mut vars: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars.into_iter()
+        .map(|(name, t)| {
+            let flat = t.to_kind(tch::Kind::Double).flatten(0, -1);
+            (name, Vec::<f64>::try_from(&flat).expect("reading a variable"))
+        })
+        .collect()
 }
 
 /// `data` with its `checksum` metadata recomputed, if it is a safetensors file with metadata.

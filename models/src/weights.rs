@@ -442,8 +442,13 @@ mod tests {
         let cfg = crate::dqn::DqnConfig { input_dim: 6, hidden: vec![4], ..Default::default() };
         let mut dqn = crate::dqn::Dqn::new(cfg.clone(), Device::Cpu).unwrap();
         let hash = arch_hash(dqn.online_vs(), &cfg.arch());
+        // the variables' values (not exported bytes: the metadata is a hash map in no fixed order)
         let export = |d: &crate::dqn::Dqn| {
-            to_bytes(d.online_vs(), &WeightsMeta::new("dqn", d.online_vs(), &cfg.arch())).unwrap()
+            let mut vars: Vec<(String, Tensor)> = d.online_vs().variables().into_iter().collect();
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
+            vars.into_iter()
+                .map(|(n, t)| (n, Vec::<f64>::try_from(&t.to_kind(Kind::Double).flatten(0, -1)).unwrap()))
+                .collect::<Vec<_>>()
         };
         let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
         let (mut n, mut loaded) = (0, 0);

@@ -17,7 +17,6 @@ Sampled every second: the learner's counters and every actor's weights version a
 Writes OUT/chaos.md (the tables), OUT/faults.csv, OUT/samples.csv; exits 1 if a check failed.
 """
 import argparse
-import csv
 import json
 import random
 import re
@@ -211,16 +210,11 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
         if m["env_steps"] <= 0 or m["dqn_updates"] <= 0:
             problems.append(f"minute {m['minute']}: env steps +{m['env_steps']}, DQN updates +{m['dqn_updates']}")
 
-    write_csv(out / "samples.csv", samples)
-    write_csv(out / "faults.csv", faults)
-    tuples = None
-    try:
-        cfg = (run_dir / "config.toml").read_text()
-        envs = int(next(l for l in cfg.splitlines() if l.startswith("num_envs")).split("=")[1])
-        every = int(next(l for l in cfg.splitlines() if l.startswith("send_every")).split("=")[1])
-        tuples = envs * every
-    except (OSError, StopIteration, ValueError):
-        pass
+    mbproc.write_csv(out / "samples.csv", samples)
+    mbproc.write_csv(out / "faults.csv", faults)
+    cfg = (run_dir / "config.toml").read_text()
+    envs, every = mbproc.config_int(cfg, "num_envs"), mbproc.config_int(cfg, "send_every")
+    tuples = envs * every if envs and every else None
     md = report(a, faults, per_minute, sent, received, lost, exact, c, check.stdout, problems, tuples)
     (out / "chaos.md").write_text(md)
     print(md)
@@ -252,16 +246,6 @@ def minute_table(samples, duration):
                         updates += cur[key] - prev[key]
         rows.append({"minute": m + 1, "env_steps": int(steps), "dqn_updates": int(updates)})
     return rows
-
-
-def write_csv(path, rows):
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
 
 
 def report(a, faults, per_minute, sent, received, lost, exact, c, checkpoints, problems, tuples):

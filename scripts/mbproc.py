@@ -1,6 +1,7 @@
 """What scripts/chaos and scripts/soak share: starting a learner the way a user does, reading a run
 directory's endpoints, scraping Prometheus text, and finding a run's processes in /proc.
 Standard library only."""
+import csv
 import os
 import signal
 import subprocess
@@ -13,17 +14,21 @@ def scrape(addr, timeout=2.0):
     """{(name, labels): value} of the exposition text at http://addr/metrics; None if unreachable."""
     try:
         with urllib.request.urlopen(f"http://{addr}/metrics", timeout=timeout) as r:
-            text = r.read().decode()
+            return parse(r.read().decode())
     except OSError:
         return None
+
+
+def parse(text):
+    """{(name, labels): value} of Prometheus exposition text."""
     out = {}
     for line in text.splitlines():
         if not line or line.startswith("#"):
             continue
-        key, _, value = line.rpartition(" ")
+        key, _, v = line.rpartition(" ")
         name, _, labels = key.partition("{")
         try:
-            out[(name, labels.rstrip("}"))] = float(value)
+            out[(name, labels.rstrip("}"))] = float(v)
         except ValueError:
             pass
     return out
@@ -135,3 +140,26 @@ def actor_endpoint(run_dir, i):
 def actor_pid_file(run_dir, i):
     p = read(Path(run_dir) / "endpoints" / f"actor-{i}.pid")
     return int(p) if p and p.isdigit() else None
+
+
+def write_csv(path, rows):
+    """rows (dicts) as a CSV whose columns are every key in first-seen order; empty rows, empty file."""
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        if keys:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
+
+
+def config_int(text, key):
+    """The integer value of the first `key = N` line of a config.toml text (None if absent)."""
+    for line in text.splitlines():
+        if line.split("=")[0].strip() == key:
+            try:
+                return int(line.split("=")[1].strip().replace("_", ""))
+            except ValueError:
+                return None
+    return None

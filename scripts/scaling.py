@@ -10,7 +10,6 @@ rates, the CPU used by the learner and by the actors (/proc utime + stime), and 
 the rate limiter held the actors are measured. Writes OUT/scaling.md and OUT/scaling.csv.
 """
 import argparse
-import csv
 import os
 import shutil
 import subprocess
@@ -129,18 +128,7 @@ class Net:
     def scrape(self, host, port):
         r = subprocess.run(["ip", "netns", "exec", self.ns(host), "curl", "-s", "--max-time", "3",
                             f"http://127.0.0.1:{port}/metrics"], capture_output=True, text=True)
-        if r.returncode != 0:
-            return None
-        out = {}
-        for line in r.stdout.splitlines():
-            if line and not line.startswith("#"):
-                key, _, v = line.rpartition(" ")
-                name, _, labels = key.partition("{")
-                try:
-                    out[(name, labels.rstrip("}"))] = float(v)
-                except ValueError:
-                    pass
-        return out
+        return mbproc.parse(r.stdout) if r.returncode == 0 else None
 
     def delete(self):
         for h in [*self.hosts, "switch"]:
@@ -236,10 +224,7 @@ def main():
     for s in [s for s in a.netns.split(",") if s]:
         actors, hosts = map(int, s.split("x"))
         rows.append(cluster(a, actors, hosts, out))
-    with open(out / "scaling.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    mbproc.write_csv(out / "scaling.csv", rows)
     lines = [f"# Scaling: {a.warmup:g} s warm-up, {a.seconds:g} s window per setting, {os.cpu_count()} cores", "",
              "| setting | env steps/s | DQN updates/s | learner CPU % | actors CPU % | limiter held % | batches lost |",
              "|---|---:|---:|---:|---:|---:|---:|"]

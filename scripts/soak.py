@@ -11,7 +11,6 @@ Writes OUT/soak.md, OUT/rss.csv (t, process, pid, RSS), OUT/learner.csv, and OUT
 `mbexperiment soak-plot`); exits 1 if a check failed.
 """
 import argparse
-import csv
 import statistics
 import subprocess
 import sys
@@ -104,10 +103,10 @@ def soak(a, learner, run_dir, out):
     if mbproc.actor_pids(run_dir):
         problems.append(f"actors left after the stop: {mbproc.actor_pids(run_dir)}")
     cfg = (run_dir / "config.toml").read_text()
-    capacity = config_int(cfg, "queue")
-    replay_capacity = config_int(cfg, "replay_capacity")
-    write_csv(out / "rss.csv", rss_rows)
-    write_csv(out / "learner.csv", learner_rows)
+    capacity = mbproc.config_int(cfg, "queue")
+    replay_capacity = mbproc.config_int(cfg, "replay_capacity")
+    mbproc.write_csv(out / "rss.csv", rss_rows)
+    mbproc.write_csv(out / "learner.csv", learner_rows)
 
     minutes = int(a.minutes)
     names = list(dict.fromkeys(r["process"] for r in rss_rows))
@@ -194,26 +193,6 @@ def queue_max(m):
             if le != "+Inf" and (best is None or float(le) < best):
                 best = float(le)
     return best
-
-
-def config_int(text, key):
-    for line in text.splitlines():
-        if line.split("=")[0].strip() == key:
-            try:
-                return int(line.split("=")[1].strip().replace("_", ""))
-            except ValueError:
-                return None
-    return None
-
-
-def write_csv(path, rows):
-    if not rows:
-        path.write_text("")
-        return
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@
 
 use proto::{
     Limits, Message, Reject, decode_control, decode_experience, decode_report, decode_weights, encode,
+    parse_experience,
 };
 
 /// Runs `decode` on `data` and panics (a finding) if an accepted input breaks the rules above.
@@ -18,6 +19,21 @@ pub fn check<T: Message>(data: &[u8], decode: fn(&[u8], &Limits) -> Result<T, Re
             decode_control(data, &limits).is_ok(),
         ];
         assert_eq!(accepted.iter().filter(|&&ok| ok).count(), 1, "one input decoded as two message types");
+    }
+}
+
+/// [`check`] for experience batches, and the in-place reader (`proto::parse_experience`, what the
+/// learner runs on every received batch) agrees with the decoder: it reads the same batch from
+/// what the decoder accepts, and rejects what it rejects with the same rejection (a malformed
+/// input's text aside).
+pub fn check_experience(data: &[u8]) {
+    check(data, decode_experience);
+    let limits = Limits::default();
+    match (decode_experience(data, &limits), parse_experience(data, &limits)) {
+        (Ok(decoded), Ok(view)) => assert_eq!(view.to_owned(), decoded, "the in-place reader reads another batch"),
+        (Err(Reject::Malformed(_)), Err(Reject::Malformed(_))) => {}
+        (Err(a), Err(b)) => assert_eq!(a, b, "the in-place reader rejects otherwise"),
+        (a, b) => panic!("the decoder says {:?}, the in-place reader {:?}", a.map(|_| ()), b.map(|_| ())),
     }
 }
 

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use node::{Protocol, RunConfig};
-use proto::{EpisodeSummary, ExperienceBatch, ModelId, PerModel, Reject, WeightsMessage};
+use proto::{EpisodeSummary, ExperienceBatch, ExperienceView, ModelId, PerModel, Reject, WeightsMessage};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -151,14 +151,20 @@ impl Learner {
     /// Returns the rejection (already counted) on failure.
     pub fn accept(&mut self, bytes: &[u8], key_actor: Option<u32>) -> Result<usize, Reject> {
         self.metrics.batch_bytes.observe(bytes.len() as f64);
+        // read where it lies: validated, then its rows copied once into the replay
         let batch =
-            proto::decode_experience(bytes, &proto::Limits::default()).inspect_err(|e| self.reject(e))?;
-        self.insert(batch, key_actor)
+            proto::parse_experience(bytes, &proto::Limits::default()).inspect_err(|e| self.reject(e))?;
+        self.insert_view(&batch, key_actor)
     }
 
     /// Checks a decoded batch against the run and inserts it.
     pub fn insert(&mut self, batch: ExperienceBatch, key_actor: Option<u32>) -> Result<usize, Reject> {
-        self.check(&batch, key_actor).inspect_err(|e| self.reject(e))?;
+        self.insert_view(&batch.view(), key_actor)
+    }
+
+    /// Checks a validated batch against the run and inserts it.
+    fn insert_view(&mut self, batch: &ExperienceView<'_>, key_actor: Option<u32>) -> Result<usize, Reject> {
+        self.check(batch, key_actor).inspect_err(|e| self.reject(e))?;
         // sequence numbers (from 0 per actor): count gaps; an actor without a ledger starts again
         // from 0 when restarted
         let gap = match self.counters.last_seq.get(&batch.actor_id) {
@@ -178,7 +184,7 @@ impl Learner {
         if batch.behaviour.dqn > 0 {
             self.metrics.policy_lag.observe(self.counters.version.saturating_sub(batch.behaviour.dqn) as f64);
         }
-        let n = self.replay.insert_batch(&batch);
+        let n = self.replay.insert_batch(batch);
         self.counters.inserted = self.replay.inserted;
         self.counters.env_steps += n as u64;
         self.counters.batches += 1;
@@ -191,9 +197,9 @@ impl Learner {
 
     /// What `proto` cannot check: the batch is this run's, from the actor whose key it came on,
     /// and shaped as this run's task.
-    fn check(&self, batch: &ExperienceBatch, key_actor: Option<u32>) -> Result<(), Reject> {
+    fn check(&self, batch: &ExperienceView<'_>, key_actor: Option<u32>) -> Result<(), Reject> {
         if batch.run_id != self.cfg.run_id {
-            return Err(Reject::WrongRun { got: batch.run_id.clone(), want: self.cfg.run_id.clone() });
+            return Err(Reject::WrongRun { got: batch.run_id.to_owned(), want: self.cfg.run_id.clone() });
         }
         let max = self.cfg.learner.max_actor_id;
         if key_actor != Some(batch.actor_id) || batch.actor_id > max {
@@ -246,10 +252,10 @@ impl Learner {
         {
             return Ok(Iteration::default());
         }
-        let idx = self.replay.sample_indices(bs, &mut self.rng);
+        let pairs = self.replay.sample_pairs(bs, &mut self.rng);
         // the DQN reads what it needs straight from the ring; the joint protocol's world model
         // and bridge need the rows gathered
-        let sample = (!frozen).then(|| self.replay.tuples().gather(&idx));
+        let sample = (!frozen).then(|| pairs.gather(self.replay.rows()));
         if let Some(sample) = &sample
             && i.is_multiple_of(l.wm_every)
         {
@@ -269,7 +275,7 @@ impl Learner {
         }
         if dqn_due {
             let t0 = Instant::now();
-            let s = self.trainers.dqn_step_at(self.replay.tuples(), &idx)?;
+            let s = self.trainers.dqn_step_at(self.replay.rows(), &pairs)?;
             self.record_update(ModelId::Dqn, s.loss, t0);
             self.counters.dqn_updates += 1;
             self.limiter.record(bs);

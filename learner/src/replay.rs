@@ -2,23 +2,39 @@
 //!
 //! Tuples are cut out of experience batches: within one stream, consecutive observations t and t+1
 //! form a tuple unless t+1 starts a new episode (next-step auto-reset: that pair is no real
-//! tuple). The ring is an [`obs::Tuples`]: both sides are rows of the observation record, copied
-//! in with its one row routine, so the replay holds whatever a batch carries. A ring overwrites
-//! the oldest.
+//! tuple). The replay keeps **each observation once**: a ring of rows of the observation record,
+//! into which a batch's E·(T+1) rows go with one copy per column (from a received batch where it
+//! lies, [`proto::ExperienceView`], with the record's one row routine), and a ring of tuples, each
+//! the position of its s row (s' is the row after it) and its action ([`obs::Pairs`] when
+//! sampled). The row ring has room for twice the tuples; a batch brings T+1 rows per stream for
+//! T minus its episode starts tuples, so the rows of the `cap` newest tuples stay in the ring, and
+//! the replay holds exactly `cap` tuples once full (the oldest go first, as in a ring of whole
+//! tuples, with half the copying), unless episodes last under about two steps on average: then
+//! the tuples whose rows are overwritten go too, and it holds fewer.
 
-use obs::{Tuples, flags};
-use proto::ExperienceBatch;
+use obs::{Observations, Pairs, Tuples, flags};
+use proto::ExperienceView;
 use rand::Rng;
 
 /// A sampled minibatch.
 pub type Sample = Tuples;
 
-/// The ring of tuples.
+/// The rows and the tuples.
 pub struct Replay {
+    /// Tuple capacity.
     cap: usize,
-    len: usize,
+    /// The row ring (`2 · cap` rows); row `p` (counted since the start) sits at `p % rows.len()`.
+    rows: Observations,
+    /// Rows written since the start.
+    written: u64,
+    /// The tuple ring: each tuple's s row (counted since the start; s' is the row after it).
+    first: Vec<u64>,
+    /// The tuple ring: each tuple's action.
+    action: Vec<u8>,
+    /// Next slot of the tuple ring.
     head: usize,
-    ring: Tuples,
+    /// Tuples held.
+    len: usize,
     /// Tuples inserted since the start (the rate limiter's clock).
     pub inserted: u64,
 }
@@ -27,8 +43,18 @@ impl Replay {
     /// Room for `cap` tuples of views `view_size`² and plans of `horizon` actions, with beliefs of
     /// width `belief_dim` per observation (0: none).
     pub fn new(cap: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Replay {
-        let ring = Tuples::zeroed_with_beliefs(cap, view_size, horizon, belief_dim);
-        Replay { cap, len: 0, head: 0, ring, inserted: 0 }
+        assert!(cap > 0, "a replay holds at least one tuple");
+        let rows = Observations::zeroed_with_beliefs(2 * cap, view_size, horizon, belief_dim);
+        Replay {
+            cap,
+            rows,
+            written: 0,
+            first: vec![0; cap],
+            action: vec![0; cap],
+            head: 0,
+            len: 0,
+            inserted: 0,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -39,59 +65,106 @@ impl Replay {
     }
 
     /// Inserts every real tuple of a validated batch; returns how many.
-    pub fn insert_batch(&mut self, b: &ExperienceBatch) -> usize {
+    pub fn insert_batch(&mut self, b: &ExperienceView<'_>) -> usize {
         assert_eq!(
             (b.obs.view_size, b.obs.horizon, b.obs.belief_dim),
-            (self.ring.s.view_size, self.ring.s.horizon, self.ring.s.belief_dim),
+            (self.rows.view_size, self.rows.horizon, self.rows.belief_dim),
             "validated against the run config"
         );
+        // the batch's rows in one copy per column (split where the ring wraps); only the newest
+        // ring-full if the batch is larger than the ring
+        let (rows, ring) = (b.obs_len(), self.rows.len());
+        let skip = rows.saturating_sub(ring);
+        let from = self.written;
+        self.written += skip as u64;
+        self.write_rows(b, skip, rows - skip);
+        // the tuples whose rows were just overwritten go (none unless episodes average under
+        // about two steps: see the module doc)
+        let alive = self.written.saturating_sub(ring as u64);
+        while self.len > 0 && self.first[self.oldest()] < alive {
+            self.len -= 1;
+        }
         let t = b.steps as usize;
         let mut n = 0;
         for e in 0..b.num_envs as usize {
-            // runs of consecutive real tuples (cut where an observation starts an episode), each
-            // copied column by column, split where the ring wraps
-            let mut k = 0;
-            while k < t {
-                if b.obs.flag(b.obs_index(e, k + 1), flags::IS_FIRST) {
-                    k += 1;
-                    continue;
+            for k in 0..t {
+                let i = b.obs_index(e, k);
+                // t → t+1 is a real tuple unless t+1 starts an episode (counted even where the
+                // ring could not keep it: inserted and at once overwritten)
+                if !b.obs.flag(i + 1, flags::IS_FIRST) {
+                    if i >= skip {
+                        self.push(from + i as u64, b.action[e * t + k]);
+                    }
+                    n += 1;
                 }
-                let mut end = k + 1;
-                while end < t && !b.obs.flag(b.obs_index(e, end + 1), flags::IS_FIRST) {
-                    end += 1;
-                }
-                let mut from = k;
-                while from < end {
-                    let m = (end - from).min(self.cap - self.head);
-                    let actions = &b.action[e * t + from..e * t + from + m];
-                    self.ring.set_run(self.head, &b.obs, b.obs_index(e, from), actions);
-                    self.head = (self.head + m) % self.cap;
-                    self.len = (self.len + m).min(self.cap);
-                    from += m;
-                }
-                n += end - k;
-                k = end;
             }
         }
         self.inserted += n as u64;
         n
     }
 
-    /// `n` tuples drawn uniformly with replacement.
-    pub fn sample<R: Rng>(&self, n: usize, rng: &mut R) -> Sample {
-        self.ring.gather(&self.sample_indices(n, rng))
+    /// Slot of the oldest tuple held.
+    fn oldest(&self) -> usize {
+        (self.head + self.cap - self.len) % self.cap
     }
 
-    /// The indices into [`Replay::tuples`] of `n` tuples drawn uniformly with replacement (what
-    /// [`Replay::sample`] gathers), for a consumer that reads only some columns.
-    pub fn sample_indices<R: Rng>(&self, n: usize, rng: &mut R) -> Vec<usize> {
+    /// Appends rows `i..i + m` of `b` to the row ring, split where it wraps.
+    fn write_rows(&mut self, b: &ExperienceView<'_>, i: usize, m: usize) {
+        let ring = self.rows.len();
+        let mut done = 0;
+        while done < m {
+            let at = ((self.written + done as u64) % ring as u64) as usize;
+            let k = (m - done).min(ring - at);
+            self.rows.copy_rows_from(at, &b.obs, i + done, k);
+            done += k;
+        }
+        self.written += m as u64;
+    }
+
+    /// Adds the tuple from row `s` (counted since the start) by `action`, over the oldest when full.
+    fn push(&mut self, s: u64, action: u8) {
+        self.first[self.head] = s;
+        self.action[self.head] = action;
+        self.head = (self.head + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+    }
+
+    /// The tuples at positions `idx` (0..[`Replay::len`], oldest first) as rows of [`Replay::rows`].
+    pub fn pairs(&self, idx: &[usize]) -> Pairs {
+        let ring = self.rows.len() as u64;
+        let oldest = self.oldest();
+        let mut p = Pairs {
+            s: Vec::with_capacity(idx.len()),
+            next: Vec::with_capacity(idx.len()),
+            action: Vec::with_capacity(idx.len()),
+        };
+        for &i in idx {
+            assert!(i < self.len, "tuple {i} of {}", self.len);
+            let slot = (oldest + i) % self.cap;
+            let s = self.first[slot];
+            p.s.push((s % ring) as usize);
+            p.next.push(((s + 1) % ring) as usize);
+            p.action.push(self.action[slot]);
+        }
+        p
+    }
+
+    /// `n` tuples drawn uniformly with replacement, as rows of [`Replay::rows`] (for a consumer
+    /// that reads only some columns where they lie).
+    pub fn sample_pairs<R: Rng>(&self, n: usize, rng: &mut R) -> Pairs {
         assert!(self.len > 0, "sampling an empty replay");
-        (0..n).map(|_| rng.random_range(0..self.len)).collect()
+        let idx: Vec<usize> = (0..n).map(|_| rng.random_range(0..self.len)).collect();
+        self.pairs(&idx)
     }
 
-    /// The ring; its first [`Replay::len`] tuples are filled.
-    pub fn tuples(&self) -> &Tuples {
-        &self.ring
+    /// `n` tuples drawn uniformly with replacement, their rows gathered.
+    pub fn sample<R: Rng>(&self, n: usize, rng: &mut R) -> Sample {
+        self.sample_pairs(n, rng).gather(&self.rows)
+    }
+
+    /// The row ring that [`Replay::pairs`] index.
+    pub fn rows(&self) -> &Observations {
+        &self.rows
     }
 }
 
@@ -131,6 +204,7 @@ impl RateLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proto::ExperienceBatch;
     use rand::SeedableRng;
 
     fn batch(e: usize, t: usize, first_at: Option<(usize, usize)>) -> ExperienceBatch {
@@ -159,60 +233,82 @@ mod tests {
         b
     }
 
+    /// Every tuple held, oldest first, its rows gathered.
+    fn held(r: &Replay) -> Tuples {
+        r.pairs(&(0..r.len()).collect::<Vec<_>>()).gather(r.rows())
+    }
+
     #[test]
     fn tuples_skip_resets_and_take_the_arrival_reward() {
         let mut r = Replay::new(100, 3, 2, 0);
-        assert_eq!(r.insert_batch(&batch(2, 4, None)), 8);
+        assert_eq!(r.insert_batch(&batch(2, 4, None).view()), 8);
         // env 1, step 2 → 3 is a reset: 7 tuples
-        assert_eq!(r.insert_batch(&batch(2, 4, Some((1, 3)))), 7);
+        assert_eq!(r.insert_batch(&batch(2, 4, Some((1, 3))).view()), 7);
         assert_eq!(r.len(), 15);
-        assert_eq!(r.ring.reward[0], 1.0); // arriving at obs 1 of env 0
-        assert_eq!(r.ring.action[1], 1);
-        assert!(r.ring.s.ego_image[..27].iter().all(|&x| x == 1));
-        assert!(r.ring.s.leader_image[..27].iter().all(|&x| x == 2));
-        // the tuple into the terminal observation is marked terminated
+        let all = held(&r);
+        assert_eq!(all.reward[0], 1.0); // arriving at obs 1 of env 0
+        assert_eq!(all.action[1], 1);
+        assert!(all.s.ego_image[..27].iter().all(|&x| x == 1));
+        assert!(all.s.leader_image[..27].iter().all(|&x| x == 2));
+        // each observation is stored once: 2 batches of 2 streams of 5 rows
+        assert_eq!(r.written, 20);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let s = r.sample(64, &mut rng);
         assert_eq!(s.action.len(), 64);
         assert_eq!(s.s.ego_image.len(), 64 * 27);
-        assert!(r.ring.terminated.iter().filter(|&&t| t).count() == 1);
+        // the tuple into the terminal observation is marked terminated
+        assert!(all.terminated.iter().filter(|&&t| t).count() == 1);
     }
 
     #[test]
-    fn runs_insert_the_same_tuples_as_one_by_one() {
-        // several resets and a ring that wraps mid-run
+    fn the_rows_hold_the_same_tuples_as_a_ring_of_whole_tuples() {
+        // several resets, one-step episodes, and rings that wrap mid-run
         let mut b = batch(3, 6, Some((1, 3)));
         b.obs.flags[2 * 7 + 1] = flags::IS_FIRST;
         b.obs.flags[2 * 7] = flags::TRUNCATED;
+        b.obs.flags[2 * 7 + 2] = flags::IS_FIRST; // a one-step episode: row 1 is in no tuple
         for (i, v) in b.obs.leader.vx.iter_mut().enumerate() {
             *v = i as i16;
         }
-        let mut r = Replay::new(11, 3, 2, 0);
-        r.insert_batch(&b);
-        let n = r.insert_batch(&b);
-        assert_eq!(n, 18 - 2);
-        let mut want = Tuples::zeroed(11, 3, 2);
-        let mut slot = 0;
-        for _ in 0..2 {
-            for e in 0..3 {
-                for k in 0..6 {
-                    let (i, j) = (b.obs_index(e, k), b.obs_index(e, k + 1));
-                    if !b.obs.flag(j, flags::IS_FIRST) {
-                        want.set_run(slot % 11, &b.obs, i, &[b.action[e * 6 + k]]);
-                        slot += 1;
+        for (i, v) in b.obs.episode.iter_mut().enumerate() {
+            *v = i as u64;
+        }
+        for cap in [1, 2, 5, 11, 40] {
+            let mut r = Replay::new(cap, 3, 2, 0);
+            // what a ring of whole tuples would hold: every real tuple in order, the newest `cap`
+            let mut want = Vec::new();
+            for round in 0..3 {
+                assert_eq!(r.insert_batch(&b.view()), 18 - 3, "round {round}");
+                for e in 0..3 {
+                    for k in 0..6 {
+                        let (i, j) = (b.obs_index(e, k), b.obs_index(e, k + 1));
+                        if !b.obs.flag(j, flags::IS_FIRST) {
+                            let mut one = Tuples::zeroed(1, 3, 2);
+                            one.set_run(0, &b.obs, i, &[b.action[e * 6 + k]]);
+                            want.push(one);
+                        }
                     }
                 }
             }
+            let newest = &want[want.len() - cap.min(want.len())..];
+            let mut expect = Tuples::zeroed(newest.len(), 3, 2);
+            for (slot, one) in newest.iter().enumerate() {
+                expect.s.copy_row(slot, &one.s, 0);
+                expect.next.copy_row(slot, &one.next, 0);
+                expect.action[slot] = one.action[0];
+                expect.reward[slot] = one.reward[0];
+                expect.terminated[slot] = one.terminated[0];
+            }
+            assert_eq!(held(&r), expect, "cap {cap}");
+            assert_eq!((r.len(), r.inserted), (cap.min(45), 45));
         }
-        assert_eq!(r.ring, want);
-        assert_eq!((r.len(), r.head, r.inserted), (11, 32 % 11, 32));
     }
 
     #[test]
     fn ring_overwrites_the_oldest() {
         let mut r = Replay::new(10, 3, 2, 0);
         for _ in 0..5 {
-            r.insert_batch(&batch(1, 4, None));
+            r.insert_batch(&batch(1, 4, None).view());
         }
         assert_eq!(r.len(), 10);
         assert_eq!(r.inserted, 20);
@@ -223,7 +319,7 @@ mod tests {
         let mut r = Replay::new(100, 3, 2, 0);
         let mut l = RateLimiter { samples_per_insert: 2.0, tolerance: 0.0, min_size: 4, drawn: 0 };
         assert!(!l.may_sample(&r, 1));
-        r.insert_batch(&batch(1, 4, None)); // 4 tuples → 8 samples allowed
+        r.insert_batch(&batch(1, 4, None).view()); // 4 tuples → 8 samples allowed
         assert!(l.may_sample(&r, 8));
         l.record(8);
         assert!(!l.may_sample(&r, 1));

@@ -22,7 +22,7 @@ use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
 use models::world_model::{WorldModelStats, WorldModelTrainer};
 use node::{Protocol, RunConfig};
-use obs::Tuples;
+use obs::{Observations, Pairs};
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
 
@@ -93,43 +93,54 @@ impl Trainers {
         })
     }
 
-    /// One DQN update on the sample `s` (see [`Trainers::dqn_step_at`]).
+    /// One DQN update on the gathered sample `s` (see [`Trainers::dqn_step_at`]).
     pub fn dqn_step(&mut self, s: &Sample) -> anyhow::Result<DqnStats> {
-        let all: Vec<usize> = (0..s.len()).collect();
-        self.dqn_step_at(s, &all)
+        let n = s.len();
+        let pairs = Pairs { s: (0..n).collect(), next: (n..2 * n).collect(), action: s.action.clone() };
+        self.dqn_update(&s.s.concat(&s.next), &pairs, &s.reward, &s.terminated)
     }
 
-    /// One DQN update on the tuples `idx` of `tuples` (a sample, or the replay's ring): under
-    /// the frozen protocol on the beliefs shipped with them, read straight from `tuples` (no
-    /// gathered copy of the rows); under the joint one on beliefs recomputed with the current
-    /// models.
-    pub fn dqn_step_at(&mut self, tuples: &Tuples, idx: &[usize]) -> anyhow::Result<DqnStats> {
-        let n = idx.len();
+    /// One DQN update on the tuples `pairs` of rows of `rows` (the replay's row ring, or a
+    /// sample's): under the frozen protocol on the beliefs shipped with them, read straight from
+    /// `rows` (no gathered copy of the rows); under the joint one on beliefs recomputed with the
+    /// current models. Reward and termination are the arrival's, row `pairs.next`'s.
+    pub fn dqn_step_at(&mut self, rows: &Observations, pairs: &Pairs) -> anyhow::Result<DqnStats> {
+        self.dqn_update(rows, pairs, &pairs.reward(rows), &pairs.terminated(rows))
+    }
+
+    fn dqn_update(
+        &mut self,
+        rows: &Observations,
+        pairs: &Pairs,
+        reward: &[f32],
+        terminated: &[bool],
+    ) -> anyhow::Result<DqnStats> {
+        let n = pairs.len();
         let (obs, next_obs) = if self.cfg.protocol == Protocol::Frozen {
-            let stored = |o: &obs::Observations| {
-                stored_dqn_input(o, idx, self.device).ok_or_else(|| {
+            let stored = |idx: &[usize]| {
+                stored_dqn_input(rows, idx, self.device).ok_or_else(|| {
                     anyhow::anyhow!(
                         "frozen protocol: a sampled tuple carries no beliefs (the replay admits none)"
                     )
                 })
             };
-            (stored(&tuples.s)?, stored(&tuples.next)?)
+            (stored(&pairs.s)?, stored(&pairs.next)?)
         } else {
-            let mut rows = tuples.s.zeroed_like(2 * n); // s then s'
-            for (k, &i) in idx.iter().enumerate() {
-                rows.copy_row(k, &tuples.s, i);
-                rows.copy_row(n + k, &tuples.next, i);
+            let mut both_rows = rows.zeroed_like(2 * n); // s then s'
+            for (k, (&i, &j)) in pairs.s.iter().zip(&pairs.next).enumerate() {
+                both_rows.copy_row(k, rows, i);
+                both_rows.copy_row(n + k, rows, j);
             }
-            let (both, _) = self.policy().features(&rows)?; // [2B, D]
+            let (both, _) = self.policy().features(&both_rows)?; // [2B, D]
             (both.narrow(0, 0, n as i64), both.narrow(0, n as i64, n as i64))
         };
         let _flush = FlushSubnormals::on();
         let batch = DqnBatch {
             obs,
-            action: column(idx, |i| tuples.action[i] as f32).to_kind(Kind::Int64),
-            reward: column(idx, |i| tuples.reward[i]),
+            action: column(&pairs.action, |&a| a as f32).to_kind(Kind::Int64),
+            reward: Tensor::from_slice(reward),
             next_obs,
-            terminated: column(idx, |i| tuples.terminated[i] as u8 as f32),
+            terminated: column(terminated, |&t| t as u8 as f32),
             discount: None,
             weights: None,
         };
@@ -197,8 +208,8 @@ impl Trainers {
 }
 
 /// `x(i)` for each of the tuple indices `idx`, [n] f32.
-fn column(idx: &[usize], x: impl Fn(usize) -> f32) -> Tensor {
-    Tensor::from_slice(&idx.iter().map(|&i| x(i)).collect::<Vec<f32>>())
+fn column<T>(of: &[T], x: impl Fn(&T) -> f32) -> Tensor {
+    Tensor::from_slice(&of.iter().map(x).collect::<Vec<f32>>())
 }
 
 /// While it lives, this thread flushes subnormal floats to zero (x86-64: the FTZ and DAZ bits of
@@ -274,15 +285,15 @@ mod tests {
         b.obs.flags.fill(obs::flags::BELIEFS);
         b.action.iter_mut().for_each(|a| *a = rng.random_range(0..4));
         let mut replay = Replay::new(64, shape.view_size as usize, shape.horizon as usize, cfg.belief_dim());
-        replay.insert_batch(&b);
-        let idx = replay.sample_indices(32, &mut rng);
+        replay.insert_batch(&b.view());
+        let pairs = replay.sample_pairs(32, &mut rng);
         let update = |on_ring: bool| {
             tch::manual_seed(3);
             let mut t = Trainers::new(&cfg, Device::Cpu).unwrap();
             let stats = if on_ring {
-                t.dqn_step_at(replay.tuples(), &idx)
+                t.dqn_step_at(replay.rows(), &pairs)
             } else {
-                t.dqn_step(&replay.tuples().gather(&idx))
+                t.dqn_step(&pairs.gather(replay.rows()))
             };
             stats.unwrap().loss
         };

@@ -5,14 +5,22 @@
 //! (`gridworld::task::BatchEnv`), an experience batch carries them on the wire
 //! (`proto::ExperienceBatch::obs`, whose byte layout is these fields in order), the learner's
 //! replay stores them, the offline rollouts collect them, and the models turn them into tensors.
-//! Rows move between stages with one routine, [`Observations::copy_rows`]; adding a column means
-//! the struct, that routine (which destructures the struct, so the compiler points at it), and
-//! the wire validation in `proto::validate::observations` (the wire codec is derived).
+//! Rows move between stages with one routine, [`Observations::copy_rows_from`], whose source is
+//! an [`ObservationsView`]: the record's columns borrowed, either from an owned record
+//! ([`Observations::view`]) or straight from an encoded message (`proto::parse_experience`), so the
+//! learner copies a received batch's rows into its replay without decoding them first. Adding a
+//! column means the two structs, that routine and [`ObservationsView::to_owned`] (which
+//! destructure them, so the compiler points at them), the view's parser in `proto::codec`, and the
+//! wire validation in `proto::validate::observations` (the wire encoding is derived).
 //!
-//! The crate depends on nothing but `wincode` (for the wire layout), so the simulation, the wire
-//! format and the models can all share it without depending on each other.
+//! The crate depends on nothing but `wincode` (for the wire layout) and `bytemuck` (typed slices
+//! as their bytes), so the simulation, the wire format and the models can all share it without
+//! depending on each other.
 
 use wincode::{SchemaRead, SchemaWrite};
+
+pub mod column;
+pub use column::{Le, Scalar};
 
 /// Flag bits of [`Observations::flags`], one byte per observation.
 pub mod flags {
@@ -191,11 +199,17 @@ impl Observations {
         self.copy_rows(dst, src, i, 1);
     }
 
+    /// Copies rows `i..i + n` of `src` into rows `dst..dst + n` of `self` (see
+    /// [`Observations::copy_rows_from`]).
+    pub fn copy_rows(&mut self, dst: usize, src: &Observations, i: usize, n: usize) {
+        self.copy_rows_from(dst, &src.view(), i, n);
+    }
+
     /// Copies rows `i..i + n` of `src` into rows `dst..dst + n` of `self`, one slice copy per
     /// column: the one way rows move between stages. Both must have the same view size and
     /// horizon, and the same belief width unless `src` carries no beliefs (then the destination
     /// rows' beliefs are zeroed: an environment's rows get theirs from the actor's decision).
-    pub fn copy_rows(&mut self, dst: usize, src: &Observations, i: usize, n: usize) {
+    pub fn copy_rows_from(&mut self, dst: usize, src: &ObservationsView<'_>, i: usize, n: usize) {
         assert_eq!((self.view_size, self.horizon), (src.view_size, src.horizon), "row shapes differ");
         assert!(
             src.belief_dim == self.belief_dim || src.belief_dim == 0,
@@ -223,27 +237,48 @@ impl Observations {
         } = self;
         let (d, r) = (dst..dst + n, i..i + n);
         let wide = |w: usize| (dst * w..(dst + n) * w, i * w..(i + n) * w);
-        episode[d.clone()].copy_from_slice(&src.episode[r.clone()]);
+        src.episode.slice(r.clone()).copy_to(&mut episode[d.clone()]);
         direction[d.clone()].copy_from_slice(&src.direction[r.clone()]);
-        reward[d.clone()].copy_from_slice(&src.reward[r.clone()]);
+        src.reward.slice(r.clone()).copy_to(&mut reward[d.clone()]);
         flags[d.clone()].copy_from_slice(&src.flags[r.clone()]);
         end[d.clone()].copy_from_slice(&src.end[r.clone()]);
-        vx[d.clone()].copy_from_slice(&src.leader.vx[r.clone()]);
-        vy[d.clone()].copy_from_slice(&src.leader.vy[r.clone()]);
+        src.leader.vx.slice(r.clone()).copy_to(&mut vx[d.clone()]);
+        src.leader.vy.slice(r.clone()).copy_to(&mut vy[d.clone()]);
         heading[d.clone()].copy_from_slice(&src.leader.heading[r.clone()]);
-        age[d].copy_from_slice(&src.leader.age[r]);
+        src.leader.age.slice(r).copy_to(&mut age[d]);
         let (d, r) = wide(img);
         ego_image[d.clone()].copy_from_slice(&src.ego_image[r.clone()]);
         leader_image[d].copy_from_slice(&src.leader_image[r]);
         let (d, r) = wide(h);
         plan[d].copy_from_slice(&src.plan[r]);
         let (d, r) = wide(3);
-        leader_pose[d].copy_from_slice(&src.leader_pose[r]);
+        src.leader_pose.slice(r).copy_to(&mut leader_pose[d]);
         let (d, r) = wide(bd);
         if src.belief_dim == 0 {
             belief[d].fill(0.0);
         } else {
-            belief[d].copy_from_slice(&src.belief[r]);
+            src.belief.slice(r).copy_to(&mut belief[d]);
+        }
+    }
+
+    /// The record's columns borrowed (no copy).
+    pub fn view(&self) -> ObservationsView<'_> {
+        let RelativePose { vx, vy, heading, age } = &self.leader;
+        ObservationsView {
+            view_size: self.view_size,
+            horizon: self.horizon,
+            episode: Le::of(&self.episode),
+            ego_image: &self.ego_image,
+            direction: &self.direction,
+            reward: Le::of(&self.reward),
+            flags: &self.flags,
+            end: &self.end,
+            leader: PoseView { vx: Le::of(vx), vy: Le::of(vy), heading, age: Le::of(age) },
+            plan: &self.plan,
+            leader_image: &self.leader_image,
+            leader_pose: Le::of(&self.leader_pose),
+            belief_dim: self.belief_dim,
+            belief: Le::of(&self.belief),
         }
     }
 
@@ -292,6 +327,103 @@ impl Observations {
     /// Object ids (channel 0) of a `[n, vs, vs, 3]` image column, `[n, vs, vs]`.
     pub fn object_ids(image: &[u8]) -> impl ExactSizeIterator<Item = u8> + '_ {
         image.chunks_exact(3).map(|c| c[0])
+    }
+}
+
+/// [`RelativePose`]'s columns, borrowed.
+#[derive(Clone, Copy, Debug)]
+pub struct PoseView<'a> {
+    pub vx: Le<'a, i16>,
+    pub vy: Le<'a, i16>,
+    pub heading: &'a [u8],
+    pub age: Le<'a, u16>,
+}
+
+/// An [`Observations`] record's columns borrowed, field for field: from an owned record
+/// ([`Observations::view`]) or from an encoded message where it lies (wider scalars as
+/// little-endian bytes at any alignment, [`Le`]). Rows are copied out of it with
+/// [`Observations::copy_rows_from`]. Nothing here checks that the columns' lengths agree: a view
+/// parsed from the network is validated (`proto::validate::observations`) before anyone reads it.
+#[derive(Clone, Copy, Debug)]
+pub struct ObservationsView<'a> {
+    pub view_size: u8,
+    pub horizon: u8,
+    pub episode: Le<'a, u64>,
+    pub ego_image: &'a [u8],
+    pub direction: &'a [u8],
+    pub reward: Le<'a, f32>,
+    pub flags: &'a [u8],
+    pub end: &'a [u8],
+    pub leader: PoseView<'a>,
+    pub plan: &'a [u8],
+    pub leader_image: &'a [u8],
+    pub leader_pose: Le<'a, i32>,
+    pub belief_dim: u16,
+    pub belief: Le<'a, f32>,
+}
+
+impl ObservationsView<'_> {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.flags.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.flags.is_empty()
+    }
+
+    /// Bytes in one view image, vs·vs·3.
+    pub fn image_len(&self) -> usize {
+        let vs = self.view_size as usize;
+        vs * vs * 3
+    }
+
+    /// Whether `bit` (one of [`flags`]) is set in row `i`.
+    pub fn flag(&self, i: usize, bit: u8) -> bool {
+        self.flags[i] & bit != 0
+    }
+
+    /// The columns copied into an owned record, as they are (whatever their lengths).
+    pub fn to_owned(&self) -> Observations {
+        // Destructured so that a new column fails to compile here until it is copied.
+        let ObservationsView {
+            view_size,
+            horizon,
+            episode,
+            ego_image,
+            direction,
+            reward,
+            flags,
+            end,
+            leader: PoseView { vx, vy, heading, age },
+            plan,
+            leader_image,
+            leader_pose,
+            belief_dim,
+            belief,
+        } = *self;
+        Observations {
+            view_size,
+            horizon,
+            episode: episode.to_vec(),
+            ego_image: ego_image.to_vec(),
+            direction: direction.to_vec(),
+            reward: reward.to_vec(),
+            flags: flags.to_vec(),
+            end: end.to_vec(),
+            leader: RelativePose {
+                vx: vx.to_vec(),
+                vy: vy.to_vec(),
+                heading: heading.to_vec(),
+                age: age.to_vec(),
+            },
+            plan: plan.to_vec(),
+            leader_image: leader_image.to_vec(),
+            leader_pose: leader_pose.to_vec(),
+            belief_dim,
+            belief: belief.to_vec(),
+        }
     }
 }
 
@@ -364,6 +496,53 @@ impl Tuples {
     }
 }
 
+/// Experience tuples as pairs of rows of one observation record (how the replay's ring holds
+/// them: each observation stored once): tuple k goes from row `s[k]` to row `next[k]` by
+/// `action[k]`, and its reward and termination are the arrival's, row `next[k]`'s, as in
+/// [`Tuples::set_run`].
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Pairs {
+    /// Row of each tuple's s.
+    pub s: Vec<usize>,
+    /// Row of each tuple's s'.
+    pub next: Vec<usize>,
+    /// `[n]` action taken at s, 0..4.
+    pub action: Vec<u8>,
+}
+
+impl Pairs {
+    /// Number of tuples.
+    pub fn len(&self) -> usize {
+        self.action.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.action.is_empty()
+    }
+
+    /// `[n]` reward of arriving at each s'.
+    pub fn reward(&self, rows: &Observations) -> Vec<f32> {
+        self.next.iter().map(|&j| rows.reward[j]).collect()
+    }
+
+    /// `[n]` whether arriving at each s' ended the episode for good ([`end::is_terminal`]).
+    pub fn terminated(&self, rows: &Observations) -> Vec<bool> {
+        self.next.iter().map(|&j| end::is_terminal(rows.end[j])).collect()
+    }
+
+    /// The tuples as their own record, rows gathered from `rows`.
+    pub fn gather(&self, rows: &Observations) -> Tuples {
+        Tuples {
+            s: rows.gather(&self.s),
+            next: rows.gather(&self.next),
+            action: self.action.clone(),
+            reward: self.reward(rows),
+            terminated: self.terminated(rows),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -401,6 +580,10 @@ mod tests {
         }
         let back = dst.gather(&[3, 2, 1, 0]);
         assert_eq!(back, src);
+        assert_eq!(src.view().to_owned(), src);
+        let mut via_view = src.zeroed_like(4);
+        via_view.copy_rows_from(0, &src.view(), 0, 4);
+        assert_eq!(via_view, src);
         assert_eq!(src.concat(&src).gather(&[5]), src.gather(&[1]));
     }
 
@@ -421,6 +604,9 @@ mod tests {
         let mut run = Tuples::zeroed(3, 3, 2);
         run.set_run(1, &o, 0, &[3, 1]);
         assert_eq!(run.gather(&[1, 2]), t);
+        // the same tuples as pairs of rows of the record itself
+        let pairs = Pairs { s: vec![0, 1], next: vec![1, 2], action: vec![3, 1] };
+        assert_eq!(pairs.gather(&o), t);
     }
 
     #[test]

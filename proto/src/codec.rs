@@ -18,14 +18,25 @@
 //!    sequence at [`MAX_SEQUENCE_BYTES`] (wincode's compile-time preallocation limit);
 //! 4. leftover bytes → `TrailingBytes`;
 //! 5. the message's contract ([`crate::validate`]) → `Invalid` / `NonFinite`.
+//!
+//! **Reading an experience batch where it lies.** [`parse_experience`] runs the same steps on an
+//! experience batch without decoding it: it walks the layout once, keeping each column as a
+//! borrowed slice of the input ([`ExperienceView`]; wider scalars as little-endian bytes,
+//! [`obs::Le`]), and validates those. The learner stores a received batch from it with one copy
+//! of each row into its replay and no allocation per message. It reads exactly the layout wincode
+//! writes and rejects what [`decode_experience`] rejects, with the same [`Reject`] kind; the tests
+//! and the `experience` fuzz target hold the two to that.
 
 use wincode::config::{Configuration, PREALLOCATION_SIZE_LIMIT_DISABLED};
 use wincode::{SchemaRead, SchemaWrite};
 
 pub use crate::limits::Limits;
-use crate::messages::{ActorReport, Control, ExperienceBatch, WeightsMessage};
+use crate::messages::{
+    ActorReport, Control, ExperienceBatch, ExperienceView, WeightVersions, WeightsMessage,
+};
 pub use crate::reject::Reject;
 use crate::validate;
+use obs::{Le, ObservationsView, PoseView};
 
 /// Largest single sequence (vector or string, in decoded bytes) any decode will allocate, whatever
 /// [`Limits`] says: wincode's preallocation limit is a compile-time constant, so it is the ceiling
@@ -104,6 +115,100 @@ pub fn decode_experience(bytes: &[u8], limits: &Limits) -> Result<ExperienceBatc
     let b: ExperienceBatch = decode_bounded(bytes, limits.max_message_bytes, 0)?;
     validate::experience(&b, limits)?;
     Ok(b)
+}
+
+/// Reads and validates an experience batch where it lies (cap: `limits.max_message_bytes`): the
+/// same checks and outcome as [`decode_experience`], columns borrowed from `bytes`.
+pub fn parse_experience<'a>(bytes: &'a [u8], limits: &Limits) -> Result<ExperienceView<'a>, Reject> {
+    let max = limits.max_message_bytes;
+    if bytes.len() > max {
+        return Err(Reject::TooLarge { len: bytes.len(), max });
+    }
+    let Some(&[lo, hi]) = bytes.get(0..2) else {
+        return Err(Reject::Malformed(format!(
+            "{}: {} bytes is too short to hold the schema version at offset 0",
+            ExperienceBatch::NAME,
+            bytes.len()
+        )));
+    };
+    validate::schema(u16::from_le_bytes([lo, hi]))?;
+    let mut r = Reader(bytes);
+    let b = r.experience().map_err(|e| Reject::Malformed(format!("{}: {e}", ExperienceBatch::NAME)))?;
+    if !r.0.is_empty() {
+        return Err(Reject::TrailingBytes(r.0.len()));
+    }
+    validate::experience_view(&b, limits)?;
+    Ok(b)
+}
+
+/// The layout of [`ExperienceBatch`] read in place (bincode legacy: fixed-width little-endian
+/// scalars, sequences as a `u64` length then the elements), in field order.
+struct Reader<'a>(&'a [u8]);
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+        if n > self.0.len() {
+            return Err(format!("{what}: needs {n} bytes, {} remain", self.0.len()));
+        }
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Ok(head)
+    }
+
+    fn scalar<T: obs::Scalar>(&mut self, what: &str) -> Result<T, String> {
+        Ok(T::from_le(self.take(size_of::<T>(), what)?))
+    }
+
+    /// A sequence of `T`: its `u64` length, then its elements' bytes.
+    fn seq<T: obs::Scalar>(&mut self, what: &str) -> Result<Le<'a, T>, String> {
+        let len: u64 = self.scalar(what)?;
+        let bytes =
+            len.checked_mul(size_of::<T>() as u64).filter(|&n| n <= MAX_SEQUENCE_BYTES as u64).ok_or_else(
+                || format!("{what}: {len} elements exceed the {MAX_SEQUENCE_BYTES}-byte sequence cap"),
+            )?;
+        Ok(Le::new(self.take(bytes as usize, what)?).expect("a whole number of elements"))
+    }
+
+    fn bytes(&mut self, what: &str) -> Result<&'a [u8], String> {
+        Ok(self.seq::<u8>(what)?.bytes())
+    }
+
+    fn experience(&mut self) -> Result<ExperienceView<'a>, String> {
+        let schema = self.scalar("schema")?;
+        let run_id = std::str::from_utf8(self.bytes("run_id")?).map_err(|e| format!("run_id: {e}"))?;
+        let actor_id = self.scalar("actor_id")?;
+        let seq = self.scalar("seq")?;
+        let behaviour = WeightVersions {
+            world_model: self.scalar("behaviour")?,
+            bridge: self.scalar("behaviour")?,
+            dqn: self.scalar("behaviour")?,
+        };
+        let num_envs = self.scalar("num_envs")?;
+        let steps = self.scalar("steps")?;
+        let obs = ObservationsView {
+            view_size: self.scalar("view_size")?,
+            horizon: self.scalar("horizon")?,
+            episode: self.seq("episode")?,
+            ego_image: self.bytes("ego_image")?,
+            direction: self.bytes("direction")?,
+            reward: self.seq("reward")?,
+            flags: self.bytes("flags")?,
+            end: self.bytes("end")?,
+            leader: PoseView {
+                vx: self.seq("leader.vx")?,
+                vy: self.seq("leader.vy")?,
+                heading: self.bytes("leader.heading")?,
+                age: self.seq("leader.age")?,
+            },
+            plan: self.bytes("plan")?,
+            leader_image: self.bytes("leader_image")?,
+            leader_pose: self.seq("leader_pose")?,
+            belief_dim: self.scalar("belief_dim")?,
+            belief: self.seq("belief")?,
+        };
+        let action = self.bytes("action")?;
+        Ok(ExperienceView { schema, run_id, actor_id, seq, behaviour, num_envs, steps, obs, action })
+    }
 }
 
 /// Decodes and validates a weights message (cap: `limits.max_weights_bytes`).

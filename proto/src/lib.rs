@@ -27,16 +27,16 @@ pub mod validate;
 
 pub use codec::{
     Message, decode_control, decode_experience, decode_report, decode_weights, encode, encode_into,
-    encoded_len,
+    encoded_len, parse_experience,
 };
 pub use keys::{CTL_ALL, CtlTarget, Keys, actor_from_key, ctl_target_from_key, model_from_key};
 pub use limits::Limits;
 pub use messages::{
     ActorReport, BatchShape, Control, ControlCommand, END_REASONS, EpisodeSummary, ExperienceBatch,
-    WeightVersions, WeightsMessage,
+    ExperienceView, WeightVersions, WeightsMessage,
 };
 pub use model::{ModelId, PerModel};
-pub use obs::{Observations, RelativePose, flags};
+pub use obs::{Observations, ObservationsView, RelativePose, flags};
 pub use reject::{Reject, RejectReason};
 
 /// Version of the wire schema. Bump it on any change to a message's fields, their order or types;

@@ -10,7 +10,7 @@
 //! vector per column, rows laid out env-major `[env][t]`), so an actor copies rows straight from
 //! the batched environment and the learner's replay copies them out, with the one row routine.
 
-use obs::Observations;
+use obs::{Observations, ObservationsView};
 use wincode::{SchemaRead, SchemaWrite};
 
 use crate::model::ModelId;
@@ -131,6 +131,56 @@ impl ExperienceBatch {
 
     /// Number of observations the header declares, E·(T+1).
     pub fn obs_len(&self) -> usize {
+        self.view().obs_len()
+    }
+
+    /// Number of actions, E·T: the length of `action`.
+    pub fn action_len(&self) -> usize {
+        self.view().action_len()
+    }
+
+    /// Row of observation `t` (0..=T) of stream `env` in `obs`.
+    pub fn obs_index(&self, env: usize, t: usize) -> usize {
+        self.view().obs_index(env, t)
+    }
+
+    /// The batch's fields borrowed (no copy), as a received one is read where it lies.
+    #[inline]
+    pub fn view(&self) -> ExperienceView<'_> {
+        ExperienceView {
+            schema: self.schema,
+            run_id: &self.run_id,
+            actor_id: self.actor_id,
+            seq: self.seq,
+            behaviour: self.behaviour,
+            num_envs: self.num_envs,
+            steps: self.steps,
+            obs: self.obs.view(),
+            action: &self.action,
+        }
+    }
+}
+
+/// An [`ExperienceBatch`] borrowed, field for field: from an owned batch
+/// ([`ExperienceBatch::view`]) or straight from its encoding where it arrived
+/// ([`crate::parse_experience`], which validates it): the learner checks and stores a received
+/// batch without decoding its columns into vectors first.
+#[derive(Clone, Copy, Debug)]
+pub struct ExperienceView<'a> {
+    pub schema: u16,
+    pub run_id: &'a str,
+    pub actor_id: u32,
+    pub seq: u64,
+    pub behaviour: WeightVersions,
+    pub num_envs: u16,
+    pub steps: u16,
+    pub obs: ObservationsView<'a>,
+    pub action: &'a [u8],
+}
+
+impl ExperienceView<'_> {
+    /// Number of observations the header declares, E·(T+1).
+    pub fn obs_len(&self) -> usize {
         self.num_envs as usize * (self.steps as usize + 1)
     }
 
@@ -142,6 +192,21 @@ impl ExperienceBatch {
     /// Row of observation `t` (0..=T) of stream `env` in `obs`.
     pub fn obs_index(&self, env: usize, t: usize) -> usize {
         env * (self.steps as usize + 1) + t
+    }
+
+    /// The batch as an owned value.
+    pub fn to_owned(&self) -> ExperienceBatch {
+        ExperienceBatch {
+            schema: self.schema,
+            run_id: self.run_id.to_owned(),
+            actor_id: self.actor_id,
+            seq: self.seq,
+            behaviour: self.behaviour,
+            num_envs: self.num_envs,
+            steps: self.steps,
+            obs: self.obs.to_owned(),
+            action: self.action.to_vec(),
+        }
     }
 }
 

@@ -8,12 +8,14 @@
 //! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
 //! the field.
 
-use obs::{Observations, RelativePose, end, flags};
+use obs::{Le, ObservationsView, PoseView, end, flags};
 
 use crate::SCHEMA_VERSION;
 pub use crate::keys::run_id;
 use crate::limits::Limits;
-use crate::messages::{ActorReport, Control, EpisodeSummary, ExperienceBatch, WeightsMessage};
+use crate::messages::{
+    ActorReport, Control, EpisodeSummary, ExperienceBatch, ExperienceView, WeightsMessage,
+};
 use crate::reject::Reject;
 /// MiniGrid object types (`OBJECT_TO_IDX`): an image's object channel is below this.
 pub const NUM_OBJECTS: u8 = 11;
@@ -51,11 +53,13 @@ fn in_range<T: PartialOrd + std::fmt::Display>(
     if v < lo || v > hi { Err(Reject::invalid(field, format!("{v}, want {lo}..={hi}"))) } else { Ok(()) }
 }
 
-fn length(field: &'static str, got: usize, want: usize, shape: &str) -> Result<(), Reject> {
+/// `got == want`, else an error naming the shape `rows` × `per_row` (the text is made only then:
+/// a valid message allocates nothing here).
+fn length(field: &'static str, got: usize, want: usize, rows: &str, per_row: &str) -> Result<(), Reject> {
     if got == want {
         Ok(())
     } else {
-        Err(Reject::invalid(field, format!("{got} elements, want {want} ({shape})")))
+        Err(Reject::invalid(field, format!("{got} elements, want {want} ({rows}{per_row})")))
     }
 }
 
@@ -107,7 +111,7 @@ fn image(field: &'static str, pixels: &[u8]) -> Result<(), Reject> {
     }
 }
 
-fn finite(field: &'static str, values: &[f32]) -> Result<(), Reject> {
+fn finite(field: &'static str, values: Le<'_, f32>) -> Result<(), Reject> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(Reject::NonFinite { field, index }),
         None => Ok(()),
@@ -117,19 +121,30 @@ fn finite(field: &'static str, values: &[f32]) -> Result<(), Reject> {
 /// Checks an experience batch: header ranges, every array length against (E, T, vs, H), value
 /// tables, finite bounded rewards, pose ranges, and the per-stream episode bookkeeping.
 pub fn experience(b: &ExperienceBatch, limits: &Limits) -> Result<(), Reject> {
+    experience_view(&b.view(), limits)
+}
+
+/// [`experience`] on a batch's fields where they lie (an owned batch's, or a received message's
+/// as [`crate::parse_experience`] reads them).
+pub fn experience_view(b: &ExperienceView<'_>, limits: &Limits) -> Result<(), Reject> {
     schema(b.schema)?;
-    run_id(&b.run_id)?;
+    run_id(b.run_id)?;
     in_range("num_envs", b.num_envs, 1, limits.max_envs)?;
     in_range("steps", b.steps, 1, limits.max_steps)?;
     observations(&b.obs, b.obs_len(), "E*(T+1)", limits)?;
-    length("action", b.action.len(), b.action_len(), "E*T")?;
-    below("action", &b.action, NUM_ACTIONS)?;
+    length("action", b.action.len(), b.action_len(), "E*T", "")?;
+    below("action", b.action, NUM_ACTIONS)?;
     streams(b)
 }
 
 /// Checks an observation record of `rows` rows (`shape` names them in error text): view side and
 /// horizon, every column's length, value tables, finite bounded rewards, pose ranges and flags.
-pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits) -> Result<(), Reject> {
+pub fn observations(
+    o: &ObservationsView<'_>,
+    rows: usize,
+    shape: &str,
+    limits: &Limits,
+) -> Result<(), Reject> {
     in_range("view_size", o.view_size, 3, limits.max_view)?;
     if o.view_size.is_multiple_of(2) {
         return Err(Reject::invalid("view_size", format!("{} is even, views are odd", o.view_size)));
@@ -137,33 +152,88 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     in_range("horizon", o.horizon, 1, limits.max_horizon)?;
     in_range("belief_dim", o.belief_dim, 0, limits.max_belief_dim)?;
     let (episode, ego_image, direction, reward, flags, ends) =
-        (&o.episode, &o.ego_image, &o.direction, &o.reward, &o.flags, &o.end);
-    let RelativePose { vx, vy, heading, age } = &o.leader;
-    let (plan, leader_image, leader_pose) = (&o.plan, &o.leader_image, &o.leader_pose);
+        (o.episode, o.ego_image, o.direction, o.reward, o.flags, o.end);
+    let PoseView { vx, vy, heading, age } = o.leader;
+    let (plan, leader_image, leader_pose) = (o.plan, o.leader_image, o.leader_pose);
     // Lengths first: everything below indexes by them. With the default limits the products stay
     // below 2^32; with any u16/u8 header they fit a 64-bit usize.
     let img = rows * o.image_len();
-    let img_shape = format!("{shape}*vs*vs*3");
-    length("episode", episode.len(), rows, shape)?;
-    length("ego_image", ego_image.len(), img, &img_shape)?;
-    length("direction", direction.len(), rows, shape)?;
-    length("reward", reward.len(), rows, shape)?;
-    length("flags", flags.len(), rows, shape)?;
-    length("end", ends.len(), rows, shape)?;
-    length("leader_vx", vx.len(), rows, shape)?;
-    length("leader_vy", vy.len(), rows, shape)?;
-    length("leader_heading", heading.len(), rows, shape)?;
-    length("leader_age", age.len(), rows, shape)?;
-    length("plan", plan.len(), rows * o.horizon as usize, &format!("{shape}*H"))?;
-    length("leader_image", leader_image.len(), img, &img_shape)?;
-    length("leader_pose", leader_pose.len(), rows * 3, &format!("{shape}*3"))?;
-    length("belief", o.belief.len(), rows * o.belief_dim as usize, &format!("{shape}*belief_dim"))?;
+    length("episode", episode.len(), rows, shape, "")?;
+    length("ego_image", ego_image.len(), img, shape, "*vs*vs*3")?;
+    length("direction", direction.len(), rows, shape, "")?;
+    length("reward", reward.len(), rows, shape, "")?;
+    length("flags", flags.len(), rows, shape, "")?;
+    length("end", ends.len(), rows, shape, "")?;
+    length("leader_vx", vx.len(), rows, shape, "")?;
+    length("leader_vy", vy.len(), rows, shape, "")?;
+    length("leader_heading", heading.len(), rows, shape, "")?;
+    length("leader_age", age.len(), rows, shape, "")?;
+    length("plan", plan.len(), rows * o.horizon as usize, shape, "*H")?;
+    length("leader_image", leader_image.len(), img, shape, "*vs*vs*3")?;
+    length("leader_pose", leader_pose.len(), rows * 3, shape, "*3")?;
+    length("belief", o.belief.len(), rows * o.belief_dim as usize, shape, "*belief_dim")?;
 
     image("ego_image", ego_image)?;
     image("leader_image", leader_image)?;
     below("direction", direction, NUM_DIRECTIONS)?;
     below("leader_heading", heading, NUM_DIRECTIONS)?;
     below("plan", plan, NUM_ACTIONS)?;
+    checked(values_hold(o, limits), || values(o, limits))
+}
+
+/// `hold` (a branch-free pass over every element) says whether the detailed checks `explain` would
+/// pass; they run only to name what broke. Debug builds (the test suite) run both on every message
+/// and insist they agree.
+fn checked(hold: bool, explain: impl FnOnce() -> Result<(), Reject>) -> Result<(), Reject> {
+    if hold && !cfg!(debug_assertions) {
+        return Ok(());
+    }
+    let detailed = explain();
+    debug_assert_eq!(hold, detailed.is_ok(), "the fast pass and the detailed checks disagree: {detailed:?}");
+    detailed
+}
+
+/// [`values`]'s rules, folded over every element without an early exit (so the compiler
+/// vectorises them): true when all hold.
+fn values_hold(o: &ObservationsView<'_>, limits: &Limits) -> bool {
+    let ended = flags::TERMINATED | flags::TRUNCATED;
+    let any = o.flags.iter().fold(0u8, |m, &f| m | f);
+    let last_end = o.end.iter().fold(0u8, |m, &e| m.max(e));
+    let mismatch = o
+        .end
+        .iter()
+        .zip(o.flags)
+        .fold(false, |bad, (&e, &f)| bad | ((e != end::RUNNING) != (f & ended != 0)));
+    let belief = o.belief.iter().fold(false, |bad, p| bad | !(0.0..=1.0).contains(&p));
+    let max_r = limits.max_abs_reward;
+    let reward = o.reward.iter().fold(false, |bad, r| bad | !r.is_finite() | (r.abs() > max_r));
+    let g = limits.max_grid;
+    let pose = o.leader_pose.bytes().chunks_exact(12).fold(false, |bad, p| {
+        let at = |k: usize| i32::from_le_bytes(p[4 * k..4 * k + 4].try_into().expect("4 bytes"));
+        let (x, y, dir) = (at(0), at(1), at(2));
+        bad | (x < 0) | (x > g) | (y < 0) | (y > g) | (dir < 0) | (dir >= NUM_DIRECTIONS as i32)
+    });
+    let reach = g.saturating_mul(2).saturating_add(limits.max_view as i32);
+    let far = |v: Le<'_, i16>| v.iter().fold(false, |bad, x| bad | ((x as i32).abs() > reach));
+    let broken = [
+        any & !flags::ALL != 0,
+        !end::is_valid(last_end),
+        mismatch,
+        o.belief_dim == 0 && any & flags::BELIEFS != 0,
+        belief,
+        reward,
+        pose,
+        far(o.leader.vx),
+        far(o.leader.vy),
+    ];
+    !broken.contains(&true)
+}
+
+/// The per-element rules of [`observations`] after the shapes: flags, end codes, beliefs,
+/// rewards, poses; the first broken one named.
+fn values(o: &ObservationsView<'_>, limits: &Limits) -> Result<(), Reject> {
+    let (reward, flags, ends, leader_pose) = (o.reward, o.flags, o.end, o.leader_pose);
+    let (vx, vy) = (o.leader.vx, o.leader.vy);
     if let Some(i) = flags.iter().position(|&f| f & !flags::ALL != 0) {
         return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", flags[i])));
     }
@@ -187,21 +257,22 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     {
         return Err(Reject::invalid("flags", format!("[{i}] sets BELIEFS but the record has belief_dim 0")));
     }
-    finite("belief", &o.belief)?;
-    if let Some(i) = o.belief.iter().position(|&p| !(0.0..=1.0).contains(&p)) {
+    finite("belief", o.belief)?;
+    if let Some(i) = o.belief.iter().position(|p| !(0.0..=1.0).contains(&p)) {
         return Err(Reject::invalid(
             "belief",
-            format!("[{i}] = {}, want a probability in [0, 1]", o.belief[i]),
+            format!("[{i}] = {}, want a probability in [0, 1]", o.belief.get(i)),
         ));
     }
     finite("reward", reward)?;
     if let Some(i) = reward.iter().position(|r| r.abs() > limits.max_abs_reward) {
         return Err(Reject::invalid(
             "reward",
-            format!("[{i}] = {}, want |r| <= {}", reward[i], limits.max_abs_reward),
+            format!("[{i}] = {}, want |r| <= {}", reward.get(i), limits.max_abs_reward),
         ));
     }
-    for (i, p) in leader_pose.chunks_exact(3).enumerate() {
+    for i in 0..leader_pose.len() / 3 {
+        let p = [leader_pose.get(3 * i), leader_pose.get(3 * i + 1), leader_pose.get(3 * i + 2)];
         let ok = (0..=limits.max_grid).contains(&p[0])
             && (0..=limits.max_grid).contains(&p[1])
             && (0..NUM_DIRECTIONS as i32).contains(&p[2]);
@@ -215,17 +286,44 @@ pub fn observations(o: &Observations, rows: usize, shape: &str, limits: &Limits)
     // The estimate is relative to the follower, whose view may sit anywhere on the grid.
     let reach = limits.max_grid.saturating_mul(2).saturating_add(limits.max_view as i32);
     for (field, v) in [("leader_vx", vx), ("leader_vy", vy)] {
-        if let Some(i) = v.iter().position(|&x| (x as i32).abs() > reach) {
-            return Err(Reject::invalid(field, format!("[{i}] = {}, want |v| <= {reach}", v[i])));
+        if let Some(i) = v.iter().position(|x| (x as i32).abs() > reach) {
+            return Err(Reject::invalid(field, format!("[{i}] = {}, want |v| <= {reach}", v.get(i))));
         }
     }
     Ok(())
 }
 
 /// The next-step auto-reset bookkeeping of each stream (see `gridworld::task::batch`).
-fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
+fn streams(b: &ExperienceView<'_>) -> Result<(), Reject> {
+    checked(streams_hold(b), || streams_explained(b))
+}
+
+/// [`streams_explained`]'s rules folded over every observation: true when all hold.
+fn streams_hold(b: &ExperienceView<'_>) -> bool {
     let t1 = b.steps as usize + 1;
-    let (fl, episode) = (&b.obs.flags, &b.obs.episode);
+    let ended = flags::TERMINATED | flags::TRUNCATED;
+    let each = b.obs.flags.iter().fold(false, |bad, &f| {
+        let first = f & flags::IS_FIRST != 0;
+        bad | (first & (f & ended != 0)) | ((f & flags::VISIBLE != 0) & (f & flags::KNOWN == 0))
+    });
+    let ids =
+        b.obs.episode.bytes().chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")));
+    let mut bad = each;
+    let (mut prev_f, mut prev_id) = (0u8, 0u64);
+    for (i, (&f, id)) in b.obs.flags.iter().zip(ids).enumerate() {
+        if i % t1 != 0 {
+            let first = f & flags::IS_FIRST != 0;
+            bad |= ((prev_f & ended != 0) & !first) | (first != (id != prev_id));
+        }
+        (prev_f, prev_id) = (f, id);
+    }
+    !bad
+}
+
+/// The stream rules, the first broken one named.
+fn streams_explained(b: &ExperienceView<'_>) -> Result<(), Reject> {
+    let t1 = b.steps as usize + 1;
+    let (fl, episode) = (b.obs.flags, b.obs.episode);
     let ended = flags::TERMINATED | flags::TRUNCATED;
     for env in 0..b.num_envs as usize {
         for t in 0..t1 {
@@ -250,13 +348,12 @@ fn streams(b: &ExperienceBatch) -> Result<(), Reject> {
                     format!("env {env}, t {t}: the episode ended at t-1, so t must be IS_FIRST"),
                 ));
             }
-            if first != (episode[i] != episode[i - 1]) {
+            let (id, before) = (episode.get(i), episode.get(i - 1));
+            if first != (id != before) {
                 return Err(Reject::invalid(
                     "episode",
                     format!(
-                        "env {env}, t {t}: id {} after {}, but it must change exactly at IS_FIRST (is {})",
-                        episode[i],
-                        episode[i - 1],
+                        "env {env}, t {t}: id {id} after {before}, but it must change exactly at IS_FIRST (is {})",
                         if first { "set" } else { "clear" }
                     ),
                 ));
@@ -318,7 +415,7 @@ pub fn report(r: &ActorReport, limits: &Limits) -> Result<(), Reject> {
             label("belief", belief, limits)
         }
         ActorReport::Stats { steps_per_second, finished, .. } => {
-            finite("steps_per_second", std::slice::from_ref(steps_per_second))?;
+            finite("steps_per_second", Le::of(std::slice::from_ref(steps_per_second)))?;
             if *steps_per_second < 0.0 {
                 return Err(Reject::invalid("steps_per_second", format!("{steps_per_second} < 0")));
             }

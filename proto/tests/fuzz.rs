@@ -6,7 +6,9 @@
 //! input's size). Inputs: truncations at every length, every single-bit flip of the small messages,
 //! random multi-bit flips, huge length prefixes (2^40, u64::MAX, ...) written over each length field,
 //! random bytes behind a valid schema prefix, and random edits of valid messages. Any input that
-//! decodes must also be the canonical encoding of what it decoded to.
+//! decodes must also be the canonical encoding of what it decoded to, and the in-place reader of
+//! experience batches (`parse_experience`) must agree with the decoder on every input, allocating
+//! nothing beyond its error text.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -14,7 +16,7 @@ use std::time::Instant;
 
 use proto::{
     ActorReport, BatchShape, ControlCommand, Limits, Message, ModelId, Reject, WeightsMessage,
-    decode_control, decode_experience, decode_report, decode_weights, encode, sample,
+    decode_control, decode_experience, decode_report, decode_weights, encode, parse_experience, sample,
 };
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -84,6 +86,24 @@ fn check_one<T: Message>(input: &[u8], decode: impl FnOnce(&[u8]) -> Result<T, R
     }
 }
 
+/// `parse_experience` reads what `decode_experience` decodes and rejects what it rejects, with the
+/// same rejection (a malformed input's text may differ: the two walk the layout differently), and
+/// allocates only for an error's text.
+fn parse_agrees(input: &[u8], l: &Limits) {
+    let (parsed, peak) = largest_allocation(|| parse_experience(input, l).map(|v| v.to_owned()));
+    match (decode_experience(input, l), parsed) {
+        (Ok(decoded), Ok(parsed)) => {
+            assert_eq!(parsed, decoded, "the in-place reader reads another batch");
+            assert!(peak <= allowed(input));
+        }
+        (Err(Reject::Malformed(_)), Err(Reject::Malformed(_))) => {}
+        (Err(a), Err(b)) => assert_eq!(a, b, "the in-place reader rejects otherwise"),
+        (a, b) => panic!("the decoder says {:?}, the in-place reader {:?}", a.map(|_| ()), b.map(|_| ())),
+    }
+    let (r, peak) = largest_allocation(|| parse_experience(input, l).is_ok());
+    assert!(!r || peak == 0, "an accepted parse allocated {peak} bytes");
+}
+
 struct Fuzz {
     rng: ChaCha8Rng,
     limits: Limits,
@@ -109,6 +129,7 @@ impl Fuzz {
             check_one(input, |b| decode_control(b, &l)),
         ];
         assert!(ok.iter().filter(|&&k| k).count() <= 1, "one input decoded as two message types");
+        parse_agrees(input, &l);
         self.cases += 1;
         self.accepted += ok.iter().any(|&k| k) as usize;
         ok.iter().position(|&k| k)

@@ -7,8 +7,9 @@
 //!    RAW publishes random payloads of exactly an experience batch's encoded size (a new buffer per
 //!    message, as any producer of new data) and its subscriber takes each payload contiguous. In
 //!    WIRE and OURS the publisher encodes each batch with `proto::encode` and moves the buffer into
-//!    the put (as the actor does); WIRE's subscriber decodes and validates it (`proto`, our layer
-//!    alone), OURS's calls `Learner::accept` (decode, validate, the run/actor/sequence checks,
+//!    the put (as the actor does); WIRE's subscriber reads it where it lies and validates it
+//!    (`proto::parse_experience`, our layer alone), OURS's calls `Learner::accept` (that, the
+//!    run/actor/sequence checks,
 //!    replay insert, metrics: what the learner does with each message).
 //!    The ratio WIRE/RAW is the share of the raw transport that our layer leaves (the goal is
 //!    ≥ 80 %); OURS/RAW adds the learner's storage. The clock stops when the subscriber has taken
@@ -17,7 +18,9 @@
 //!    the process's CPU time per message is
 //!    reported beside the rate: on a machine with fewer cores than busy threads the ratio of CPU
 //!    per message is the ratio that rates converge to. A second table splits the CPU cost of one
-//!    message without transport into encode, decode, validate and replay insert.
+//!    message without transport into encode, the in-place read with validation (and, for
+//!    comparison, the owned decode `proto::decode_experience` that the learner used before), validate
+//!    alone, and replay insert.
 //! 2. **Actor env steps/s with inference.** `ActorCore::step` (B environments, one batched
 //!    inference: world-model belief, perspective shift, Q-network) with untrained but loaded weights
 //!    (the DQN's marked as trained once, so that the actor acts ε-greedily instead of exploring
@@ -533,13 +536,13 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
                 ZBytes::from(proto::encode(b))
             }
         };
-        // WIRE: our layer alone — decode with the bounded decoder, validate (what every received
-        // message costs before the learner stores it)
+        // WIRE: our layer alone — read the batch where it lies and validate it (what every
+        // received message costs before the learner stores it, `proto::parse_experience`)
         let wire = |batches: Vec<ExperienceBatch>, max: u64, secs: f64, seq: u64| {
             let limits = proto::Limits::default();
             let take = |s: &Sample| {
-                let b = proto::decode_experience(&s.payload().to_bytes(), &limits)
-                    .map_err(|e| anyhow!("rejected: {e}"))?;
+                let bytes = s.payload().to_bytes();
+                let b = proto::parse_experience(&bytes, &limits).map_err(|e| anyhow!("rejected: {e}"))?;
                 std::hint::black_box(&b);
                 anyhow::Ok(())
             };
@@ -629,25 +632,27 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
     say!(rep, "\nPer-message CPU cost without transport (one thread):\n");
     say!(
         rep,
-        "| batch E×T | bytes/message | encode_into | decode + validate | of which validate | replay insert \
-        | `Learner::accept` (all) | accept ceiling (messages/s) |"
+        "| batch E×T | bytes/message | encode_into | parse + validate (in place) | of which validate \
+        | owned decode + validate (before) | replay insert | `Learner::accept` (all) | accept ceiling (messages/s) |"
     );
-    say!(rep, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    say!(rep, "|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (e, t, len, c) in &costs {
         let us = |x: f64| format!("{:.1} µs", x * 1e6);
         say!(
             rep,
-            "| {e}×{t} | {len} | {} | {} | {} | {} | {} | {:.0} |",
+            "| {e}×{t} | {len} | {} | {} | {} | {} | {} | {} | {:.0} |",
             us(c.encode),
-            us(c.decode),
+            us(c.parse),
             us(c.validate),
+            us(c.decode),
             us(c.insert),
             us(c.accept),
             1.0 / c.accept
         );
         rep.record(json!({
             "part": "codec", "protocol": cfg.protocol.as_str(), "batch": format!("{e}x{t}"),
-            "bytes_per_message": len, "encode_us": c.encode * 1e6, "decode_us": c.decode * 1e6,
+            "bytes_per_message": len, "encode_us": c.encode * 1e6, "parse_us": c.parse * 1e6,
+            "decode_us": c.decode * 1e6,
             "validate_us": c.validate * 1e6, "insert_us": c.insert * 1e6, "accept_us": c.accept * 1e6,
             "accept_per_s": 1.0 / c.accept,
         }))?;
@@ -660,7 +665,9 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
 #[derive(Clone, Copy, Debug, Default)]
 struct Costs {
     encode: f64,
-    /// `proto::decode_experience`: decode and validate.
+    /// `proto::parse_experience`: read in place and validate (what `accept` does).
+    parse: f64,
+    /// `proto::decode_experience`: the owned decode and validate (what `accept` did before).
     decode: f64,
     /// `proto::validate::experience` alone.
     validate: f64,
@@ -681,7 +688,7 @@ fn codec_cost(
     let mut replay = Replay::new(cfg.learner.replay_capacity, cfg.task.view_size, cfg.task.horizon, 0);
     // fill the ring once, so that the timed inserts write to touched pages as a running learner does
     while replay.inserted < cfg.learner.replay_capacity as u64 {
-        replay.insert_batch(&batches[0]);
+        replay.insert_batch(&batches[0].view());
     }
     let (mut sum, mut n) = (Costs::default(), 0u32);
     let mut buf = Vec::new();
@@ -697,11 +704,16 @@ fn codec_cost(
         let t = Instant::now();
         let decoded = proto::decode_experience(&buf, &limits).map_err(|e| anyhow!("decoding: {e}"))?;
         time(&mut sum.decode, t);
+        std::hint::black_box(&decoded);
+        drop(decoded);
         let t = Instant::now();
-        proto::validate::experience(&decoded, &limits).map_err(|e| anyhow!("validating: {e}"))?;
+        let view = proto::parse_experience(&buf, &limits).map_err(|e| anyhow!("reading: {e}"))?;
+        time(&mut sum.parse, t);
+        let t = Instant::now();
+        proto::validate::experience_view(&view, &limits).map_err(|e| anyhow!("validating: {e}"))?;
         time(&mut sum.validate, t);
         let t = Instant::now();
-        replay.insert_batch(&decoded);
+        replay.insert_batch(&view);
         time(&mut sum.insert, t);
         let t = Instant::now();
         learner.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
@@ -711,6 +723,7 @@ fn codec_cost(
     let n = n as f64;
     Ok(Costs {
         encode: sum.encode / n,
+        parse: sum.parse / n,
         decode: sum.decode / n,
         validate: sum.validate / n,
         insert: sum.insert / n,
@@ -986,7 +999,7 @@ fn filled_learner(cfg: &RunConfig, core: &mut ActorCore) -> anyhow::Result<Learn
         if learner.replay.len() == cap {
             break;
         }
-        learner.replay.insert_batch(b);
+        learner.replay.insert_batch(&b.view());
     }
     Ok(learner)
 }
@@ -1198,9 +1211,9 @@ fn frozen_updates(secs: f64) -> anyhow::Result<(Vec<UpdateRow>, Vec<f64>, Learne
     // as `iterate()` does it: indices, then the update reads its columns from the ring
     let mut dqn_step = || {
         let t = Instant::now();
-        let idx = learner.replay.sample_indices(bs, &mut rng);
+        let pairs = learner.replay.sample_pairs(bs, &mut rng);
         let drawing = t.elapsed().as_secs_f64();
-        learner.trainers.dqn_step_at(learner.replay.tuples(), &idx)?;
+        learner.trainers.dqn_step_at(learner.replay.rows(), &pairs)?;
         anyhow::Ok(drawing)
     };
     let mut mlp_step = || {

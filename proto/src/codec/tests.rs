@@ -1,7 +1,7 @@
 use wincode::TypeMeta;
 
 use super::*;
-use crate::messages::{ControlCommand, EpisodeSummary, WeightVersions};
+use crate::messages::{BatchShape, ControlCommand, EpisodeSummary, WeightVersions};
 use crate::{ModelId, SCHEMA_VERSION, sample};
 
 fn limits() -> Limits {
@@ -206,5 +206,39 @@ fn huge_declared_lengths_fail_before_allocating() {
         bytes[2..10].copy_from_slice(&claim.to_le_bytes());
         let err = decode_control(&bytes, &limits()).unwrap_err();
         assert!(matches!(err, Reject::Malformed(_)), "{claim}: {err}");
+    }
+}
+
+#[test]
+fn the_in_place_reader_reads_what_the_decoder_decodes() {
+    let l = limits();
+    for (i, shape) in [
+        sample::REALISTIC,
+        BatchShape { num_envs: 1, steps: 1, view_size: 3, horizon: 1, belief_dim: 0 },
+        BatchShape { num_envs: 3, steps: 5, view_size: 7, horizon: 4, belief_dim: 12 },
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let b = sample::experience(shape, 30 + i as u64);
+        let bytes = encode(&b);
+        let view = parse_experience(&bytes, &l).unwrap();
+        assert_eq!(view.to_owned(), b);
+        assert_eq!(view.obs.reward.get(1), b.obs.reward[1]);
+        // one byte in front: every wider column lies unaligned, and reads the same
+        let mut shifted = vec![0u8];
+        shifted.extend_from_slice(&bytes);
+        assert_eq!(parse_experience(&shifted[1..], &l).unwrap().to_owned(), b);
+        // the same rejections, step by step
+        assert!(matches!(parse_experience(&bytes[..bytes.len() - 1], &l), Err(Reject::Malformed(_))));
+        let mut long = bytes.clone();
+        long.push(0);
+        assert_eq!(parse_experience(&long, &l).unwrap_err(), Reject::TrailingBytes(1));
+        let small = Limits { max_message_bytes: bytes.len() - 1, ..l };
+        assert!(matches!(parse_experience(&bytes, &small), Err(Reject::TooLarge { .. })));
+        let mut nan = b.clone();
+        nan.obs.reward[0] = f32::NAN;
+        let bytes = encode(&nan);
+        assert_eq!(parse_experience(&bytes, &l).unwrap_err(), decode_experience(&bytes, &l).unwrap_err());
     }
 }

@@ -60,6 +60,10 @@ impl Replay {
     pub fn len(&self) -> usize {
         self.len
     }
+    /// Tuples it holds when full.
+    pub fn capacity(&self) -> usize {
+        self.cap
+    }
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }

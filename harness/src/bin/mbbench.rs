@@ -86,7 +86,7 @@ use node::net::Join;
 use node::security::{Credentials, Security};
 use node::{Protocol, RunConfig};
 use proto::{ExperienceBatch, Keys, ModelId, WeightsMessage};
-use rand::{RngCore, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use tch::{Device, Kind, Tensor};
@@ -119,9 +119,12 @@ struct Args {
     insecure_transport: bool,
 }
 
-/// Experience batch shapes (E streams × T steps) of the transport table; views and plans are the
-/// task's defaults (5 × 5, 8 steps).
-const SHAPES: [(usize, usize); 3] = [(16, 16), (64, 16), (16, 64)];
+/// Experience batch shapes (protocol, E streams × T steps) of the transport table; views and plans
+/// are the task's defaults (5 × 5, 8 steps). The joint protocol's three shapes (no beliefs
+/// shipped: what this table measured from the start), then the default run's batches (frozen
+/// protocol, 16 × 16, every observation carrying its beliefs).
+const SHAPES: [(Protocol, usize, usize); 4] =
+    [(Protocol::Joint, 16, 16), (Protocol::Joint, 64, 16), (Protocol::Joint, 16, 64), (Protocol::Frozen, 16, 16)];
 /// Messages per timed transfer at most (the clock usually stops first).
 const MAX_MESSAGES: u64 = 200_000;
 /// Alternating RAW / OURS rounds per batch shape.
@@ -501,21 +504,40 @@ where
     })
 }
 
+/// `batches` as the frozen protocol ships them: every observation with beliefs of width `dim`
+/// (random probabilities: on the wire and in the replay they cost what an actor's do).
+fn with_beliefs(batches: Vec<ExperienceBatch>, dim: usize, rng: &mut ChaCha8Rng) -> Vec<ExperienceBatch> {
+    let mut batches = batches;
+    for b in &mut batches {
+        b.obs.belief_dim = dim as u16;
+        b.obs.belief = (0..b.obs.len() * dim).map(|_| rng.random::<f32>()).collect();
+        b.obs.flags.iter_mut().for_each(|f| *f |= proto::flags::BELIEFS);
+    }
+    batches
+}
+
 fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> {
-    // the joint protocol's batches (no shipped beliefs), as this table has always measured
-    let cfg = config(Protocol::Joint);
-    let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow!("run id: {e}"))?;
+    let joint = config(Protocol::Joint);
+    let keys = Keys::new(&joint.run_id).map_err(|e| anyhow!("run id: {e}"))?;
     let how = if insecure { "without logins or access control (--insecure-transport)" } else { "secured" };
     eprintln!("[mbbench] 1. transport: opening two Zenoh sessions over TCP loopback, {how}");
     let link = Link::open(&keys, insecure)?;
-    let mut learner = Learner::new(&cfg, Device::Cpu)?;
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut seq = 0u64; // one increasing sequence across all transfers: the learner counts gaps
     let mut rows = Vec::new();
     let mut costs = Vec::new();
-    for (e, t) in SHAPES {
-        eprintln!("[mbbench] 1. transport: {e}×{t}");
-        let batches = real_batches(&cfg, e, t, DISTINCT_BATCHES)?;
+    for (protocol, e, t) in SHAPES {
+        let cfg = config(protocol);
+        let mut learner = Learner::new(&cfg, Device::Cpu)?;
+        eprintln!("[mbbench] 1. transport: {} {e}×{t}", protocol.as_str());
+        // batches of real steps (the joint actor needs no weights), with beliefs where shipped
+        let mut batches = real_batches(&joint, e, t, DISTINCT_BATCHES)?;
+        if cfg.belief_dim() > 0 {
+            batches = with_beliefs(batches, cfg.belief_dim(), &mut rng);
+        }
+        // the learner's replay full and cycling, as after the first minutes of a run (OURS would
+        // otherwise also pay the kernel's first touch of the ring's pages)
+        fill(&mut learner.replay, &batches[0]);
         let len = proto::encoded_len(&batches[0]);
         let mut raw = vec![0u8; len];
         rng.fill_bytes(&mut raw);
@@ -584,19 +606,19 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
         if learner.counters.batches_lost != before.batches_lost || accepted != want {
             bail!("the learner accepted {accepted} of {want} batches");
         }
-        rows.push((e, t, len, paths));
-        costs.push((e, t, len, codec_cost(&mut learner, batches, secs / 2.0, &mut seq)?));
+        rows.push((protocol, e, t, len, paths));
+        costs.push((protocol, e, t, len, codec_cost(&mut learner, batches, secs / 2.0, &mut seq)?));
     }
     link.close();
 
     say!(rep, "## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process)\n");
     say!(
         rep,
-        "| batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | of RAW \
+        "| protocol | batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | of RAW \
         (range over {ROUNDS} rounds) | CPU per message (µs, whole process) | of RAW by CPU |"
     );
-    say!(rep, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
-    for (e, t, len, paths) in &rows {
+    say!(rep, "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (protocol, e, t, len, paths) in &rows {
         let raw = &paths[0].total;
         for (name, p) in ["RAW", "WIRE", "OURS"].into_iter().zip(paths) {
             let x = &p.total;
@@ -612,7 +634,8 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
             };
             say!(
                 rep,
-                "| {e}×{t} | {len} | {name} | {} | {:.0} | {:.0} | {:.1} | {ratio} | {:.1} | {by_cpu_cell} |",
+                "| {} | {e}×{t} | {len} | {name} | {} | {:.0} | {:.0} | {:.1} | {ratio} | {:.1} | {by_cpu_cell} |",
+                protocol.as_str(),
                 x.messages,
                 x.rate(),
                 x.rate() * (e * t) as f64,
@@ -620,7 +643,7 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
                 x.cpu_per_message() * 1e6,
             );
             rep.record(json!({
-                "part": "transport", "protocol": cfg.protocol.as_str(), "batch": format!("{e}x{t}"),
+                "part": "transport", "protocol": protocol.as_str(), "batch": format!("{e}x{t}"),
                 "bytes_per_message": len, "path": name, "messages": x.messages,
                 "messages_per_s": x.rate(), "env_steps_per_s": x.rate() * (e * t) as f64,
                 "mb_per_s": x.bytes as f64 / x.seconds / MB, "of_raw": of_raw, "of_raw_min": lo,
@@ -632,15 +655,16 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
     say!(rep, "\nPer-message CPU cost without transport (one thread):\n");
     say!(
         rep,
-        "| batch E×T | bytes/message | encode_into | parse + validate (in place) | of which validate \
+        "| protocol | batch E×T | bytes/message | encode_into | parse + validate (in place) | of which validate \
         | owned decode + validate (before) | replay insert | `Learner::accept` (all) | accept ceiling (messages/s) |"
     );
-    say!(rep, "|---|---:|---:|---:|---:|---:|---:|---:|---:|");
-    for (e, t, len, c) in &costs {
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (protocol, e, t, len, c) in &costs {
         let us = |x: f64| format!("{:.1} µs", x * 1e6);
         say!(
             rep,
-            "| {e}×{t} | {len} | {} | {} | {} | {} | {} | {} | {:.0} |",
+            "| {} | {e}×{t} | {len} | {} | {} | {} | {} | {} | {} | {:.0} |",
+            protocol.as_str(),
             us(c.encode),
             us(c.parse),
             us(c.validate),
@@ -650,7 +674,7 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
             1.0 / c.accept
         );
         rep.record(json!({
-            "part": "codec", "protocol": cfg.protocol.as_str(), "batch": format!("{e}x{t}"),
+            "part": "codec", "protocol": protocol.as_str(), "batch": format!("{e}x{t}"),
             "bytes_per_message": len, "encode_us": c.encode * 1e6, "parse_us": c.parse * 1e6,
             "decode_us": c.decode * 1e6,
             "validate_us": c.validate * 1e6, "insert_us": c.insert * 1e6, "accept_us": c.accept * 1e6,
@@ -677,6 +701,16 @@ struct Costs {
     accept: f64,
 }
 
+/// Inserts `batch` until every row of `replay`'s ring has been written once, so that later inserts
+/// write to touched pages, as in a learner that has run for a while (its ring full and cycling).
+fn fill(replay: &mut Replay, batch: &ExperienceBatch) {
+    // a tuple brings at least one row, and the ring has two per tuple of capacity
+    let cap = replay.capacity() as u64;
+    while replay.inserted < 2 * cap {
+        replay.insert_batch(&batch.view());
+    }
+}
+
 /// Times each stage for about `secs` on `batches`, one message at a time.
 fn codec_cost(
     learner: &mut Learner,
@@ -685,11 +719,9 @@ fn codec_cost(
     seq: &mut u64,
 ) -> anyhow::Result<Costs> {
     let (cfg, limits) = (&learner.cfg, proto::Limits::default());
-    let mut replay = Replay::new(cfg.learner.replay_capacity, cfg.task.view_size, cfg.task.horizon, 0);
-    // fill the ring once, so that the timed inserts write to touched pages as a running learner does
-    while replay.inserted < cfg.learner.replay_capacity as u64 {
-        replay.insert_batch(&batches[0].view());
-    }
+    let (vs, h, d) = (cfg.task.view_size, cfg.task.horizon, cfg.belief_dim());
+    let mut replay = Replay::new(cfg.learner.replay_capacity, vs, h, d);
+    fill(&mut replay, &batches[0]);
     let (mut sum, mut n) = (Costs::default(), 0u32);
     let mut buf = Vec::new();
     let time = |acc: &mut f64, t: Instant| *acc += t.elapsed().as_secs_f64();

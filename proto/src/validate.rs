@@ -306,16 +306,16 @@ fn streams_hold(b: &ExperienceView<'_>) -> bool {
         let first = f & flags::IS_FIRST != 0;
         bad | (first & (f & ended != 0)) | ((f & flags::VISIBLE != 0) & (f & flags::KNOWN == 0))
     });
-    let ids =
-        b.obs.episode.bytes().chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")));
     let mut bad = each;
-    let (mut prev_f, mut prev_id) = (0u8, 0u64);
-    for (i, (&f, id)) in b.obs.flags.iter().zip(ids).enumerate() {
-        if i % t1 != 0 {
-            let first = f & flags::IS_FIRST != 0;
-            bad |= ((prev_f & ended != 0) & !first) | (first != (id != prev_id));
+    // per stream, each observation after the first against the one before it (the lengths were
+    // checked: E·(T+1) flags and ids)
+    let id = |c: &[u8]| u64::from_le_bytes(c.try_into().expect("8 bytes"));
+    for (fl, ids) in b.obs.flags.chunks_exact(t1).zip(b.obs.episode.bytes().chunks_exact(8 * t1)) {
+        let pairs = ids.chunks_exact(8).zip(ids[8..].chunks_exact(8));
+        for (w, (before, now)) in fl.windows(2).zip(pairs) {
+            let first = w[1] & flags::IS_FIRST != 0;
+            bad |= ((w[0] & ended != 0) & !first) | (first != (id(now) != id(before)));
         }
-        (prev_f, prev_id) = (f, id);
     }
     !bad
 }

@@ -523,12 +523,12 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
     eprintln!("[mbbench] 1. transport: opening two Zenoh sessions over TCP loopback, {how}");
     let link = Link::open(&keys, insecure)?;
     let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let mut seq = 0u64; // one increasing sequence across all transfers: the learner counts gaps
     let mut rows = Vec::new();
     let mut costs = Vec::new();
     for (protocol, e, t) in SHAPES {
         let cfg = config(protocol);
         let mut learner = Learner::new(&cfg, Device::Cpu)?;
+        let mut seq = 0u64; // one increasing sequence across this learner's transfers: it counts gaps
         eprintln!("[mbbench] 1. transport: {} {e}×{t}", protocol.as_str());
         // batches of real steps (the joint actor needs no weights), with beliefs where shipped
         let mut batches = real_batches(&joint, e, t, DISTINCT_BATCHES)?;

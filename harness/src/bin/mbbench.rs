@@ -8,8 +8,9 @@
 //!    message, as any producer of new data) and its subscriber takes each payload contiguous. In
 //!    WIRE and OURS the publisher encodes each batch with `proto::encode` and moves the buffer into
 //!    the put (as the actor does); WIRE's subscriber reads it where it lies and validates it
-//!    (`proto::parse_experience`, our layer alone), OURS's calls `Learner::accept` (that, the
-//!    run/actor/sequence checks,
+//!    (`proto::parse_experience`, our layer alone), OURS's calls `Learner::accept` on a learner
+//!    whose replay is full and cycling, as after a run's first minutes (`--empty-replay`: starting
+//!    empty) (that, the run/actor/sequence checks,
 //!    replay insert, metrics: what the learner does with each message).
 //!    The ratio WIRE/RAW is the share of the raw transport that our layer leaves (the goal is
 //!    ≥ 80 %); OURS/RAW adds the learner's storage. The clock stops when the subscriber has taken
@@ -55,7 +56,8 @@
 //!    host); and this process's RSS at the end of part 3 as a stand-in for the learner (the
 //!    frozen protocol's models, optimisers and a full default-capacity replay with beliefs).
 //!
-//! Usage: `mbbench [--seconds S] [--quick] [--only PART]... [--json PATH]`; the `actor` binary
+//! Usage: `mbbench [--seconds S] [--quick] [--only PART]... [--json PATH] [--insecure-transport]
+//! [--empty-replay]`; the `actor` binary
 //! must sit next to this one (`cargo build --release -p harness -p actor --bins`).
 //!
 //! The tables go to stdout, progress to stderr. `--json PATH` also writes one JSON object per
@@ -117,14 +119,23 @@ struct Args {
     /// against a run without this flag.
     #[arg(long)]
     insecure_transport: bool,
+    /// Transport: OURS on a learner whose replay starts empty (as this table measured before
+    /// 2026-12-16: the inserts then also pay the first touch of the ring's pages), instead of
+    /// a full, cycling one.
+    #[arg(long)]
+    empty_replay: bool,
 }
 
 /// Experience batch shapes (protocol, E streams × T steps) of the transport table; views and plans
 /// are the task's defaults (5 × 5, 8 steps). The joint protocol's three shapes (no beliefs
 /// shipped: what this table measured from the start), then the default run's batches (frozen
 /// protocol, 16 × 16, every observation carrying its beliefs).
-const SHAPES: [(Protocol, usize, usize); 4] =
-    [(Protocol::Joint, 16, 16), (Protocol::Joint, 64, 16), (Protocol::Joint, 16, 64), (Protocol::Frozen, 16, 16)];
+const SHAPES: [(Protocol, usize, usize); 4] = [
+    (Protocol::Joint, 16, 16),
+    (Protocol::Joint, 64, 16),
+    (Protocol::Joint, 16, 64),
+    (Protocol::Frozen, 16, 16),
+];
 /// Messages per timed transfer at most (the clock usually stops first).
 const MAX_MESSAGES: u64 = 200_000;
 /// Alternating RAW / OURS rounds per batch shape.
@@ -157,7 +168,7 @@ fn main() -> anyhow::Result<()> {
     machine_facts(&mut rep, secs, args.quick)?;
     let part = |name: &str| args.only.is_empty() || args.only.iter().any(|p| p == name);
     if part("transport") {
-        transport(&mut rep, secs, args.insecure_transport)?;
+        transport(&mut rep, secs, args.insecure_transport, args.empty_replay)?;
     }
     if part("actor") {
         actor_inference(&mut rep, secs, if args.quick { 2_000 } else { WARM_ENV_STEPS })?;
@@ -516,7 +527,7 @@ fn with_beliefs(batches: Vec<ExperienceBatch>, dim: usize, rng: &mut ChaCha8Rng)
     batches
 }
 
-fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> {
+fn transport(rep: &mut Report, secs: f64, insecure: bool, empty_replay: bool) -> anyhow::Result<()> {
     let joint = config(Protocol::Joint);
     let keys = Keys::new(&joint.run_id).map_err(|e| anyhow!("run id: {e}"))?;
     let how = if insecure { "without logins or access control (--insecure-transport)" } else { "secured" };
@@ -537,7 +548,9 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
         }
         // the learner's replay full and cycling, as after the first minutes of a run (OURS would
         // otherwise also pay the kernel's first touch of the ring's pages)
-        fill(&mut learner.replay, &batches[0]);
+        if !empty_replay {
+            fill(&mut learner.replay, &batches[0]);
+        }
         let len = proto::encoded_len(&batches[0]);
         let mut raw = vec![0u8; len];
         rng.fill_bytes(&mut raw);
@@ -611,7 +624,11 @@ fn transport(rep: &mut Report, secs: f64, insecure: bool) -> anyhow::Result<()> 
     }
     link.close();
 
-    say!(rep, "## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process)\n");
+    let replay = if empty_replay { "replay starting empty" } else { "full replay" };
+    say!(
+        rep,
+        "## 1. Transport: actor → learner experience vs raw Zenoh (TCP loopback, one process, {replay})\n"
+    );
     say!(
         rep,
         "| protocol | batch E×T | bytes/message | path | messages | messages/s | env steps/s | MB/s | of RAW \

@@ -10,7 +10,8 @@
 //! T minus its episode starts tuples, so the rows of the `cap` newest tuples stay in the ring, and
 //! the replay holds exactly `cap` tuples once full (the oldest go first, as in a ring of whole
 //! tuples, with half the copying), unless episodes last under about two steps on average: then
-//! the tuples whose rows are overwritten go too, and it holds fewer.
+//! the tuples whose rows are overwritten go too, and it holds fewer. The ring's memory is written
+//! once when the replay is made, so a learner's footprint is fixed from its start.
 
 use obs::{Observations, Pairs, Tuples, flags};
 use proto::ExperienceView;
@@ -44,7 +45,14 @@ impl Replay {
     /// width `belief_dim` per observation (0: none).
     pub fn new(cap: usize, view_size: usize, horizon: usize, belief_dim: usize) -> Replay {
         assert!(cap > 0, "a replay holds at least one tuple");
-        let rows = Observations::zeroed_with_beliefs(2 * cap, view_size, horizon, belief_dim);
+        let mut rows = Observations::zeroed_with_beliefs(2 * cap, view_size, horizon, belief_dim);
+        // Claim the ring's memory now: its zeroed pages are only reserved until written, and would
+        // otherwise be taken one by one over the run's first minutes (an out-of-memory then, not
+        // at start; and a learner whose footprint grows long after it started).
+        let blank = rows.zeroed_like(1024.min(2 * cap));
+        for at in (0..2 * cap).step_by(blank.len()) {
+            rows.copy_rows(at, &blank, 0, blank.len().min(2 * cap - at));
+        }
         Replay {
             cap,
             rows,

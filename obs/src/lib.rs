@@ -174,18 +174,17 @@ impl Observations {
 
     /// Number of rows.
     pub fn len(&self) -> usize {
-        self.flags.len()
+        self.view().len()
     }
 
     /// Whether there are no rows.
     pub fn is_empty(&self) -> bool {
-        self.flags.is_empty()
+        self.view().is_empty()
     }
 
     /// Bytes in one view image, vs·vs·3.
     pub fn image_len(&self) -> usize {
-        let vs = self.view_size as usize;
-        vs * vs * 3
+        self.view().image_len()
     }
 
     /// Cells in one view, vs·vs.

@@ -126,12 +126,8 @@ impl Trainers {
             };
             (stored(&pairs.s)?, stored(&pairs.next)?)
         } else {
-            let mut both_rows = rows.zeroed_like(2 * n); // s then s'
-            for (k, (&i, &j)) in pairs.s.iter().zip(&pairs.next).enumerate() {
-                both_rows.copy_row(k, rows, i);
-                both_rows.copy_row(n + k, rows, j);
-            }
-            let (both, _) = self.policy().features(&both_rows)?; // [2B, D]
+            let both_rows: Vec<usize> = pairs.s.iter().chain(&pairs.next).copied().collect(); // s then s'
+            let (both, _) = self.policy().features(&rows.gather(&both_rows))?; // [2B, D]
             (both.narrow(0, 0, n as i64), both.narrow(0, n as i64, n as i64))
         };
         let _flush = FlushSubnormals::on();
@@ -207,7 +203,7 @@ impl Trainers {
     }
 }
 
-/// `x(i)` for each of the tuple indices `idx`, [n] f32.
+/// `x` of each element of `of`, [n] f32.
 fn column<T>(of: &[T], x: impl Fn(&T) -> f32) -> Tensor {
     Tensor::from_slice(&of.iter().map(x).collect::<Vec<f32>>())
 }

@@ -120,23 +120,10 @@ pub fn decode_experience(bytes: &[u8], limits: &Limits) -> Result<ExperienceBatc
 /// Reads and validates an experience batch where it lies (cap: `limits.max_message_bytes`): the
 /// same checks and outcome as [`decode_experience`], columns borrowed from `bytes`.
 pub fn parse_experience<'a>(bytes: &'a [u8], limits: &Limits) -> Result<ExperienceView<'a>, Reject> {
-    let max = limits.max_message_bytes;
-    if bytes.len() > max {
-        return Err(Reject::TooLarge { len: bytes.len(), max });
-    }
-    let Some(&[lo, hi]) = bytes.get(0..2) else {
-        return Err(Reject::Malformed(format!(
-            "{}: {} bytes is too short to hold the schema version at offset 0",
-            ExperienceBatch::NAME,
-            bytes.len()
-        )));
-    };
-    validate::schema(u16::from_le_bytes([lo, hi]))?;
+    admit(bytes, limits.max_message_bytes, 0, ExperienceBatch::NAME)?;
     let mut r = Reader(bytes);
     let b = r.experience().map_err(|e| Reject::Malformed(format!("{}: {e}", ExperienceBatch::NAME)))?;
-    if !r.0.is_empty() {
-        return Err(Reject::TrailingBytes(r.0.len()));
-    }
+    all_read(r.0)?;
     validate::experience_view(&b, limits)?;
     Ok(b)
 }
@@ -238,24 +225,31 @@ fn decode_bounded<T>(bytes: &[u8], max: usize, schema_at: usize) -> Result<T, Re
 where
     T: Message + for<'de> SchemaRead<'de, DecodeConfig, Dst = T>,
 {
+    admit(bytes, max, schema_at, T::NAME)?;
+    let mut rest = bytes;
+    let value = <T as SchemaRead<'_, DecodeConfig>>::get(&mut rest)
+        .map_err(|e| Reject::Malformed(format!("{}: {e}", T::NAME)))?;
+    all_read(rest)?;
+    Ok(value)
+}
+
+/// Steps 1 and 2 of the module doc: the byte cap, then the schema version at `schema_at`.
+fn admit(bytes: &[u8], max: usize, schema_at: usize, name: &str) -> Result<(), Reject> {
     if bytes.len() > max {
         return Err(Reject::TooLarge { len: bytes.len(), max });
     }
     let Some(&[lo, hi]) = bytes.get(schema_at..schema_at + 2) else {
         return Err(Reject::Malformed(format!(
-            "{}: {} bytes is too short to hold the schema version at offset {schema_at}",
-            T::NAME,
+            "{name}: {} bytes is too short to hold the schema version at offset {schema_at}",
             bytes.len()
         )));
     };
-    validate::schema(u16::from_le_bytes([lo, hi]))?;
-    let mut rest = bytes;
-    let value = <T as SchemaRead<'_, DecodeConfig>>::get(&mut rest)
-        .map_err(|e| Reject::Malformed(format!("{}: {e}", T::NAME)))?;
-    if !rest.is_empty() {
-        return Err(Reject::TrailingBytes(rest.len()));
-    }
-    Ok(value)
+    validate::schema(u16::from_le_bytes([lo, hi]))
+}
+
+/// Step 4: nothing may follow the message.
+fn all_read(rest: &[u8]) -> Result<(), Reject> {
+    if rest.is_empty() { Ok(()) } else { Err(Reject::TrailingBytes(rest.len())) }
 }
 
 #[cfg(test)]

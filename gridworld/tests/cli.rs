@@ -94,3 +94,35 @@ fn render_writes_png_and_gif() {
     let bytes = std::fs::read(&gif).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
 }
+
+#[test]
+fn ceiling_prints_its_table_json_line_and_csv() {
+    let csv = tmp("ceiling.csv");
+    let out = gridworld(&[
+        "ceiling",
+        "--task",
+        "pf9-v2",
+        "--episodes",
+        "12",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("| omniscient (exhaustive search) | 100.0 % |"), "{text}");
+    let json: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(json["task"], "pf9-v2");
+    assert_eq!(json["episodes"], 12);
+    assert_eq!(json["omniscient_escort"], 1.0);
+    for k in ["scripted_true_pose", "scripted_observed", "scripted_blind", "omniscient_return"] {
+        assert!(json[k].is_number(), "{k}");
+    }
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 13);
+    assert!(rows.starts_with("episode,key,d0,omniscient_escort,omniscient_return,"));
+    // A bad task is a clear error.
+    let bad = gridworld(&["ceiling", "--task", "pf9-v9"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("no task preset"));
+}

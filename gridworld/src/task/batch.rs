@@ -10,6 +10,7 @@ use obs::{Observations, episode_id, flags};
 
 use super::config::PersonFollowingConfig;
 use super::person_following::{EndReason, PersonFollowing, TaskError};
+use super::split::Split;
 
 /// Per-stream outputs of one batched step: the observation record the agent (and the experience)
 /// sees, plus what only the simulation knows, row i = stream i.
@@ -98,10 +99,21 @@ pub struct BatchEnv {
 }
 
 impl BatchEnv {
-    /// `num_envs` streams seeded `(seed, 0..num_envs)`.
+    /// `num_envs` training streams ([`Split::Train`]) seeded `(seed, 0..num_envs)`.
     pub fn new(cfg: PersonFollowingConfig, num_envs: usize, seed: u64) -> Result<BatchEnv, TaskError> {
+        BatchEnv::with_split(cfg, num_envs, seed, Split::Train)
+    }
+
+    /// `num_envs` streams of `split` seeded `(seed, 0..num_envs)`; [`Split::Eval`] streams are the
+    /// evaluation episodes (their first episodes: [`super::ceiling::evaluation_episodes`]).
+    pub fn with_split(
+        cfg: PersonFollowingConfig,
+        num_envs: usize,
+        seed: u64,
+        split: Split,
+    ) -> Result<BatchEnv, TaskError> {
         let envs = (0..num_envs)
-            .map(|i| PersonFollowing::new(cfg, seed, i as u64))
+            .map(|i| PersonFollowing::with_split(cfg, seed, i as u64, split))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(BatchEnv { envs, done: vec![false; num_envs] })
     }

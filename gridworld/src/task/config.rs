@@ -31,10 +31,30 @@ impl Default for RewardConfig {
     }
 }
 
-/// The person-following task's parameters. `Default` is PersonFollowing-9x9.
+/// How episodes are drawn (SPEC §2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Generator {
+    /// The published task: a random SimpleCrossing map, the goal at (size − 2, size − 2), the
+    /// follower at (1,1) facing right, the leader at (2,2) facing right (or the first free cell
+    /// from there, breadth-first, from which the goal can be reached).
+    V1,
+    /// Task v2 (SPEC §2, amended 2026-12-19): the map as in v1, the follower's pose random, the
+    /// leader in its view at plan distance ≤ `near` with a random heading, the goal drawn among
+    /// cells at least `min_goal_distance` plan steps from the leader, and only episodes an
+    /// omniscient follower can escort (the others are redrawn and counted).
+    V2,
+}
+
+/// The named tasks (`--task NAME`): [`PersonFollowingConfig::preset`].
+pub const PRESETS: [&str; 4] = ["pf9-v1", "pf9-v2", "pf11-v2", "pf13-v2"];
+
+/// The person-following task's parameters. `Default` is PersonFollowing-9x9 (`pf9-v1`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PersonFollowingConfig {
+    /// The episode generator (`v1`, the published task; `v2`, the unknown target).
+    pub generator: Generator,
     /// Side of the square map, outer walls included (9; 11 and 15 are the larger variants).
     pub size: usize,
     /// Number of river wall lines (1), drawn from the lines x, y ∈ {2, 4, …, size − 3}.
@@ -53,12 +73,19 @@ pub struct PersonFollowingConfig {
     pub max_waits: u32,
     /// Far steps in a row after which the episode is truncated as "lost" (3).
     pub lost_limit: u32,
+    /// v2: the least plan distance (turns count) from the leader's start pose to the goal cell.
+    pub min_goal_distance: u16,
+    /// A leader standing on the goal unseen for `lost_limit` steps in a row ends the episode
+    /// `unescorted` (v2 presets: true; closes the loophole of waiting unseen beside a leader on
+    /// the goal, which otherwise out-earns escorting it).
+    pub end_unseen_at_goal: bool,
     pub rewards: RewardConfig,
 }
 
 impl Default for PersonFollowingConfig {
     fn default() -> Self {
         PersonFollowingConfig {
+            generator: Generator::V1,
             size: 9,
             rivers: 1,
             view_size: 5,
@@ -68,6 +95,8 @@ impl Default for PersonFollowingConfig {
             near: 3,
             max_waits: 2,
             lost_limit: 3,
+            min_goal_distance: 6,
+            end_unseen_at_goal: false,
             rewards: RewardConfig::default(),
         }
     }
@@ -86,9 +115,58 @@ pub enum ConfigError {
     MaxSteps,
     #[error("horizon must be between 1 and 255, got {0}")]
     Horizon(usize),
+    #[error("no task preset {0:?} (presets: pf9-v1, pf9-v2, pf11-v2, pf13-v2)")]
+    Preset(String),
+    #[error("lost_limit must be at least 1")]
+    LostLimit,
 }
 
 impl PersonFollowingConfig {
+    /// A named task ([`PRESETS`]): `pf9-v1` is today's default task (kept for its numbers);
+    /// `pf9-v2` (9×9, 1 river), `pf11-v2` (11×11, 2 rivers) and `pf13-v2` (13×13, 2 rivers) are
+    /// task v2 with the goal at least `size − 3` plan steps from the leader's start.
+    pub fn preset(name: &str) -> Result<PersonFollowingConfig, ConfigError> {
+        let v2 = |size: usize, rivers: usize| PersonFollowingConfig {
+            generator: Generator::V2,
+            size,
+            rivers,
+            min_goal_distance: size as u16 - 3,
+            end_unseen_at_goal: true,
+            ..PersonFollowingConfig::default()
+        };
+        match name {
+            "pf9-v1" => Ok(PersonFollowingConfig::default()),
+            "pf9-v2" => Ok(v2(9, 1)),
+            "pf11-v2" => Ok(v2(11, 2)),
+            "pf13-v2" => Ok(v2(13, 2)),
+            other => Err(ConfigError::Preset(other.to_string())),
+        }
+    }
+
+    /// A preset ([`PersonFollowingConfig::preset`]) with `KEY=VALUE` overrides applied in order
+    /// (keys as in this struct, `rewards.KEY` for the rewards; values read as JSON numbers or
+    /// booleans, else as strings), validated.
+    pub fn resolve(preset: &str, overrides: &[String]) -> Result<PersonFollowingConfig, String> {
+        let base = PersonFollowingConfig::preset(preset).map_err(|e| e.to_string())?;
+        let mut tree = serde_json::to_value(base).expect("the task config serialises");
+        for o in overrides {
+            let (key, raw) = o.split_once('=').ok_or_else(|| format!("override {o:?} is not KEY=VALUE"))?;
+            let value =
+                serde_json::from_str(raw.trim()).unwrap_or_else(|_| serde_json::Value::String(raw.into()));
+            let mut node = &mut tree;
+            for part in key.trim().split('.') {
+                node = node
+                    .get_mut(part)
+                    .ok_or_else(|| format!("override {o:?}: the task has no setting {key:?}"))?;
+            }
+            *node = value;
+        }
+        let cfg: PersonFollowingConfig =
+            serde_json::from_value(tree).map_err(|e| format!("task overrides: {e}"))?;
+        cfg.validate().map_err(|e| e.to_string())?;
+        Ok(cfg)
+    }
+
     /// Number of candidate river lines for this size.
     pub fn river_lines(&self) -> usize {
         2 * (2..self.size.saturating_sub(2)).step_by(2).count()
@@ -110,6 +188,9 @@ impl PersonFollowingConfig {
         }
         if self.horizon == 0 || self.horizon > 255 {
             return Err(ConfigError::Horizon(self.horizon));
+        }
+        if self.lost_limit == 0 {
+            return Err(ConfigError::LostLimit);
         }
         Ok(())
     }

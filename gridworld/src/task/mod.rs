@@ -3,14 +3,20 @@
 //! environment for actors.
 
 mod batch;
+pub mod ceiling;
 mod config;
 mod person_following;
 pub mod plan;
+pub mod split;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod v2_tests;
 
 pub use batch::{BatchEnv, BatchObs, write_observation};
-pub use config::{ConfigError, PersonFollowingConfig, RewardConfig};
+pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig};
 pub use person_following::{
-    EndReason, LeaderEstimate, NUM_ACTIONS, PersonFollowing, TaskError, TaskStep, scripted_follower,
+    EndReason, JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep,
+    scripted_blind, scripted_follower, scripted_true_pose,
 };
+pub use split::Split;

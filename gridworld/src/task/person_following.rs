@@ -13,8 +13,9 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{ConfigError, PersonFollowingConfig};
+use super::config::{ConfigError, Generator, PersonFollowingConfig};
 use super::plan::{FORWARD, LEFT, PoseSearch, RIGHT, STAY, UNREACHABLE};
+use super::split::{Split, episode_key};
 use crate::grid::{Action, Grid, Pose};
 use crate::minigrid::{MiniGrid, MiniGridConfig};
 use crate::object::{Kind, Object};
@@ -26,6 +27,39 @@ const FIELD_CACHE: usize = 64;
 /// Number of follower actions: left, right, forward, stay.
 pub const NUM_ACTIONS: usize = 4;
 
+/// Draws a reset may make before it gives up on a configuration (no admissible episode).
+const MAX_DRAWS: u32 = 100_000;
+
+/// Everything the task's dynamics depend on besides the map and the goal: what the exact search
+/// of [`super::ceiling`] keys its states by. Rewards, endings and next states are functions of
+/// this and the action (checked against random episodes by the tests).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct JointState {
+    pub follower: Pose,
+    pub leader: Pose,
+    /// The leader's waits in a row.
+    pub waits: u32,
+    /// Far steps in a row.
+    pub lost: u32,
+    /// Steps in a row the leader stood on the goal unseen (`end_unseen_at_goal`).
+    pub home_unseen: u32,
+    /// Steps taken this episode.
+    pub step: u32,
+}
+
+/// Draws a stream's resets threw away, by reason (task v2 reports its rejection rate from these).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Redraws {
+    /// Episodes accepted.
+    pub accepted: u64,
+    /// Episodes of the other split (training streams skip evaluation episodes and vice versa).
+    pub other_split: u64,
+    /// v2: no leader cell in view within `near`, or no goal cell far enough from the leader.
+    pub no_start: u64,
+    /// v2: episodes no follower can escort (the exact search said so).
+    pub unwinnable: u64,
+}
+
 /// Why an episode ended (or `Running`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum EndReason {
@@ -34,7 +68,8 @@ pub enum EndReason {
     Escorted,
     /// Truncated: `lost_limit` far steps in a row.
     Lost,
-    /// Truncated: the leader reached the goal while the follower was far.
+    /// Truncated: the leader reached the goal while the follower was far (or, with
+    /// `end_unseen_at_goal`, stood on it unseen for `lost_limit` steps in a row).
     Unescorted,
     /// Terminated: the follower itself stepped on the goal (MiniGrid rule).
     FollowerGoal,
@@ -100,6 +135,10 @@ pub enum TaskError {
     LayoutSize { got: usize, got_h: usize, want: usize },
     #[error("{who} at ({x}, {y}) stands on a cell it cannot enter")]
     BadStart { who: &'static str, x: i32, y: i32 },
+    #[error(
+        "{draws} draws gave no {split:?} episode of this task: check size, rivers, near and min_goal_distance"
+    )]
+    NoEpisode { draws: u32, split: Split },
 }
 
 /// Whether an agent of the task may stand on a cell: enterable and not lava.
@@ -126,12 +165,21 @@ fn view_passable(image: &[u8], vs: usize, vx: i32, vy: i32) -> bool {
 #[derive(Clone, Debug)]
 pub struct PersonFollowing {
     cfg: PersonFollowingConfig,
+    split: Split,
     rng: ChaCha8Rng,
     world: MiniGrid,
     leader: Pose,
     goal: (i32, i32),
     waits: u32,
     lost: u32,
+    home_unseen: u32,
+    /// Steps update only what the dynamics need (no leader view, estimate or local plan): how the
+    /// exact search and the generator's winnability check step.
+    dynamics_only: bool,
+    redraws: Redraws,
+    /// The current episode's key ([`episode_key`]) and its map's (rivers and openings only).
+    episode_key: u64,
+    map_key: u64,
     last_seen: Option<Pose>,
     age: u16,
     visible: bool,
@@ -162,11 +210,26 @@ pub struct PersonFollowing {
     openings: Vec<(i32, i32)>,
     cell_queue: Vec<(i32, i32)>,
     cell_seen: Vec<bool>,
+    /// v2: the cells connected to (1,1), the candidates of a draw, plan distances from the leader.
+    component: Vec<(i32, i32)>,
+    candidates: Vec<(i32, i32)>,
+    reach: Vec<u16>,
 }
 
 impl PersonFollowing {
-    /// A task stream with its own generator seeded by `(seed, stream)`, reset to its first episode.
+    /// A training stream ([`Split::Train`]) with its own generator seeded by `(seed, stream)`,
+    /// reset to its first episode.
     pub fn new(cfg: PersonFollowingConfig, seed: u64, stream: u64) -> Result<PersonFollowing, TaskError> {
+        PersonFollowing::with_split(cfg, seed, stream, Split::Train)
+    }
+
+    /// A stream that draws only the episodes of `split` (see [`super::split`]).
+    pub fn with_split(
+        cfg: PersonFollowingConfig,
+        seed: u64,
+        stream: u64,
+        split: Split,
+    ) -> Result<PersonFollowing, TaskError> {
         cfg.validate()?;
         let n = cfg.size;
         let vs = cfg.view_size;
@@ -179,12 +242,18 @@ impl PersonFollowing {
         let k = cfg.river_lines();
         let mut env = PersonFollowing {
             cfg,
+            split,
             rng,
             world,
             leader: Pose::new(2, 2, 0),
             goal: (n as i32 - 2, n as i32 - 2),
             waits: 0,
             lost: 0,
+            home_unseen: 0,
+            dynamics_only: false,
+            redraws: Redraws::default(),
+            episode_key: 0,
+            map_key: 0,
             last_seen: None,
             age: u16::MAX,
             visible: false,
@@ -218,8 +287,13 @@ impl PersonFollowing {
             openings: Vec::with_capacity(k),
             cell_queue: Vec::with_capacity(n * n),
             cell_seen: vec![false; n * n],
+            component: Vec::with_capacity(n * n),
+            candidates: Vec::with_capacity(n * n),
+            reach: vec![UNREACHABLE; n * n],
         };
-        env.reset();
+        if !env.try_reset(MAX_DRAWS) {
+            return Err(TaskError::NoEpisode { draws: MAX_DRAWS, split });
+        }
         Ok(env)
     }
 
@@ -228,11 +302,63 @@ impl PersonFollowing {
         &self.cfg
     }
 
-    /// Starts the next episode on a freshly drawn SimpleCrossing map.
+    /// Starts the next episode of this stream's split on a freshly drawn SimpleCrossing map (v1:
+    /// fixed starts and goal; v2: random starts and goal, winnable only; see [`Generator`]).
     pub fn reset(&mut self) {
-        self.draw_crossing();
-        self.build_crossing();
-        self.start_episode();
+        // The constructor drew an episode within MAX_DRAWS, so the configuration admits them.
+        assert!(self.try_reset(MAX_DRAWS), "no admissible episode in {MAX_DRAWS} draws");
+    }
+
+    fn try_reset(&mut self, draws: u32) -> bool {
+        for _ in 0..draws {
+            self.draw_crossing();
+            self.build_crossing();
+            let start = match self.cfg.generator {
+                Generator::V1 => Some(self.v1_starts()),
+                Generator::V2 => self.v2_starts(),
+            };
+            let Some((follower, leader)) = start else {
+                self.redraws.no_start += 1;
+                continue;
+            };
+            let key = episode_key(self.map_key, self.goal, follower, leader);
+            if !self.split.admits(key) {
+                self.redraws.other_split += 1;
+                continue;
+            }
+            if self.cfg.generator == Generator::V2 {
+                self.place(follower, leader);
+                if !self.escortable() {
+                    self.redraws.unwinnable += 1;
+                    continue;
+                }
+            }
+            self.episode_key = key;
+            self.redraws.accepted += 1;
+            self.begin(follower, leader);
+            return true;
+        }
+        false
+    }
+
+    /// Whether some follower can escort the current episode from its start: the scripted
+    /// follower that knows the leader's true pose first (quick, and enough for most episodes),
+    /// else the exact search.
+    fn escortable(&mut self) -> bool {
+        let start = self.joint();
+        let was = std::mem::replace(&mut self.dynamics_only, true);
+        let mut end = EndReason::Running;
+        while end == EndReason::Running {
+            let a = scripted_true_pose(self);
+            end = self.step(a).expect("scripted actions are valid").end;
+        }
+        let ok = end == EndReason::Escorted || {
+            self.set_joint(start);
+            super::ceiling::escortable(self)
+        };
+        self.dynamics_only = was;
+        self.set_joint(start);
+        ok
     }
 
     /// Starts an episode on the crossing given explicitly: vertical river columns, horizontal
@@ -245,6 +371,8 @@ impl PersonFollowing {
         self.openings.clear();
         self.openings.extend_from_slice(openings);
         self.build_crossing();
+        let n = self.cfg.size as i32;
+        self.set_goal((n - 2, n - 2));
         self.start_episode();
     }
 
@@ -268,6 +396,8 @@ impl PersonFollowing {
         self.world.grid.clone_from(grid);
         self.layout_key = None;
         self.goal = goal;
+        self.load_goal_field();
+        self.episode_key = episode_key(0, goal, follower, leader);
         self.begin(follower, leader);
         Ok(())
     }
@@ -346,8 +476,6 @@ impl PersonFollowing {
         for &(x, y) in &self.openings {
             g.set(x, y, None);
         }
-        self.goal = (n - 2, n - 2);
-        g.set(self.goal.0, self.goal.1, Some(Object::of(Kind::Goal)));
         // FNV-1a over the map's description.
         let mut h: u64 = 0xcbf29ce484222325;
         let mut eat = |v: i32| {
@@ -362,7 +490,24 @@ impl PersonFollowing {
             eat(x);
             eat(y)
         });
+        self.map_key = h;
+        if self.cfg.generator == Generator::V1 {
+            self.set_goal((n - 2, n - 2));
+        }
+    }
+
+    /// Puts the goal on `goal` of the built map and loads the leader's field to it (the field
+    /// cache is keyed by the map and the goal).
+    fn set_goal(&mut self, goal: (i32, i32)) {
+        self.goal = goal;
+        self.world.grid.set(goal.0, goal.1, Some(Object::of(Kind::Goal)));
+        let mut h = self.map_key;
+        for v in [goal.0, goal.1] {
+            h ^= v as u32 as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        }
         self.layout_key = Some(h);
+        self.load_goal_field();
     }
 
     /// The leader's distance-to-goal field for the current map: from the cache when this map
@@ -394,14 +539,100 @@ impl PersonFollowing {
     /// right, or **(fix)** the first free cell in breadth-first order from (2,2) (neighbours
     /// right, down, left, up) when a river covers it.
     fn start_episode(&mut self) {
-        let follower = Pose::new(1, 1, 0);
-        let (lx, ly) = self.first_free_cell((2, 2), (follower.x, follower.y));
-        self.begin(follower, Pose::new(lx, ly, 0));
+        let (follower, leader) = self.v1_starts();
+        self.episode_key = episode_key(self.map_key, self.goal, follower, leader);
+        self.begin(follower, leader);
     }
 
+    /// v1's start poses on the built map (the goal placed).
+    fn v1_starts(&mut self) -> (Pose, Pose) {
+        let follower = Pose::new(1, 1, 0);
+        let (lx, ly) = self.first_free_cell((2, 2), (follower.x, follower.y));
+        (follower, Pose::new(lx, ly, 0))
+    }
+
+    /// v2's start poses and goal on the built map: the follower on a random cell connected to
+    /// (1,1) (the rooms SimpleCrossing's openings join) with a random heading; the leader on a
+    /// random cell the follower sees at plan distance `1 ..= near`, random heading; the goal on a
+    /// random cell of the same rooms at least `min_goal_distance` plan steps from the leader.
+    /// `None` when the draw leaves no leader or goal cell.
+    fn v2_starts(&mut self) -> Option<(Pose, Pose)> {
+        let n = self.cfg.size as i32;
+        self.connected_cells((1, 1));
+        let (fx, fy) = self.component[self.rng.random_range(0..self.component.len())];
+        let follower = Pose::new(fx, fy, self.rng.random_range(0..4u8));
+        self.world.agent = follower;
+        self.observe_ego();
+        let vs = self.cfg.view_size as i32;
+        self.candidates.clear();
+        for i in 0..self.component.len() {
+            let (x, y) = self.component[i];
+            let (vx, vy) = world_to_view(follower, self.cfg.view_size, x, y);
+            let seen = (0..vs).contains(&vx)
+                && (0..vs).contains(&vy)
+                && self.ego_scratch.visible(vx as usize, vy as usize);
+            if (x, y) == (fx, fy) || !seen {
+                continue;
+            }
+            let grid = &self.world.grid;
+            let d = self.world_search.distance_to_cell(|x, y| passable(grid, x, y), follower, (x, y));
+            if d <= self.cfg.near {
+                self.candidates.push((x, y));
+            }
+        }
+        if self.candidates.is_empty() {
+            return None;
+        }
+        let (lx, ly) = self.candidates[self.rng.random_range(0..self.candidates.len())];
+        let leader = Pose::new(lx, ly, self.rng.random_range(0..4u8));
+        let grid = &self.world.grid;
+        self.world_search.cell_distances_from(|x, y| passable(grid, x, y), leader, &mut self.reach);
+        self.candidates.clear();
+        for &(x, y) in &self.component {
+            let d = self.reach[(y * n + x) as usize];
+            if (x, y) != (fx, fy) && d != UNREACHABLE && d >= self.cfg.min_goal_distance {
+                self.candidates.push((x, y));
+            }
+        }
+        if self.candidates.is_empty() {
+            return None;
+        }
+        let goal = self.candidates[self.rng.random_range(0..self.candidates.len())];
+        self.set_goal(goal);
+        Some((follower, leader))
+    }
+
+    /// The free cells connected to `from` through free cells, in breadth-first order, into
+    /// `component`.
+    fn connected_cells(&mut self, from: (i32, i32)) {
+        let n = self.cfg.size as i32;
+        self.cell_seen.fill(false);
+        self.component.clear();
+        self.component.push(from);
+        self.cell_seen[(from.1 * n + from.0) as usize] = true;
+        let mut head = 0;
+        while head < self.component.len() {
+            let c = self.component[head];
+            head += 1;
+            for (dx, dy) in [(1, 0), (0, 1), (-1, 0), (0, -1)] {
+                let (x, y) = (c.0 + dx, c.1 + dy);
+                if passable(&self.world.grid, x, y) && !self.cell_seen[(y * n + x) as usize] {
+                    self.cell_seen[(y * n + x) as usize] = true;
+                    self.component.push((x, y));
+                }
+            }
+        }
+    }
+
+    /// **(fix)** The first free cell from `from` in breadth-first order (over all cells, walls
+    /// included, as before) that is not `taken` and from which the goal can be reached: on a map
+    /// with two rivers a river corner can seal a room, and a leader started there never moves.
     fn first_free_cell(&mut self, from: (i32, i32), taken: (i32, i32)) -> (i32, i32) {
         let n = self.cfg.size as i32;
-        let free = |g: &Grid, (x, y): (i32, i32)| g.get(x, y).is_none() && (x, y) != taken;
+        let field = &self.goal_field;
+        let reaches =
+            |(x, y): (i32, i32)| (0..4).any(|d| field[((y * n + x) * 4 + d) as usize] != UNREACHABLE);
+        let free = |g: &Grid, c: (i32, i32)| g.get(c.0, c.1).is_none() && c != taken && reaches(c);
         self.cell_seen.fill(false);
         self.cell_queue.clear();
         self.cell_queue.push(from);
@@ -424,18 +655,24 @@ impl PersonFollowing {
         panic!("no free cell for the leader on a {n}x{n} map")
     }
 
+    /// Starts the episode with these start poses on the built map (goal placed, field loaded).
     fn begin(&mut self, follower: Pose, leader: Pose) {
+        self.place(follower, leader);
+        self.episode += 1;
+    }
+
+    /// Puts the agents on their start poses and clears every counter and estimate.
+    fn place(&mut self, follower: Pose, leader: Pose) {
         self.world.agent = follower;
         self.world.carrying = None;
         self.world.step_count = 0;
         self.leader = leader;
         self.waits = 0;
         self.lost = 0;
+        self.home_unseen = 0;
         self.last_seen = None;
         self.age = u16::MAX;
-        self.episode += 1;
         self.episode_return = 0.0;
-        self.load_goal_field();
         self.observe_ego();
         self.visible = self.sees_leader();
         let d = self.distance();
@@ -480,6 +717,7 @@ impl PersonFollowing {
         let d = self.distance();
         let seen = self.sees_leader();
         let leader_home = (self.leader.x, self.leader.y) == self.goal;
+        self.home_unseen = if leader_home && !seen { self.home_unseen + 1 } else { 0 };
         let mut terminated = mg.terminated;
         let mut truncated = mg.truncated;
         let mut end = EndReason::Running;
@@ -499,6 +737,11 @@ impl PersonFollowing {
                 reward += r.escort_bonus;
                 terminated = true;
                 end = EndReason::Escorted;
+            } else if self.cfg.end_unseen_at_goal && self.home_unseen >= self.cfg.lost_limit {
+                truncated = true;
+                if !terminated {
+                    end = EndReason::Unescorted;
+                }
             }
         } else {
             self.lost += 1;
@@ -521,7 +764,9 @@ impl PersonFollowing {
             end = EndReason::MaxSteps;
         }
         self.visible = seen;
-        self.observe_leader();
+        if !self.dynamics_only {
+            self.observe_leader();
+        }
         self.episode_return += reward;
         self.last = TaskStep { reward, terminated, truncated, distance: d, end };
         Ok(self.last)
@@ -712,6 +957,61 @@ impl PersonFollowing {
     pub fn lost_counter(&self) -> u32 {
         self.lost
     }
+
+    /// The split this stream draws from.
+    pub fn split(&self) -> Split {
+        self.split
+    }
+
+    /// The current episode's key (its map, goal and start poses; see [`super::split`]).
+    pub fn episode_key(&self) -> u64 {
+        self.episode_key
+    }
+
+    /// What this stream's resets drew and threw away so far.
+    pub fn redraws(&self) -> Redraws {
+        self.redraws
+    }
+
+    /// The state the dynamics depend on ([`JointState`]).
+    pub fn joint(&self) -> JointState {
+        JointState {
+            follower: self.world.agent,
+            leader: self.leader,
+            waits: self.waits,
+            lost: self.lost,
+            home_unseen: self.home_unseen,
+            step: self.world.step_count,
+        }
+    }
+
+    /// Puts the episode into `state` (same map and goal), for searches that branch on actions.
+    /// What the follower observes is refreshed on the next step, not here.
+    pub fn set_joint(&mut self, state: JointState) {
+        self.world.agent = state.follower;
+        self.world.step_count = state.step;
+        self.leader = state.leader;
+        self.waits = state.waits;
+        self.lost = state.lost;
+        self.home_unseen = state.home_unseen;
+    }
+
+    /// Whether steps skip what only observations need (the leader's view, the estimate, the
+    /// local plan); the dynamics are the same either way.
+    pub fn set_dynamics_only(&mut self, on: bool) {
+        self.dynamics_only = on;
+    }
+
+    /// Whether steps are dynamics-only ([`PersonFollowing::set_dynamics_only`]).
+    pub fn dynamics_only(&self) -> bool {
+        self.dynamics_only
+    }
+
+    /// The leader's plan distance to the goal from its current pose (privileged).
+    pub fn leader_to_goal(&self) -> u16 {
+        let p = self.leader;
+        self.goal_field[((p.y * self.cfg.size as i32 + p.x) * 4 + p.dir as i32) as usize]
+    }
 }
 
 /// Fisher–Yates shuffle with our generator (no allocation).
@@ -726,19 +1026,43 @@ fn shuffle<T>(rng: &mut ChaCha8Rng, v: &mut [T]) {
 /// of the leader: among left, right, forward and stay it takes the action whose resulting pose
 /// is closest, in plan distance, to the leader's last seen cell (distance 1 counts as 0: it keeps
 /// a cell of room), preferring forward, then turns, then stay. Never seen: it turns right.
+/// The ceiling's scripted follower (b): what the follower observes of the leader.
 pub fn scripted_follower(env: &mut PersonFollowing) -> u8 {
-    let est = env.leader_estimate();
-    let Some(target) = env.last_seen else {
-        return RIGHT;
-    };
-    debug_assert!(est.known);
+    match env.last_seen {
+        Some(target) => towards(env, (target.x, target.y)),
+        None => RIGHT,
+    }
+}
+
+/// The ceiling's scripted follower (a): [`scripted_follower`]'s rule towards the leader's true
+/// cell, every step.
+pub fn scripted_true_pose(env: &mut PersonFollowing) -> u8 {
+    let l = env.leader;
+    towards(env, (l.x, l.y))
+}
+
+/// The ceiling's scripted follower (c), which knows nothing of the leader: it reads only its own
+/// view (leader removed) and explores, forward while the cell ahead is empty or floor (it never
+/// steps on the goal, which would end the episode), else it turns right.
+pub fn scripted_blind(env: &mut PersonFollowing) -> u8 {
+    let vs = env.cfg.view_size;
+    let ahead = (vs / 2 * vs + vs - 2) * 3;
+    match Kind::from_id(env.ego_image[ahead]) {
+        Some(Kind::Empty | Kind::Floor) => FORWARD,
+        _ => RIGHT,
+    }
+}
+
+/// The action whose resulting pose is closest, in plan distance, to `target` (distance 1 counts
+/// as 0), preferring forward, then left, right, stay.
+fn towards(env: &mut PersonFollowing, target: (i32, i32)) -> u8 {
     let f = env.world.agent;
     let (fx, fy) = f.front();
     let forward = if passable(&env.world.grid, fx, fy) { Pose::new(fx, fy, f.dir) } else { f };
     let mut best = (u16::MAX, STAY);
     for (pose, a) in [(forward, FORWARD), (f.left(), LEFT), (f.right(), RIGHT), (f, STAY)] {
         let grid = &env.world.grid;
-        let d = env.world_search.distance_to_cell(|x, y| passable(grid, x, y), pose, (target.x, target.y));
+        let d = env.world_search.distance_to_cell(|x, y| passable(grid, x, y), pose, target);
         let score = d.max(1);
         if score < best.0 {
             best = (score, a);

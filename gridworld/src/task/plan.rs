@@ -110,6 +110,19 @@ impl PoseSearch {
         }
     }
 
+    /// Plan distance (turns count) from `from` to every cell, the least over the headings it can
+    /// be entered with, into `out[y·w + x]` (`UNREACHABLE` where none).
+    pub fn cell_distances_from(&mut self, passable: impl Fn(i32, i32) -> bool, from: Pose, out: &mut [u16]) {
+        assert_eq!(out.len() * 4, self.seen.len());
+        self.search(&passable, from, |_| false, None);
+        out.fill(UNREACHABLE);
+        for (i, (&seen, &d)) in self.seen.iter().zip(&self.dist).enumerate() {
+            if seen == self.stamp {
+                out[i / 4] = out[i / 4].min(d);
+            }
+        }
+    }
+
     /// Forward search from `from`; returns the plan length to the first pose accepted by
     /// `is_goal`, recording parents so [`PoseSearch::write_plan`] can read the plan back.
     /// With `best` given, also tracks the reached pose of least `best` score as a fallback.

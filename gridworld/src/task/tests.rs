@@ -688,7 +688,9 @@ fn find_river(grid: &Grid) -> ((bool, i32), i32) {
 
 #[test]
 fn random_maps_have_one_river_with_one_opening_drawn_uniformly() {
-    let mut env = PersonFollowing::new(PersonFollowingConfig::default(), 2024, 3).unwrap();
+    // The published generator as it is: every map, not only the training split's.
+    let mut env =
+        PersonFollowing::with_split(PersonFollowingConfig::default(), 2024, 3, super::Split::Any).unwrap();
     let mut lines: HashMap<(bool, i32), usize> = HashMap::new();
     let mut openings: HashMap<i32, usize> = HashMap::new();
     let mut pairs: HashSet<((bool, i32), i32)> = HashSet::new();

@@ -2,6 +2,7 @@
 //! episodes, benchmark against Python MiniGrid, and the demo that README's main command runs.
 
 mod bench;
+mod ceiling;
 mod episode;
 
 use std::path::PathBuf;
@@ -11,7 +12,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use gridworld::layout::Layout;
 use gridworld::render::{Marker, RenderOptions, render, view_cells};
 use gridworld::replay::{parse_actions, replay};
-use gridworld::task::PersonFollowingConfig;
+use gridworld::task::{PersonFollowingConfig, Split};
 use gridworld::{MiniGrid, MiniGridConfig};
 
 #[derive(Parser)]
@@ -28,6 +29,14 @@ pub enum FollowerKind {
     Scripted,
     /// Uniformly random actions.
     Random,
+}
+
+/// `--split` of `gridworld ceiling`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SplitArg {
+    Eval,
+    Train,
+    Any,
 }
 
 #[derive(Subcommand)]
@@ -76,6 +85,36 @@ enum Cmd {
         /// Skip the Python MiniGrid measurement.
         #[arg(long)]
         no_python: bool,
+    },
+    /// The exact ceiling of a task over its evaluation episodes (SPEC §2): an omniscient follower
+    /// by exhaustive search over the joint state, beside scripted followers told (a) the leader's
+    /// true pose, (b) what they observe, (c) nothing about the leader.
+    Ceiling {
+        /// A task preset: pf9-v1, pf9-v2, pf11-v2, pf13-v2.
+        #[arg(long, default_value = "pf9-v1")]
+        task: String,
+        /// Override a task setting, KEY=VALUE (repeatable), e.g. `--set lost_limit=8`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Evaluation episodes (the learner's evaluation plays the same ones).
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        /// The evaluation seed (the learner's `learner.eval_seed`).
+        #[arg(long, default_value_t = gridworld::task::split::EVAL_SEED)]
+        seed: u64,
+        /// Which streams' first episodes: eval (the evaluation episodes), train, any (the
+        /// generator without the held-out rule).
+        #[arg(long, value_enum, default_value_t = SplitArg::Eval)]
+        split: SplitArg,
+        /// Search threads (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Also print one JSON line with the rates.
+        #[arg(long)]
+        json: bool,
+        /// Write one row per episode to this CSV file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
     },
     /// Render a person-following episode to runs/<name>/episode.gif and print the throughput.
     Demo {
@@ -139,6 +178,24 @@ fn main() -> Result<()> {
             }
         }
         Cmd::Bench { seconds, no_python } => bench::run(seconds, !no_python),
+        Cmd::Ceiling { task, overrides, episodes, seed, split, threads, json, csv } => {
+            let split = match split {
+                SplitArg::Eval => Split::Eval,
+                SplitArg::Train => Split::Train,
+                SplitArg::Any => Split::Any,
+            };
+            let csv = csv.as_deref();
+            ceiling::run(ceiling::Options {
+                task: &task,
+                overrides: &overrides,
+                episodes,
+                seed,
+                split,
+                threads,
+                json,
+                csv,
+            })
+        }
         Cmd::Demo { name, runs_dir, seed, follower, seconds } => {
             let dir = runs_dir.join(&name);
             std::fs::create_dir_all(&dir)

@@ -1,0 +1,256 @@
+//! The exact ceiling of a task (SPEC §2, amended 2026-12-19): what an omniscient follower can
+//! achieve, by exhaustive search over the joint state, beside three scripted followers with
+//! decreasing information about the leader.
+//!
+//! The search steps the task itself ([`PersonFollowing::step`] from [`PersonFollowing::set_joint`]
+//! in dynamics-only mode), so it cannot drift from the rules; what it must get right is the state
+//! key, [`JointState`]: follower pose, leader pose, wait counter, lost counter, unseen-on-goal
+//! counter and step. The tests check it against random episodes (every reward, ending and next
+//! state). The leader is deterministic, so an action sequence fixes the episode and the search
+//! over the follower's four actions per state is the whole game tree:
+//! * [`escortable`]: whether some action sequence escorts the leader (a reachability search,
+//!   depth-first with a visited set; the step is left out of the key when no episode of this
+//!   start can reach `max_steps`, which the leader's progress bounds);
+//! * [`best`]: the best undiscounted return and whether escorting is possible, by memoised
+//!   recursion over the full key (the step included: the follower's own goal reward and the
+//!   `max_steps` cut depend on it, and it makes the state graph acyclic).
+
+use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
+
+use super::config::PersonFollowingConfig;
+use super::person_following::{
+    EndReason, JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_true_pose,
+};
+use super::plan::{FORWARD, LEFT, RIGHT, STAY};
+use super::split::Split;
+
+/// The follower's actions in the order the searches try them.
+const ACTIONS: [u8; 4] = [FORWARD, LEFT, RIGHT, STAY];
+
+/// Whether the step count can matter from this start: the leader moves at least once every
+/// `max_waits + 1` steps while not at the goal (each move lowers its distance by one), and once
+/// there an episode ends within `lost_limit` steps unless `end_unseen_at_goal` is off.
+fn step_matters(env: &PersonFollowing) -> bool {
+    let c = env.config();
+    let to_goal = env.leader_to_goal() as u64;
+    !c.end_unseen_at_goal
+        || (c.max_waits as u64 + 1) * to_goal + c.lost_limit as u64 + 1 >= c.max_steps as u64
+}
+
+/// Whether some follower can escort the leader from `env`'s current state. Leaves `env` in an
+/// arbitrary state of the same episode (restore it with [`PersonFollowing::set_joint`]).
+pub fn escortable(env: &mut PersonFollowing) -> bool {
+    let keep_step = step_matters(env);
+    let was = env.dynamics_only();
+    env.set_dynamics_only(true);
+    let mut seen = HashSet::new();
+    let start = env.joint();
+    let found = reach(env, start, keep_step, &mut seen);
+    env.set_dynamics_only(was);
+    found
+}
+
+fn reach(env: &mut PersonFollowing, s: JointState, keep_step: bool, seen: &mut HashSet<JointState>) -> bool {
+    let key = if keep_step { s } else { JointState { step: 0, ..s } };
+    if !seen.insert(key) {
+        return false;
+    }
+    for a in ACTIONS {
+        env.set_joint(s);
+        let end = env.step(a).expect("valid action").end;
+        if end == EndReason::Escorted {
+            return true;
+        }
+        if end == EndReason::Running && reach(env, env.joint(), keep_step, seen) {
+            return true;
+        }
+    }
+    false
+}
+
+/// What the omniscient follower can achieve from a state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Best {
+    /// The best undiscounted return from here to the episode's end.
+    pub ret: f64,
+    /// Whether some action sequence escorts the leader.
+    pub escort: bool,
+    /// States the search visited.
+    pub states: usize,
+}
+
+/// The best return and escort possibility from `env`'s current state (see the module docs).
+/// Leaves `env` in an arbitrary state of the same episode.
+pub fn best(env: &mut PersonFollowing) -> Best {
+    let was = env.dynamics_only();
+    env.set_dynamics_only(true);
+    let mut memo = HashMap::new();
+    let start = env.joint();
+    let (ret, escort) = value(env, start, &mut memo);
+    env.set_dynamics_only(was);
+    Best { ret, escort, states: memo.len() }
+}
+
+fn value(
+    env: &mut PersonFollowing,
+    s: JointState,
+    memo: &mut HashMap<JointState, (f64, bool)>,
+) -> (f64, bool) {
+    if let Some(&v) = memo.get(&s) {
+        return v;
+    }
+    let mut out = (f64::NEG_INFINITY, false);
+    for a in ACTIONS {
+        env.set_joint(s);
+        let step = env.step(a).expect("valid action");
+        let (v, e) = if step.end == EndReason::Running {
+            let (v, e) = value(env, env.joint(), memo);
+            (step.reward + v, e)
+        } else {
+            (step.reward, step.end == EndReason::Escorted)
+        };
+        out = (out.0.max(v), out.1 || e);
+    }
+    memo.insert(s, out);
+    out
+}
+
+/// One scripted follower's episode from a start: whether it escorted and its return.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome {
+    pub escorted: bool,
+    pub ret: f64,
+}
+
+/// Plays `follower` on a copy of `env` (at an episode's start) to the episode's end.
+pub fn play(env: &PersonFollowing, follower: fn(&mut PersonFollowing) -> u8) -> Outcome {
+    let mut e = env.clone();
+    loop {
+        let a = follower(&mut e);
+        let step = e.step(a).expect("scripted actions are valid");
+        if step.end != EndReason::Running {
+            return Outcome { escorted: step.end == EndReason::Escorted, ret: e.episode_return() };
+        }
+    }
+}
+
+/// The ceiling of one episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeCeiling {
+    /// The episode's key ([`super::split::episode_key`]).
+    pub key: u64,
+    /// The leader's plan distance from the follower at the start.
+    pub d0: u16,
+    pub omniscient: Best,
+    /// (a) the scripted follower told the leader's true pose every step.
+    pub true_pose: Outcome,
+    /// (b) the scripted follower on what it observes (the last-seen pose carried by odometry).
+    pub observed: Outcome,
+    /// (c) the scripted follower that knows nothing of the leader (its own view only).
+    pub blind: Outcome,
+}
+
+/// The ceiling of the episode `env` is at the start of.
+pub fn episode(env: &PersonFollowing) -> EpisodeCeiling {
+    let mut e = env.clone();
+    EpisodeCeiling {
+        key: env.episode_key(),
+        d0: env.last_step().distance,
+        omniscient: best(&mut e),
+        true_pose: play(env, scripted_true_pose),
+        observed: play(env, scripted_follower),
+        blind: play(env, scripted_blind),
+    }
+}
+
+/// A task's ceiling over its evaluation episodes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ceiling {
+    pub episodes: Vec<EpisodeCeiling>,
+    /// Draws the evaluation streams threw away as unwinnable, over all they judged (v2; 0 for v1).
+    pub rejection_rate: f64,
+}
+
+/// The evaluation episodes of a task: the first episode of each of `n` evaluation streams
+/// ([`Split::Eval`]) of `seed`, exactly what the learner's greedy evaluation plays.
+pub fn evaluation_episodes(
+    cfg: PersonFollowingConfig,
+    n: usize,
+    seed: u64,
+) -> Result<Vec<PersonFollowing>, TaskError> {
+    first_episodes(cfg, n, seed, Split::Eval)
+}
+
+/// The first episode of each of `n` streams of `split` of `seed`.
+pub fn first_episodes(
+    cfg: PersonFollowingConfig,
+    n: usize,
+    seed: u64,
+    split: Split,
+) -> Result<Vec<PersonFollowing>, TaskError> {
+    (0..n).map(|i| PersonFollowing::with_split(cfg, seed, i as u64, split)).collect()
+}
+
+/// The ceiling of the first episodes of `n` streams of `split` of `seed` (with [`Split::Eval`]
+/// and the evaluation seed: the [`evaluation_episodes`]), searched on `threads` threads.
+pub fn ceiling(
+    cfg: PersonFollowingConfig,
+    n: usize,
+    seed: u64,
+    split: Split,
+    threads: usize,
+) -> Result<Ceiling, TaskError> {
+    let envs = first_episodes(cfg, n, seed, split)?;
+    let threads = threads.clamp(1, n.max(1));
+    let chunk = n.div_ceil(threads).max(1);
+    let episodes: Vec<EpisodeCeiling> = std::thread::scope(|scope| {
+        let handles: Vec<_> = envs
+            .chunks(chunk)
+            .map(|part| scope.spawn(move || part.iter().map(episode).collect::<Vec<_>>()))
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("a ceiling thread panicked")).collect()
+    });
+    let (mut judged, mut unwinnable) = (0u64, 0u64);
+    for e in &envs {
+        let r = e.redraws();
+        judged += r.accepted + r.unwinnable;
+        unwinnable += r.unwinnable;
+    }
+    let rejection_rate = if judged == 0 { 0.0 } else { unwinnable as f64 / judged as f64 };
+    Ok(Ceiling { episodes, rejection_rate })
+}
+
+/// Rates and means of a ceiling.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Summary {
+    pub episodes: usize,
+    pub omniscient_escort: f64,
+    pub omniscient_return: f64,
+    pub true_pose_escort: f64,
+    pub true_pose_return: f64,
+    pub observed_escort: f64,
+    pub observed_return: f64,
+    pub blind_escort: f64,
+    pub blind_return: f64,
+}
+
+impl Ceiling {
+    /// Escort rates (fractions) and mean returns.
+    pub fn summary(&self) -> Summary {
+        let n = self.episodes.len().max(1) as f64;
+        let rate =
+            |f: &dyn Fn(&EpisodeCeiling) -> bool| self.episodes.iter().filter(|e| f(e)).count() as f64 / n;
+        let mean = |f: &dyn Fn(&EpisodeCeiling) -> f64| self.episodes.iter().map(f).sum::<f64>() / n;
+        Summary {
+            episodes: self.episodes.len(),
+            omniscient_escort: rate(&|e| e.omniscient.escort),
+            omniscient_return: mean(&|e| e.omniscient.ret),
+            true_pose_escort: rate(&|e| e.true_pose.escorted),
+            true_pose_return: mean(&|e| e.true_pose.ret),
+            observed_escort: rate(&|e| e.observed.escorted),
+            observed_return: mean(&|e| e.observed.ret),
+            blind_escort: rate(&|e| e.blind.escorted),
+            blind_return: mean(&|e| e.blind.ret),
+        }
+    }
+}

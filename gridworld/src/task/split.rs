@@ -13,7 +13,7 @@ use crate::grid::Pose;
 pub const EVAL_SEED: u64 = 1_000_000;
 
 /// One episode in this many (by key) belongs to the evaluation set.
-pub const EVAL_MODULUS: u64 = 8;
+pub const EVAL_MODULUS: u64 = 4;
 
 /// Which episodes a stream draws.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]

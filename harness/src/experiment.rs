@@ -64,10 +64,63 @@ pub struct Curve {
     pub points: Vec<Point>,
 }
 
+/// The task's exact ceiling over the evaluation episodes (`EXPERIMENT/ceiling.csv`, written by
+/// `gridworld ceiling --csv`), as the figure's line and the table's last rows.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CeilingLine {
+    pub episodes: usize,
+    /// Mean over the episodes of the omniscient follower's best return (a seed's point is a mean
+    /// return over the same episodes).
+    pub omniscient_return: f64,
+    pub omniscient_escort: f64,
+    /// Escort rates of the scripted followers (a) true pose, (b) observed, (c) blind.
+    pub scripted_escort: [f64; 3],
+    pub scripted_return: [f64; 3],
+}
+
+impl CeilingLine {
+    /// Reads a `gridworld ceiling --csv` file.
+    pub fn read(path: &Path) -> anyhow::Result<CeilingLine> {
+        let mut r = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+        let headers = r.headers()?.clone();
+        let col = |name: &str| {
+            headers
+                .iter()
+                .position(|h| h == name)
+                .with_context(|| format!("{} has no column {name}", path.display()))
+        };
+        // The escort and return columns of the omniscient follower, then of (a), (b), (c).
+        let names = &gridworld::task::ceiling::CSV_HEADER[3..];
+        let cols = names.iter().map(|n| col(n)).collect::<anyhow::Result<Vec<_>>>()?;
+        let mut sums = [0.0f64; 8];
+        let mut n = 0;
+        for row in r.records() {
+            let row = row.with_context(|| format!("reading {}", path.display()))?;
+            for (sum, &c) in sums.iter_mut().zip(&cols) {
+                *sum += row[c]
+                    .parse::<f64>()
+                    .with_context(|| format!("{}: {:?} is not a number", path.display(), &row[c]))?;
+            }
+            n += 1;
+        }
+        anyhow::ensure!(n > 0, "{} has no episodes", path.display());
+        let m = sums.map(|v| v / n as f64);
+        Ok(CeilingLine {
+            episodes: n,
+            omniscient_escort: m[0],
+            omniscient_return: m[1],
+            scripted_escort: [m[2], m[4], m[6]],
+            scripted_return: [m[3], m[5], m[7]],
+        })
+    }
+}
+
 /// An experiment's curves, in [`Condition::ALL`] order, and what the reader should know about them.
 pub struct Summary {
     /// Conditions without runs have no curve.
     pub curves: Vec<Curve>,
+    /// The task's ceiling, when the experiment has its `ceiling.csv`.
+    pub ceiling: Option<CeilingLine>,
     /// One sentence each: what was left out, or which assumption of the alignment did not hold.
     pub warnings: Vec<String>,
 }
@@ -110,7 +163,8 @@ pub struct Written {
     pub svg: PathBuf,
 }
 
-/// Reads `dir/runs/*/eval.csv`, writes `dir/summary.csv`, `dir/fig2b.png` and `dir/fig2b.svg`.
+/// Reads `dir/runs/*/eval.csv` (and `dir/ceiling.csv` when there is one), writes `dir/summary.csv`,
+/// `dir/fig2b.png` and `dir/fig2b.svg`.
 pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
     let (runs, mut warnings) = read_runs(dir)?;
     if runs.is_empty() {
@@ -121,6 +175,12 @@ pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
         );
     }
     let mut summary = Summary::of(&runs);
+    let ceiling = dir.join("ceiling.csv");
+    if ceiling.exists() {
+        summary.ceiling = Some(CeilingLine::read(&ceiling)?);
+    } else {
+        warnings.push("no ceiling.csv (gridworld ceiling --csv): the figure has no ceiling line".into());
+    }
     warnings.append(&mut summary.warnings);
     summary.warnings = warnings;
     let written =
@@ -272,7 +332,7 @@ impl Summary {
                 .collect();
             curves.push(Curve { condition, seeds: runs.iter().map(|r| r.seed).collect(), points });
         }
-        Summary { curves, warnings }
+        Summary { curves, ceiling: None, warnings }
     }
 
     /// Writes `summary.csv` (replaced atomically): one row per condition per point.
@@ -323,10 +383,18 @@ impl Summary {
         let (steps, updates) = (bands(&self.curves, &labels, &steps), bands(&self.curves, &labels, &updates));
         let reference_label =
             self.last(Condition::Perfect).map(|p| format!("perfect, final median ({:.2})", p.median));
-        let reference = self
+        let mut references: Vec<Reference> = self
             .last(Condition::Perfect)
             .zip(reference_label.as_deref())
-            .map(|(p, label)| Reference { label, y: p.median, rgb: [70, 70, 70] });
+            .map(|(p, label)| Reference { label, y: p.median, rgb: [70, 70, 70] })
+            .into_iter()
+            .collect();
+        let ceiling_label = self
+            .ceiling
+            .map(|c| format!("ceiling: omniscient follower, mean best return ({:.2})", c.omniscient_return));
+        if let (Some(c), Some(label)) = (self.ceiling, ceiling_label.as_deref()) {
+            references.push(Reference { label, y: c.omniscient_return, rgb: [200, 30, 30] });
+        }
         let panels = [
             BandPanel {
                 title: "Fig. 2(b): return vs environment steps",
@@ -335,7 +403,7 @@ impl Summary {
             },
             BandPanel { title: "Fig. 2(b): return vs DQN updates", x_label: "DQN updates", bands: &updates },
         ];
-        band_figure(path, "greedy return (median over seeds, 95 % CI)", &panels, reference, 1600, 560)
+        band_figure(path, "greedy return (median over seeds, 95 % CI)", &panels, &references, 1600, 560)
     }
 
     /// The final point of each condition as a markdown table.
@@ -357,6 +425,23 @@ impl Summary {
                     p.ci_low,
                     p.ci_high,
                     100.0 * p.escort_rate
+                );
+            }
+        }
+        if let Some(c) = self.ceiling {
+            let _ = writeln!(
+                out,
+                "| ceiling: omniscient (exhaustive search) | – | – | – | {:.2} (mean) | – | {:.1} % |",
+                c.omniscient_return,
+                100.0 * c.omniscient_escort
+            );
+            let names = ["(a) scripted, true pose", "(b) scripted, observed", "(c) scripted, blind"];
+            for (i, name) in names.iter().enumerate() {
+                let _ = writeln!(
+                    out,
+                    "| {name} | – | – | – | {:.2} (mean) | – | {:.1} % |",
+                    c.scripted_return[i],
+                    100.0 * c.scripted_escort[i]
                 );
             }
         }
@@ -533,6 +618,42 @@ mod tests {
         // Reproducible: a second summary writes the same file.
         summarize(dir.path()).unwrap();
         assert_eq!(std::fs::read_to_string(&written.csv).unwrap(), text);
+        assert!(warned("no ceiling.csv"), "{:?}", summary.warnings);
+    }
+
+    #[test]
+    fn the_ceiling_is_a_line_in_the_figure_and_rows_in_the_table_not_in_summary_csv() {
+        let dir = tempfile::tempdir().unwrap();
+        experiment(dir.path());
+        // Two episodes as `gridworld ceiling --csv` writes them.
+        std::fs::write(
+            dir.path().join("ceiling.csv"),
+            "episode,key,d0,omniscient_escort,omniscient_return,true_pose_escort,true_pose_return,\
+             observed_escort,observed_return,blind_escort,blind_return\n\
+             0,00000000000000a0,2,1,110.0000,1,104.0000,1,100.0000,0,1.0000\n\
+             1,00000000000000b0,3,1,114.0000,0,10.0000,0,8.0000,0,3.0000\n",
+        )
+        .unwrap();
+        let (summary, written) = summarize(dir.path()).unwrap();
+        let c = summary.ceiling.unwrap();
+        assert_eq!((c.episodes, c.omniscient_return, c.omniscient_escort), (2, 112.0, 1.0));
+        assert_eq!((c.scripted_escort, c.scripted_return), ([0.5, 0.5, 0.0], [57.0, 54.0, 2.0]));
+        let table = summary.markdown();
+        assert!(
+            table.contains(
+                "| ceiling: omniscient (exhaustive search) | – | – | – | 112.00 (mean) | – | 100.0 % |"
+            ),
+            "{table}"
+        );
+        assert!(table.contains("| (c) scripted, blind | – | – | – | 2.00 (mean) | – | 0.0 % |"), "{table}");
+        let svg = std::fs::read_to_string(&written.svg).unwrap();
+        assert!(svg.contains("ceiling: omniscient follower, mean best return (112.00)"), "no ceiling line");
+        let csv = std::fs::read_to_string(&written.csv).unwrap();
+        assert!(csv.lines().all(|l| !l.starts_with("ceiling")), "summary.csv keeps its columns and rows");
+        // A broken ceiling file is an error naming it, not a silent figure without the line.
+        std::fs::write(dir.path().join("ceiling.csv"), "episode,key\n0,1\n").unwrap();
+        let e = format!("{:#}", summarize(dir.path()).err().unwrap());
+        assert!(e.contains("ceiling.csv has no column omniscient_escort"), "{e}");
     }
 
     #[test]

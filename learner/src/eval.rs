@@ -1,7 +1,10 @@
-//! Greedy evaluation on held-out seeds (SPEC §5): one episode per stream, streams seeded
-//! `eval_seed + i` (never an actor's seed), actions argmax Q under the learner's current models.
+//! Greedy evaluation on held-out episodes (SPEC §5, §7): the first episode of each of `episodes`
+//! evaluation streams ([`Split::Eval`], streams `(eval_seed, 0..episodes)`), which no training
+//! stream can draw (`gridworld::task::split`) and which are the same for every run and condition;
+//! actions argmax Q under the learner's current models. `gridworld ceiling` searches exactly
+//! these episodes.
 
-use gridworld::task::{BatchEnv, BatchObs, EndReason};
+use gridworld::task::{BatchEnv, BatchObs, EndReason, Split};
 
 use crate::trainer::Trainers;
 
@@ -18,7 +21,7 @@ pub struct EvalResult {
 /// act, without exploration; through the evaluation's cache of perspective shifts).
 pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
     let n = episodes.max(1);
-    let mut env = BatchEnv::new(cfg.task, n, cfg.learner.eval_seed)?;
+    let mut env = BatchEnv::with_split(cfg.task, n, cfg.learner.eval_seed, Split::Eval)?;
     let mut obs = BatchObs::new(&cfg.task, n);
     env.observe(&mut obs);
     let mut done = vec![false; n];

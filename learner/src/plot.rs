@@ -52,7 +52,7 @@ pub fn line_chart(
         y_label,
         series,
         bands: &[],
-        reference: None,
+        references: &[],
         width,
         height,
         text: text_available(),
@@ -104,7 +104,7 @@ pub struct BandPanel<'a> {
     pub bands: &'a [Band<'a>],
 }
 
-/// Renders `bands`, and the `reference` line if any, into a `width`×`height` chart at `path`: SVG or
+/// Renders `bands`, and the `references` lines, into a `width`×`height` chart at `path`: SVG or
 /// PNG as [`line_chart`] decides, replaced atomically.
 #[allow(clippy::too_many_arguments)]
 pub fn band_chart(
@@ -113,21 +113,21 @@ pub fn band_chart(
     x_label: &str,
     y_label: &str,
     bands: &[Band],
-    reference: Option<Reference>,
+    references: &[Reference],
     width: u32,
     height: u32,
 ) -> io::Result<()> {
-    band_figure(path, y_label, &[BandPanel { title, x_label, bands }], reference, width, height)
+    band_figure(path, y_label, &[BandPanel { title, x_label, bands }], references, width, height)
 }
 
 /// Renders `panels` side by side, of equal widths, into one `width`×`height` image at `path` (SVG or
 /// PNG as [`line_chart`] decides, replaced atomically); each has the y-axis `y_label` and the
-/// `reference` line.
+/// `references` lines.
 pub fn band_figure(
     path: &Path,
     y_label: &str,
     panels: &[BandPanel],
-    reference: Option<Reference>,
+    references: &[Reference],
     width: u32,
     height: u32,
 ) -> io::Result<()> {
@@ -140,7 +140,7 @@ pub fn band_figure(
             y_label,
             series: &[],
             bands: p.bands,
-            reference,
+            references,
             width,
             height,
             text,
@@ -284,7 +284,7 @@ struct Chart<'a> {
     series: &'a [Series<'a>],
     /// Drawn under the series: shading first, then the median lines.
     bands: &'a [Band<'a>],
-    reference: Option<Reference<'a>>,
+    references: &'a [Reference<'a>],
     /// The size of the area the chart is drawn in (a panel's, in a figure).
     width: u32,
     height: u32,
@@ -373,12 +373,13 @@ impl Chart<'_> {
         root.fill(&WHITE)?;
         let points = || self.series.iter().flat_map(|s| s.points.iter()).filter(|p| drawable(**p));
         let band_points = || self.bands.iter().flat_map(|b| b.points.iter()).filter(|p| band_drawable(p));
-        let reference = self.reference.filter(|r| drawable((0.0, r.y)));
+        let references: Vec<Reference> =
+            self.references.iter().copied().filter(|r| drawable((0.0, r.y))).collect();
         let xs = points().map(|p| p.0).chain(band_points().map(|p| p.x));
         let ys = points()
             .map(|p| p.1)
             .chain(band_points().flat_map(|p| [p.low, p.median, p.high]))
-            .chain(reference.map(|r| r.y));
+            .chain(references.iter().map(|r| r.y));
         let (x, y) = (nice_ticks(data_range(xs), TARGET_TICKS), nice_ticks(data_range(ys), TARGET_TICKS));
         let sizes = self.text.then(|| self.decoration(root, &x, &y)).transpose()?.flatten();
         let family = if sizes.is_some() { FAMILY } else { NO_FONT };
@@ -417,7 +418,7 @@ impl Chart<'_> {
         chart.draw_series(std::iter::once(Rectangle::new([(x.lo, y.hi), (x.hi, y.lo)], FRAME)))?;
 
         let stroke = sizes.as_ref().map_or(2, |d| d.stroke);
-        // The bands' shading goes under every line; their medians and the reference line join the series.
+        // The bands' shading goes under every line; their medians and the reference lines join the series.
         let mut edges = Vec::with_capacity(2 * self.bands.len());
         let mut medians = Vec::with_capacity(self.bands.len());
         for b in self.bands {
@@ -435,7 +436,8 @@ impl Chart<'_> {
             medians.push(pts.iter().map(|p| (p.x, p.median)).collect::<Vec<_>>());
             edges.extend([low, high]);
         }
-        let reference_ends = reference.map(|r| [(x.lo, r.y), (x.hi, r.y)]);
+        let reference_ends: Vec<[(f64, f64); 2]> =
+            references.iter().map(|r| [(x.lo, r.y), (x.hi, r.y)]).collect();
         let mut lines = self.series.to_vec();
         lines.extend(self.bands.iter().zip(&medians).map(|(b, m)| Series {
             label: b.label,
@@ -443,7 +445,7 @@ impl Chart<'_> {
             rgb: b.rgb,
             dashed: false,
         }));
-        if let (Some(r), Some(ends)) = (reference, &reference_ends) {
+        for (r, ends) in references.iter().zip(&reference_ends) {
             lines.push(Series { label: r.label, points: ends, rgb: r.rgb, dashed: true });
         }
 
@@ -779,7 +781,7 @@ mod tests {
             y_label: "return",
             series,
             bands: &[],
-            reference: None,
+            references: &[],
             width,
             height,
             text,
@@ -973,14 +975,14 @@ mod tests {
             .collect()
     }
 
-    fn band_panel<'a>(bands: &'a [Band<'a>], reference: Option<Reference<'a>>, text: bool) -> Chart<'a> {
+    fn band_panel<'a>(bands: &'a [Band<'a>], references: &'a [Reference<'a>], text: bool) -> Chart<'a> {
         Chart {
             title: "Fig",
             x_label: "env steps",
             y_label: "return",
             series: &[],
             bands,
-            reference,
+            references,
             width: 640,
             height: 400,
             text,
@@ -1001,7 +1003,7 @@ mod tests {
         let pts = rising_band();
         let bands = [Band { label: "sb", points: &pts, rgb: RED }];
         let reference = Reference { label: "perfect (final)", y: 80.0, rgb: BLUE };
-        let (rgb, layout) = band_panel(&bands, Some(reference), false).render_rgb().unwrap();
+        let (rgb, layout) = band_panel(&bands, &[reference], false).render_rgb().unwrap();
         let img = (640, 400, rgb);
         // The y-axis reaches the reference line.
         assert!(layout.y.hi >= 80.0, "{:?}", layout.y);
@@ -1033,7 +1035,7 @@ mod tests {
             pts.iter().map(|p| BandPoint { median: 20.0, low: 15.0, high: 25.0, ..*p }).collect();
         let bands =
             [Band { label: "sb", points: &pts, rgb: RED }, Band { label: "none", points: &flat, rgb: BLUE }];
-        let reference = Some(Reference { label: "perfect (final)", y: 70.0, rgb: [0, 0, 0] });
+        let reference = [Reference { label: "perfect (final)", y: 70.0, rgb: [0, 0, 0] }];
         for name in ["band.png", "band.svg"] {
             band_chart(
                 &dir.path().join(name),
@@ -1041,7 +1043,7 @@ mod tests {
                 "DQN updates",
                 "return",
                 &bands,
-                reference,
+                &reference,
                 640,
                 400,
             )
@@ -1061,7 +1063,7 @@ mod tests {
         assert!(text_available(), "no chart font at {FONT_PATH}: run scripts/setup (fonts-dejavu-core)");
         let pts = rising_band();
         let bands = [Band { label: "sb", points: &pts, rgb: RED }];
-        let panels = [band_panel(&bands, None, true), band_panel(&bands, None, true)];
+        let panels = [band_panel(&bands, &[], true), band_panel(&bands, &[], true)];
         let (rgb, layouts) = render_rgb(&panels, 1200, 450).unwrap();
         let img = (1200, 450, rgb);
         assert_eq!(layouts.len(), 2);
@@ -1074,16 +1076,16 @@ mod tests {
         }
         let dir = tempfile::tempdir().unwrap();
         let same = BandPanel { title: "Fig", x_label: "env steps", bands: &bands };
-        band_figure(&dir.path().join("f.png"), "return", &[same, same], None, 1200, 450).unwrap();
+        band_figure(&dir.path().join("f.png"), "return", &[same, same], &[], 1200, 450).unwrap();
         assert!(decode(&dir.path().join("f.png")).2 == img.2, "band_figure draws what render_rgb does");
         let panels = [
             BandPanel { title: "vs env steps", x_label: "env steps", bands: &bands },
             BandPanel { title: "vs DQN updates", x_label: "DQN updates", bands: &bands },
         ];
-        band_figure(&dir.path().join("f.svg"), "return", &panels, None, 1200, 450).unwrap();
+        band_figure(&dir.path().join("f.svg"), "return", &panels, &[], 1200, 450).unwrap();
         let svg = std::fs::read_to_string(dir.path().join("f.svg")).unwrap();
         assert!(svg.contains("vs env steps") && svg.contains("vs DQN updates"));
-        assert!(band_figure(&dir.path().join("g.png"), "return", &panels, None, 1, 450).is_err());
+        assert!(band_figure(&dir.path().join("g.png"), "return", &panels, &[], 1, 450).is_err());
     }
 
     #[test]
@@ -1101,7 +1103,8 @@ mod tests {
             for points in cases {
                 let bands = [Band { label: "b", points, rgb: RED }];
                 let bad_reference = Reference { label: "r", y: nan, rgb: BLUE };
-                let (rgb, layout) = band_panel(&bands, Some(bad_reference), text).render_rgb().unwrap();
+                let bad = [bad_reference];
+                let (rgb, layout) = band_panel(&bands, &bad, text).render_rgb().unwrap();
                 let img = (640, 400, rgb);
                 assert_eq!(count_colour(&img, BLUE), 0, "a NaN reference draws nothing");
                 for p in points.iter().filter(|p| band_drawable(p)) {
@@ -1111,7 +1114,7 @@ mod tests {
         }
         // A lone point is drawn as a bar from low to high.
         let bands = [Band { label: "b", points: &one, rgb: RED }];
-        let (rgb, layout) = band_panel(&bands, None, false).render_rgb().unwrap();
+        let (rgb, layout) = band_panel(&bands, &[], false).render_rgb().unwrap();
         let img = (640, 400, rgb);
         for y in [1.1, 2.9] {
             assert!(colour_near(&img, layout.to_px((5.0, y)), 2, RED), "no bar at y = {y}");

@@ -10,6 +10,7 @@
 //! Adam's moment estimates of those weights decay geometrically through the subnormal range,
 //! where x86 arithmetic is many times slower.
 
+use anyhow::Context;
 use models::belief::{BeliefProvider, Models};
 use std::cell::RefCell;
 use std::num::NonZeroUsize;
@@ -118,7 +119,7 @@ impl Trainers {
         let n = pairs.len();
         let (obs, next_obs) = if self.cfg.protocol == Protocol::Frozen {
             let stored = |idx: &[usize]| {
-                stored_dqn_input(rows, idx, self.device).ok_or_else(|| {
+                stored_dqn_input(rows, idx, self.dqn.config().pose_features, self.device).ok_or_else(|| {
                     anyhow::anyhow!(
                         "frozen protocol: a sampled tuple carries no beliefs (the replay admits none)"
                     )
@@ -193,7 +194,14 @@ impl Trainers {
             ModelId::Dqn => (self.cfg.dqn.arch(), self.dqn.online_vs_mut()),
         };
         let arch = weights::arch_hash(vs, &arch_string);
-        let meta = weights::load_file(vs, path, &arch)?;
+        let meta = weights::load_file(vs, path, &arch).with_context(|| {
+            let pose = match model {
+                // the one config key that changes the DQN's input width alone (SPEC §5 ablation)
+                ModelId::Dqn => format!(" with dqn.pose_features = {}", self.cfg.dqn.pose_features),
+                _ => String::new(),
+            };
+            format!("loading {model} weights into this run's model ({arch_string}{pose})")
+        })?;
         match model {
             ModelId::WorldModel => self.wm.step = meta.step,
             ModelId::Bridge => self.bridge.step = meta.step,
@@ -264,7 +272,14 @@ mod tests {
 
     #[test]
     fn the_frozen_update_reads_the_ring_as_it_would_a_gathered_sample() {
-        let cfg = RunConfig::default();
+        for pose in [false, true] {
+            the_frozen_update_reads_the_ring_with(
+                &RunConfig::load(None, &[format!("dqn.pose_features={pose}")]).unwrap(),
+            );
+        }
+    }
+
+    fn the_frozen_update_reads_the_ring_with(cfg: &RunConfig) {
         assert_eq!(cfg.protocol, Protocol::Frozen);
         let shape = proto::BatchShape {
             num_envs: 2,
@@ -283,9 +298,15 @@ mod tests {
         let mut replay = Replay::new(64, shape.view_size as usize, shape.horizon as usize, cfg.belief_dim());
         replay.insert_batch(&b.view());
         let pairs = replay.sample_pairs(32, &mut rng);
+        // Both updates start from the same DQN weights, loaded from one file: torch's global
+        // generator is shared with the tests running beside this one, so a seed would not do.
+        let dir = tempfile::tempdir().unwrap();
+        let start = dir.path().join("dqn.safetensors");
+        let (bytes, _) = Trainers::new(cfg, Device::Cpu).unwrap().export(ModelId::Dqn, 1).unwrap();
+        std::fs::write(&start, bytes).unwrap();
         let update = |on_ring: bool| {
-            tch::manual_seed(3);
-            let mut t = Trainers::new(&cfg, Device::Cpu).unwrap();
+            let mut t = Trainers::new(cfg, Device::Cpu).unwrap();
+            t.load(ModelId::Dqn, &start).unwrap();
             let stats = if on_ring {
                 t.dqn_step_at(replay.rows(), &pairs)
             } else {
@@ -293,7 +314,25 @@ mod tests {
             };
             stats.unwrap().loss
         };
-        assert_eq!(update(true), update(false));
+        assert_eq!(update(true), update(false), "pose_features = {}", cfg.dqn.pose_features);
+    }
+
+    #[test]
+    fn dqn_weights_of_the_other_input_are_refused_naming_both() {
+        let small = |pose: bool| {
+            let size = ["world_model.hidden=32", "bridge.hidden=16", "dqn.hidden=[16]"].map(String::from);
+            RunConfig::load(None, &[&size[..], &[format!("dqn.pose_features={pose}")]].concat()).unwrap()
+        };
+        let dir = std::env::temp_dir().join(format!("mb-trainer-pose-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("dqn.safetensors");
+        let (bytes, _) = Trainers::new(&small(true), Device::Cpu).unwrap().export(ModelId::Dqn, 1).unwrap();
+        std::fs::write(&path, bytes).unwrap();
+        let mut paper = Trainers::new(&small(false), Device::Cpu).unwrap();
+        let e = format!("{:#}", paper.load(ModelId::Dqn, &path).unwrap_err());
+        assert!(e.contains("D=136") && e.contains("D=128") && e.contains("dqn.pose_features = false"), "{e}");
+        Trainers::new(&small(true), Device::Cpu).unwrap().load(ModelId::Dqn, &path).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! The policy: double DQN over beliefs (SPEC §5).
 //!
-//! The input is the belief feature vector of [`crate::policy::dqn_input`]: the ego belief b_0, the perspective-shifted
-//! estimate b̂_i of the leader's belief, the leader's relative heading, a visibility flag and the normalised
-//! observation age. [`QNetwork`] is a plain ReLU MLP; [`Dqn`] owns an online and a target copy of it, an Adam
+//! The input is the paper's π_DQN(b_0, b̂_i) of [`crate::policy::dqn_input`]: the ego belief b_0 and the
+//! perspective-shifted estimate b̂_i of the leader's belief, nothing else (SPEC §5, amended 2026-12-19). The
+//! leader's observable pose features (relative position and heading, visibility, observation age) are an
+//! ablation, [`DqnConfig::pose_features`], off by default. [`QNetwork`] is a plain ReLU MLP; [`Dqn`] owns an online and a target copy of it, an Adam
 //! optimiser and the update counter, and [`Dqn::train_step`] does one double-DQN update on a [`DqnBatch`].
 //!
 //! Why the batch carries `terminated` and never `done`: an episode cut by the step limit (truncation) did
@@ -22,8 +23,13 @@ use tch::{Device, Kind, Reduction, Tensor};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DqnConfig {
-    /// Feature size D of the input; default `feature_dim(8, 8)` = 136 for the default N = K = 8 belief.
+    /// Feature size D of the input: [`crate::policy::feature_dim`] of the belief and `pose_features`
+    /// ([`DqnConfig::input_dim_for`]), 128 for the default N = K = 8 belief (136 with the ablation). The run
+    /// config derives it from the world model and `pose_features` unless a file or an override sets it.
     pub input_dim: usize,
+    /// Ablation (SPEC §5, amended 2026-12-19): append the leader's observable pose features
+    /// ([`crate::tensors::pose_features`], 8 columns) to [b_0 | b̂]. Off: the paper's input, the beliefs only.
+    pub pose_features: bool,
     /// Number of actions A the Q-network scores (the follower's action set).
     pub n_actions: usize,
     /// Hidden layer widths of the MLP, each followed by ReLU (SPEC §5: 2×256).
@@ -55,7 +61,8 @@ pub struct DqnConfig {
 impl Default for DqnConfig {
     fn default() -> Self {
         Self {
-            input_dim: crate::policy::feature_dim(8, 8),
+            input_dim: crate::policy::feature_dim(8, 8, false),
+            pose_features: false,
             n_actions: 4,
             hidden: vec![256, 256],
             gamma: 0.9,
@@ -75,6 +82,12 @@ impl DqnConfig {
     /// The ε of actor `i` out of `num_actors` under this config's Ape-X schedule.
     pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
         crate::policy::apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
+    }
+
+    /// The input width D this config needs for an (N, K) belief ([`crate::policy::feature_dim`] under
+    /// `pose_features`): what `input_dim` must be.
+    pub fn input_dim_for(&self, n: usize, k: usize) -> usize {
+        crate::policy::feature_dim(n, k, self.pose_features)
     }
 
     /// The architecture string hashed into weight files.

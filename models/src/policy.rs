@@ -5,8 +5,11 @@
 //! 1. [`beliefs`]: b_0 = q(s | ego view) from the world model and b̂ from the run's belief
 //!    provider, one `[B, 2NK]` row each: what actors ship with frozen models (SPEC §7) and the
 //!    learner reads back from the replay ([`stored_dqn_input`]);
-//! 2. [`dqn_input`]: those beliefs and the observable pose features, the same for every
-//!    condition (SPEC §5, amended: the conditions differ only in b̂);
+//! 2. [`dqn_input`]: the paper's input π_DQN(b_0, b̂) = [b_0 | b̂] and nothing else, for every
+//!    condition (SPEC §5, amended 2026-12-19): the conditions differ only in b̂, the one channel
+//!    through which the leader reaches the policy. The observable pose features are an ablation
+//!    (`dqn.pose_features`, default off), appended after the beliefs; [`feature_dim`] is the
+//!    one rule for the width either way;
 //! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
 //!    Ape-X ε ([`apex_epsilon`]).
 
@@ -20,7 +23,7 @@ use tch::{Device, Kind, Tensor};
 use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::cache::BeliefCache;
 use crate::dqn::Dqn;
-use crate::tensors::{ObsTensors, POSE_DIM, pose_features, pose_row};
+use crate::tensors::{self, ObsTensors, POSE_DIM, pose_row};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
 /// and the time the perspective shift (the provider's estimate) took. With a `cache` (valid for
@@ -48,39 +51,55 @@ pub fn beliefs(
 }
 
 /// The [`dqn_input`] of rows `rows` of `obs` from the beliefs they carry ([`flags::BELIEFS`]),
-/// [rows.len(), 2NK + 8] f32 on `device`; `None` unless each of those rows has them. Written in
-/// one pass straight from `obs` (the replay's ring: no gathered copy of the rows first, only the
-/// belief and pose columns are read).
-pub fn stored_dqn_input(obs: &Observations, rows: &[usize], device: Device) -> Option<Tensor> {
+/// [rows.len(), [`feature_dim`]] f32 on `device`; `None` unless each of those rows has them.
+/// Written in one pass straight from `obs` (the replay's ring: no gathered copy of the rows first,
+/// only the belief columns, and the pose columns under `pose_features`, are read).
+pub fn stored_dqn_input(
+    obs: &Observations,
+    rows: &[usize],
+    pose_features: bool,
+    device: Device,
+) -> Option<Tensor> {
     let d = obs.belief_dim as usize;
     if d == 0 || !rows.iter().all(|&i| obs.flag(i, flags::BELIEFS)) {
         return None;
     }
-    let width = d + POSE_DIM as usize;
+    let width = d + pose_dim(pose_features);
     let mut out = Vec::with_capacity(rows.len() * width);
     for &i in rows {
         out.extend_from_slice(obs.belief_row(i));
-        out.extend_from_slice(&pose_row(obs, i));
+        if pose_features {
+            out.extend_from_slice(&pose_row(obs, i));
+        }
     }
     Some(Tensor::from_slice(&out).view([rows.len() as i64, width as i64]).to_device(device))
 }
 
-/// The DQN input of SPEC §5, [B, 2NK + 8] f32 on `beliefs`' device: the beliefs [B, 2NK] of
-/// [`beliefs`], then the observable pose features of `obs` ([`pose_features`]: the leader's
-/// last-seen relative position and heading carried by odometry, visibility, observation age),
-/// which are the same for every condition.
+/// The DQN input of SPEC §5 (amended 2026-12-19), [B, [`feature_dim`]] f32 on `beliefs`' device:
+/// the paper's π_DQN(b_0, b̂), the beliefs [B, 2NK] of [`beliefs`] and nothing else, for every
+/// condition. With `pose_features` (the `dqn.pose_features` ablation, off by default) the
+/// observable pose features of `obs` follow ([`tensors::pose_features`]: the leader's last-seen
+/// relative position and heading carried by odometry, visibility, observation age). They hand
+/// every condition the leader's location and so make b̂ redundant, which is why they are not the
+/// paper's input.
 ///
-/// | columns          | content                                                       |
-/// |------------------|---------------------------------------------------------------|
-/// | `0 .. NK`        | b_0 flattened factor-major (factor j, class c at `j·K + c`)   |
-/// | `NK .. 2NK`      | b̂_i flattened the same way                                    |
-/// | `2NK .. 2NK+2`   | leader's relative view column and row, divided by the view size |
-/// | `2NK+2 .. 2NK+6` | one-hot of the leader's relative heading (0..4)               |
-/// | `2NK+6`          | 1 if the leader is visible now, else 0                        |
-/// | `2NK+7`          | observation age min(age, 16)/16; never seen → 1               |
-pub fn dqn_input(beliefs: &Tensor, obs: &Observations) -> Tensor {
-    let pose = pose_features(obs).to_device(beliefs.device());
-    Tensor::cat(&[beliefs.to_kind(Kind::Float), pose], 1)
+/// | columns          | input    | content                                                         |
+/// |------------------|----------|-----------------------------------------------------------------|
+/// | `0 .. NK`        | always   | b_0 flattened factor-major (factor j, class c at `j·K + c`)     |
+/// | `NK .. 2NK`      | always   | b̂_i flattened the same way                                      |
+/// | `2NK .. 2NK+2`   | ablation | leader's relative view column and row, divided by the view size |
+/// | `2NK+2 .. 2NK+6` | ablation | one-hot of the leader's relative heading (0..4)                 |
+/// | `2NK+6`          | ablation | 1 if the leader is visible now, else 0                          |
+/// | `2NK+7`          | ablation | observation age min(age, 16)/16; never seen → 1                 |
+///
+/// (*always*: the paper's input; *ablation*: only with `pose_features`.)
+pub fn dqn_input(beliefs: &Tensor, obs: &Observations, pose_features: bool) -> Tensor {
+    let beliefs = beliefs.to_kind(Kind::Float); // [B, 2NK]
+    if !pose_features {
+        return beliefs;
+    }
+    let pose = tensors::pose_features(obs).to_device(beliefs.device()); // [B, POSE_DIM]
+    Tensor::cat(&[beliefs, pose], 1) // [B, 2NK + POSE_DIM]
 }
 
 /// The DQN input of every row of `obs` under the current models (see [`beliefs`] and
@@ -89,10 +108,11 @@ pub fn features(
     models: &Models,
     provider: &dyn BeliefProvider,
     obs: &Observations,
+    pose_features: bool,
     device: Device,
 ) -> Result<(Tensor, Duration), ProviderError> {
     let (b, shift) = beliefs(models, provider, obs, device, None)?;
-    Ok((dqn_input(&b, obs), shift))
+    Ok((dqn_input(&b, obs, pose_features), shift))
 }
 
 /// Greedy actions of `dqn` for features [B, D], as action codes.
@@ -124,7 +144,18 @@ pub struct Policy<'a> {
 impl Policy<'_> {
     /// The DQN input of `obs` (see [`features`]), uncached.
     pub fn features(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
-        features(&self.models, self.provider, obs, self.device)
+        features(&self.models, self.provider, obs, self.pose_features(), self.device)
+    }
+
+    /// Whether the DQN's input carries the pose ablation: the DQN's own config decides, so the
+    /// input always fits the network it feeds.
+    pub fn pose_features(&self) -> bool {
+        self.dqn.config().pose_features
+    }
+
+    /// The DQN input of `beliefs` (of [`Policy::beliefs`]) and `obs` (see [`dqn_input`]).
+    pub fn dqn_input(&self, beliefs: &Tensor, obs: &Observations) -> Tensor {
+        dqn_input(beliefs, obs, self.pose_features())
     }
 
     /// The beliefs of `obs` (see [`beliefs`]), through the cache when there is one.
@@ -136,7 +167,7 @@ impl Policy<'_> {
     /// The greedy action of every row of `obs` (how evaluation acts).
     pub fn greedy(&self, obs: &Observations) -> Result<Vec<u8>, ProviderError> {
         let (b, _) = self.beliefs(obs)?;
-        Ok(greedy(self.dqn, &dqn_input(&b, obs)))
+        Ok(greedy(self.dqn, &self.dqn_input(&b, obs)))
     }
 
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
@@ -151,7 +182,7 @@ impl Policy<'_> {
     ) -> Result<(Timing, Tensor), ProviderError> {
         let t0 = Instant::now();
         let (b, shift) = self.beliefs(obs)?;
-        let best: Vec<i64> = greedy(self.dqn, &dqn_input(&b, obs)).into_iter().map(i64::from).collect();
+        let best: Vec<i64> = greedy(self.dqn, &self.dqn_input(&b, obs)).into_iter().map(i64::from).collect();
         let chosen = epsilon_greedy(&best, epsilon, self.dqn.config().n_actions, rng);
         for (a, c) in actions.iter_mut().zip(chosen) {
             *a = c as u8;
@@ -165,9 +196,16 @@ pub fn belief_dim(n: usize, k: usize) -> usize {
     2 * n * k
 }
 
-/// Size of the [`dqn_input`] vector for an (N, K) belief: 2·N·K + 8.
-pub fn feature_dim(n: usize, k: usize) -> usize {
-    belief_dim(n, k) + POSE_DIM as usize
+/// Columns the pose ablation appends after the beliefs: [`POSE_DIM`] with `pose_features`, else 0.
+pub fn pose_dim(pose_features: bool) -> usize {
+    if pose_features { POSE_DIM as usize } else { 0 }
+}
+
+/// Width D of the [`dqn_input`] row for an (N, K) belief (SPEC §5): 2·N·K, the paper's
+/// [b_0 | b̂]; 2·N·K + 8 with the `pose_features` ablation. The one rule every input width
+/// follows ([`crate::dqn::DqnConfig::input_dim_for`], the run config's check).
+pub fn feature_dim(n: usize, k: usize, pose_features: bool) -> usize {
+    belief_dim(n, k) + pose_dim(pose_features)
 }
 
 /// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
@@ -221,11 +259,8 @@ mod tests {
         assert!((2700..3300).contains(&changed), "0.4 · 3/4 of actions change: {changed}");
     }
 
-    #[test]
-    fn feature_layout() {
-        let _rng = crate::pyref::torch_rng();
-        assert_eq!(feature_dim(3, 2), 2 * 6 + 8);
-        assert_eq!(feature_dim(8, 8), DqnConfig::default().input_dim);
+    /// Two rows with (N, K) = (3, 2) beliefs 0..24 and a leader seen (row 0) and never seen (row 1).
+    fn two_rows() -> (Observations, Tensor) {
         let mut obs = Observations::zeroed(2, 5, 2);
         obs.leader.vx[0] = 2;
         obs.leader.vy[0] = -5;
@@ -233,11 +268,46 @@ mod tests {
         obs.leader.age[0] = 4;
         obs.flags[0] = flags::VISIBLE | flags::KNOWN;
         obs.leader.age[1] = u16::MAX;
-        let b = Tensor::arange(2 * 12, (Kind::Float, Device::Cpu)).reshape([2, 12]);
-        let f = dqn_input(&b, &obs);
-        assert_eq!(f.size(), vec![2, feature_dim(3, 2) as i64]);
+        let b = Tensor::arange(2 * 12, (Kind::Float, Device::Cpu)).reshape([2, 12]); // [B, 2NK]
+        (obs, b)
+    }
+
+    #[test]
+    fn feature_widths_follow_the_pose_flag() {
+        assert_eq!(feature_dim(3, 2, false), 2 * 6);
+        assert_eq!(feature_dim(3, 2, true), 2 * 6 + 8);
+        let paper = DqnConfig::default();
+        assert!(!paper.pose_features, "the paper's input is the default");
+        assert_eq!(paper.input_dim, 2 * 8 * 8);
+        assert_eq!(paper.input_dim, paper.input_dim_for(8, 8));
+        let ablation = DqnConfig { pose_features: true, ..DqnConfig::default() };
+        assert_eq!(ablation.input_dim_for(8, 8), 2 * 8 * 8 + 8);
+    }
+
+    #[test]
+    fn the_paper_input_is_exactly_the_beliefs() {
+        let _rng = crate::pyref::torch_rng();
+        let (obs, b) = two_rows();
+        let f = dqn_input(&b, &obs, false);
+        assert_eq!(f.size(), vec![2, feature_dim(3, 2, false) as i64]);
+        assert_eq!(f.kind(), Kind::Float);
+        assert!(f.equal(&b), "[b_0 | b̂] column for column, nothing else");
+        // whatever the pose, the input does not change: the leader reaches it only through b̂
+        let mut moved = obs.clone();
+        moved.leader.vx[0] = -1;
+        moved.flags[0] = 0;
+        assert!(dqn_input(&b, &moved, false).equal(&f));
+    }
+
+    #[test]
+    fn the_pose_ablation_appends_the_pose_features() {
+        let _rng = crate::pyref::torch_rng();
+        let (obs, b) = two_rows();
+        let f = dqn_input(&b, &obs, true);
+        assert_eq!(f.size(), vec![2, feature_dim(3, 2, true) as i64]);
+        assert!(f.narrow(1, 0, 12).equal(&b), "the beliefs first");
+        assert!(f.narrow(1, 12, POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
         let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
-        assert_eq!(rows[0][..12], (0..12).map(|v| v as f32).collect::<Vec<_>>()[..]);
         #[rustfmt::skip]
         assert_eq!(rows[0][12..], [
             0.4, -1.0, // relative position / view size
@@ -246,19 +316,30 @@ mod tests {
             0.25, // age 4 / 16
         ]);
         assert_eq!(rows[1][12..], [0., 0., 1., 0., 0., 0., 0., 1.]); // never seen: age 1
-        // stored beliefs come back only when every row asked for has them
+    }
+
+    #[test]
+    fn stored_input_agrees_with_dqn_input_in_both_modes() {
+        let _rng = crate::pyref::torch_rng();
+        let (obs, b) = two_rows();
         let mut stored = Observations::zeroed_with_beliefs(2, 5, 2, 12);
         for i in 0..2 {
             stored.copy_row(i, &obs, i);
         }
         stored.belief.copy_from_slice(&Vec::<f32>::try_from(b.flatten(0, -1)).unwrap());
-        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).is_none());
-        stored.flags[1] |= flags::BELIEFS;
-        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).is_none());
-        let one = stored_dqn_input(&stored, &[1, 1], Device::Cpu).unwrap();
-        assert!(one.equal(&Tensor::stack(&[f.get(1), f.get(1)], 0)), "rows as asked for, repeated");
-        stored.flags[0] |= flags::BELIEFS;
-        assert!(stored_dqn_input(&stored, &[0, 1], Device::Cpu).unwrap().equal(&f), "= dqn_input");
+        for pose in [false, true] {
+            let f = dqn_input(&b, &obs, pose);
+            let mut stored = stored.clone();
+            // stored beliefs come back only when every row asked for has them
+            assert!(stored_dqn_input(&stored, &[0, 1], pose, Device::Cpu).is_none());
+            stored.flags[1] |= flags::BELIEFS;
+            assert!(stored_dqn_input(&stored, &[0, 1], pose, Device::Cpu).is_none());
+            let one = stored_dqn_input(&stored, &[1, 1], pose, Device::Cpu).unwrap();
+            assert!(one.equal(&Tensor::stack(&[f.get(1), f.get(1)], 0)), "rows as asked for, repeated");
+            stored.flags[0] |= flags::BELIEFS;
+            let all = stored_dqn_input(&stored, &[0, 1], pose, Device::Cpu).unwrap();
+            assert!(all.equal(&f), "= dqn_input (pose_features = {pose})");
+        }
     }
 
     #[test]
@@ -275,29 +356,34 @@ mod tests {
             Device::Cpu,
         )
         .unwrap();
-        let dqn = Dqn::new(DqnConfig::default(), Device::Cpu).unwrap();
-        assert_eq!(dqn.config().input_dim, feature_dim(8, 8));
         let r =
             crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 40, 3, 0.5);
         let obs = r.data.s.gather(&(0..40).collect::<Vec<_>>());
         let provider = crate::belief::Condition::Reference.provider();
-        let p = Policy {
-            models: Models { world_model: &wm.model, bridge: None },
-            provider: &*provider,
-            dqn: &dqn,
-            device: Device::Cpu,
-            cache: None,
-        };
-        let (f, _) = p.features(&obs).unwrap();
-        assert_eq!(f.size(), vec![40, feature_dim(8, 8) as i64]);
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut a = vec![9u8; 40];
-        let (_, b) = p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
-        assert_eq!(a, greedy(&dqn, &f));
-        assert!(dqn_input(&b, &obs).equal(&f), "act returns the beliefs it acted on");
-        assert_eq!(p.greedy(&obs).unwrap(), a);
-        let mut b = vec![9u8; 40];
-        let _ = p.act(&obs, 1.0, &mut rng, &mut b).unwrap();
-        assert!(b.iter().all(|&x| x < 4) && b != a, "ε = 1 acts uniformly");
+        for pose in [false, true] {
+            let cfg = DqnConfig { pose_features: pose, ..DqnConfig::default() };
+            let cfg = DqnConfig { input_dim: cfg.input_dim_for(8, 8), ..cfg };
+            let dqn = Dqn::new(cfg, Device::Cpu).unwrap();
+            let p = Policy {
+                models: Models { world_model: &wm.model, bridge: None },
+                provider: &*provider,
+                dqn: &dqn,
+                device: Device::Cpu,
+                cache: None,
+            };
+            assert_eq!(p.pose_features(), pose, "the DQN's config decides");
+            let (f, _) = p.features(&obs).unwrap();
+            assert_eq!(f.size(), vec![40, feature_dim(8, 8, pose) as i64]);
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            let mut a = vec![9u8; 40];
+            let (_, b) = p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
+            assert_eq!(a, greedy(&dqn, &f));
+            assert_eq!(b.size(), vec![40, belief_dim(8, 8) as i64], "act returns the beliefs alone");
+            assert!(dqn_input(&b, &obs, pose).equal(&f), "act returns the beliefs it acted on");
+            assert_eq!(p.greedy(&obs).unwrap(), a);
+            let mut b = vec![9u8; 40];
+            let _ = p.act(&obs, 1.0, &mut rng, &mut b).unwrap();
+            assert!(b.iter().all(|&x| x < 4) && b != a, "ε = 1 acts uniformly");
+        }
     }
 }

@@ -70,7 +70,9 @@ pub fn object_ids(image: &[u8], obs: &Observations, device: Device) -> Tensor {
     Tensor::from_slice(image).view([b, vs, vs, 3]).select(-1, 0).to_kind(Kind::Int64).to_device(device)
 }
 
-/// The leader's relative pose as features [B, 8] f32 (SPEC §4), one [`pose_row`] per row.
+/// The leader's relative pose as features [B, 8] f32 (SPEC §4), one [`pose_row`] per row: the
+/// bridge's input, and the DQN's only under the `dqn.pose_features` ablation (SPEC §5, amended
+/// 2026-12-19; see [`crate::policy::dqn_input`]).
 pub fn pose_features(obs: &Observations) -> Tensor {
     let out: Vec<f32> = (0..obs.len()).flat_map(|i| pose_row(obs, i)).collect();
     Tensor::from_slice(&out).view([obs.len() as i64, POSE_DIM])

@@ -74,12 +74,14 @@ pub enum WeightsError {
          damaged in transit or on disk; fetch or copy them again"
     )]
     Checksum { model: String, stored: String, computed: String },
-    /// The weights were made for another architecture.
+    /// The weights were made for another architecture. `found_config` is the `config` the weights
+    /// carry (e.g. `dqn v1 D=136 A=4 hidden=[256, 256]`), which names the shapes the hashes hide.
     #[error(
-        "weights of model {model:?} have architecture {found}, but this model is {expected}: they come from a \
-         model with other layers or another config; rebuild the model with the config that made them"
+        "weights of model {model:?} have architecture {found}{}, but this model is {expected}: they come from \
+         a model with other layers or another config; rebuild the model with the config that made them",
+        made_by(.found_config)
     )]
-    ArchMismatch { model: String, found: String, expected: String },
+    ArchMismatch { model: String, found: String, expected: String, found_config: Option<String> },
     /// The tensors do not fit the model's variables (names, shapes, dtypes) or hold non-finite values.
     #[error("weights of model {model:?} do not fit: {problem}")]
     Tensors { model: String, problem: String },
@@ -184,6 +186,7 @@ pub fn from_bytes(
             model,
             found: parsed.meta.arch,
             expected: expect_arch.into(),
+            found_config: parsed.meta.config,
         });
     }
     let mismatch = |problem: String| WeightsError::Tensors { model: model.clone(), problem };
@@ -414,6 +417,11 @@ fn check_hash(what: &str, hash: &str) -> Result<(), WeightsError> {
     }
 }
 
+/// ` (made by <config>)` for an [`WeightsError::ArchMismatch`] whose weights carry their config.
+fn made_by(config: &Option<String>) -> String {
+    config.as_deref().map(|c| format!(" (made by {c})")).unwrap_or_default()
+}
+
 fn join_dims(dims: &[i64]) -> String {
     dims.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",")
 }
@@ -545,6 +553,7 @@ mod tests {
         assert!(matches!(err, WeightsError::ArchMismatch { .. }), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("world_model") && text.contains(&meta.arch) && text.contains(&want), "{text}");
+        assert!(text.contains(meta.config.as_deref().unwrap()), "names the config that made them: {text}");
         for (k, v) in before {
             assert!(v.equal(&wider.variables()[&k]));
         }

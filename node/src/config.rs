@@ -254,20 +254,39 @@ pub enum ConfigError {
 
 impl RunConfig {
     /// The defaults, then `path` (if any), then each `key=value` override, validated.
+    /// `dqn.input_dim` follows the world model's N, K and `dqn.pose_features`
+    /// (`DqnConfig::input_dim_for`) unless the file or an override sets it, so that
+    /// `--set dqn.pose_features=true` alone gives the ablation's wider input.
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<RunConfig, ConfigError> {
         let mut tree = toml::Value::try_from(RunConfig::default()).expect("defaults serialise");
+        let mut input_dim_set = false;
         if let Some(path) = path {
             let text = std::fs::read_to_string(path)
                 .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
             let file: toml::Value = toml::from_str(&text)
                 .map_err(|source| ConfigError::Parse { path: path.display().to_string(), source })?;
+            input_dim_set |= file.get("dqn").and_then(|d| d.get("input_dim")).is_some();
             merge(&mut tree, file);
         }
         for o in overrides {
+            // `task=NAME` replaces the whole task section by a preset (SPEC §2: pf9-v1, pf9-v2,
+            // pf11-v2, pf13-v2); later `task.KEY=VALUE` overrides apply to it.
+            if let Some(("task", name)) =
+                o.split_once('=').map(|(k, v)| (k.trim(), v.trim().trim_matches('"')))
+            {
+                let preset =
+                    PersonFollowingConfig::preset(name).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+                tree["task"] = toml::Value::try_from(preset).expect("the task config serialises");
+                continue;
+            }
             models::settings::apply_override(&mut tree, o)?;
+            input_dim_set |= o.split_once('=').is_some_and(|(key, _)| key.trim() == "dqn.input_dim");
         }
-        let cfg: RunConfig =
+        let mut cfg: RunConfig =
             tree.try_into().map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+        if !input_dim_set {
+            cfg.dqn.input_dim = cfg.dqn.input_dim_for(cfg.world_model.n as usize, cfg.world_model.k as usize);
+        }
         cfg.validate()?;
         Ok(cfg)
     }
@@ -318,10 +337,14 @@ impl RunConfig {
                 "world_model.view_size and bridge.horizon must match task.view_size and task.horizon".into(),
             );
         }
-        if self.dqn.input_dim
-            != models::policy::feature_dim(self.world_model.n as usize, self.world_model.k as usize)
-        {
-            return bad("dqn.input_dim must be 2·N·K + 8 of the world model".into());
+        let input_dim = self.dqn.input_dim_for(self.world_model.n as usize, self.world_model.k as usize);
+        if self.dqn.input_dim != input_dim {
+            return bad(format!(
+                "dqn.input_dim = {} but the DQN's input is {input_dim} wide (SPEC §5: 2·N·K of the world model, \
+                 + 8 with dqn.pose_features = true; it is {}): leave dqn.input_dim out to derive it (a \
+                 config from before 2026-12-19 with 2·N·K + 8 needs dqn.pose_features = true)",
+                self.dqn.input_dim, self.dqn.pose_features
+            ));
         }
         let d = &self.dqn;
         let scale_ok = d.reward_scale.is_finite() && d.reward_scale > 0.0;
@@ -407,6 +430,23 @@ mod tests {
     }
 
     #[test]
+    fn a_task_preset_replaces_the_task_and_later_task_keys_apply_to_it() {
+        let o = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let cfg =
+            RunConfig::load(None, &o(&["task.lost_limit=5", "task=pf11-v2", "task.lost_limit=8"])).unwrap();
+        let want =
+            PersonFollowingConfig { lost_limit: 8, ..PersonFollowingConfig::preset("pf11-v2").unwrap() };
+        assert_eq!(cfg.task, want);
+        // What the learner writes into the run directory reads back as the same task.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, cfg.to_toml()).unwrap();
+        assert_eq!(RunConfig::load(Some(&path), &[]).unwrap().task, want);
+        let e = RunConfig::load(None, &o(&["task=pf10-v9"])).unwrap_err().to_string();
+        assert!(e.contains("no task preset") && e.contains("pf9-v2"), "{e}");
+    }
+
+    #[test]
     fn an_unknown_key_in_any_section_of_a_file_is_an_error_naming_it() {
         let dir = std::env::temp_dir().join(format!("mb-config-typo-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -435,5 +475,29 @@ mod tests {
     fn missing_file_is_a_clear_error() {
         let e = RunConfig::load(Some(Path::new("/nonexistent/run.toml")), &[]).unwrap_err().to_string();
         assert!(e.contains("/nonexistent/run.toml"), "{e}");
+    }
+
+    #[test]
+    fn the_dqn_input_width_follows_the_pose_ablation() {
+        let paper = RunConfig::load(None, &[]).unwrap();
+        assert!(!paper.dqn.pose_features);
+        assert_eq!(paper.dqn.input_dim, 2 * 8 * 8, "the paper's [b_0 | b̂]");
+        let ablation = RunConfig::load(None, &["dqn.pose_features=true".into()]).unwrap();
+        assert_eq!(ablation.dqn.input_dim, 2 * 8 * 8 + 8, "one override is enough");
+        // a run directory's config names input_dim and reloads as it was
+        let dir = std::env::temp_dir().join(format!("mb-config-pose-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        std::fs::write(&path, ablation.to_toml()).unwrap();
+        assert_eq!(RunConfig::load(Some(&path), &[]).unwrap(), ablation);
+        // a width that does not fit is an error that says what to set
+        let e = RunConfig::load(None, &["dqn.pose_features=true".into(), "dqn.input_dim=128".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("input_dim = 128") && e.contains("136"), "{e}");
+        std::fs::write(&path, "[dqn]\ninput_dim = 136\n").unwrap(); // a config from before 2026-12-19
+        let e = RunConfig::load(Some(&path), &[]).unwrap_err().to_string();
+        assert!(e.contains("dqn.pose_features = true"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -24,6 +24,22 @@ use super::person_following::{
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use super::split::Split;
 
+/// The columns of `gridworld ceiling --csv`, one row per episode: its index, key and start
+/// distance, then escort (0/1) and return of the omniscient follower and of the scripted ones.
+pub const CSV_HEADER: [&str; 11] = [
+    "episode",
+    "key",
+    "d0",
+    "omniscient_escort",
+    "omniscient_return",
+    "true_pose_escort",
+    "true_pose_return",
+    "observed_escort",
+    "observed_return",
+    "blind_escort",
+    "blind_return",
+];
+
 /// The follower's actions in the order the searches try them.
 const ACTIONS: [u8; 4] = [FORWARD, LEFT, RIGHT, STAY];
 

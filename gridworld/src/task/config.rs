@@ -143,6 +143,15 @@ impl PersonFollowingConfig {
         }
     }
 
+    /// Task specifications as the command lines take them: an optional preset name first, then
+    /// `KEY=VALUE` overrides; returns the preset (pf9-v1 when none is named) and the overrides.
+    pub fn from_specs(specs: &[String]) -> Result<(PersonFollowingConfig, &[String]), ConfigError> {
+        match specs.first() {
+            Some(name) if !name.contains('=') => Ok((PersonFollowingConfig::preset(name)?, &specs[1..])),
+            _ => Ok((PersonFollowingConfig::default(), specs)),
+        }
+    }
+
     /// A preset ([`PersonFollowingConfig::preset`]) with `KEY=VALUE` overrides applied in order
     /// (keys as in this struct, `rewards.KEY` for the rewards; values read as JSON numbers or
     /// booleans, else as strings), validated.

@@ -40,7 +40,8 @@
 //!    default ratios (world model 1, bridge 1/2, DQN 1 per iteration, weights exported every
 //!    `broadcast_every` iterations). Under the frozen protocol, the replay filled by an `sb`
 //!    actor that ships its beliefs: the DQN update as `iterate` runs it (`dqn`: 64 indices drawn,
-//!    the stored beliefs and pose features read from the ring, the update); the same
+//!    the stored beliefs read from the ring, with the pose features only under the
+//!    `dqn.pose_features` ablation, the update); the same
 //!    `Dqn::train_step` on ready random tensors of the same shape, in the same floating-point
 //!    mode (`learner::trainer::FlushSubnormals`) (`dqn_mlp`: the bare MLP update, the floor the
 //!    `dqn` row is measured against; the two alternate in rounds so that other load falls on
@@ -1293,7 +1294,10 @@ fn frozen_updates(secs: f64) -> anyhow::Result<(Vec<UpdateRow>, Vec<f64>, Learne
     let rows = vec![
         row(
             "dqn",
-            "DQN (stored beliefs and pose features of s and s′ read from the ring + update)".into(),
+            format!(
+                "DQN (stored beliefs{} of s and s′ read from the ring + update)",
+                if cfg.dqn.pose_features { " and pose features" } else { "" }
+            ),
             dqn,
             true,
         ),

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use gridworld::task::PersonFollowingConfig;
 use models::pretrain::{PretrainConfig, PretrainSizes, run};
 
 #[derive(Parser)]
@@ -50,9 +51,10 @@ enum Cmd {
         /// a string).
         #[arg(long = "wm", value_name = "KEY=VALUE")]
         wm_overrides: Vec<String>,
-        /// Override a task setting, KEY=VALUE (repeatable; keys as in `PersonFollowingConfig`,
-        /// e.g. `--task see_through=false`): the rollouts are collected on that task. A learner
-        /// given these weights needs the same task (`--set task.KEY=VALUE`).
+        /// The task: a preset first (`--task pf9-v2`; default pf9-v1), then settings KEY=VALUE
+        /// (repeatable; keys as in `PersonFollowingConfig`, e.g. `--task see_through=false`): the
+        /// rollouts are collected on that task. A learner given these weights needs the same task
+        /// (`--set task=NAME --set task.KEY=VALUE`).
         #[arg(long = "task", value_name = "KEY=VALUE")]
         task_overrides: Vec<String>,
     },
@@ -110,8 +112,13 @@ fn main() -> Result<()> {
                 }
                 .with_overrides(&wm_overrides)
                 .map_err(|e| anyhow::anyhow!("--wm: {e}"))?,
-                task: models::settings::with_overrides(&PretrainConfig::default().task, &task_overrides)
-                    .map_err(|e| anyhow::anyhow!("--task: {e}"))?,
+                task: {
+                    // A leading `--task NAME` names a preset; the KEY=VALUE overrides apply to it.
+                    let (base, overrides) = PersonFollowingConfig::from_specs(&task_overrides)
+                        .map_err(|e| anyhow::anyhow!("--task: {e}"))?;
+                    models::settings::with_overrides(&base, overrides)
+                        .map_err(|e| anyhow::anyhow!("--task: {e}"))?
+                },
                 ..PretrainConfig::default()
             };
             cfg.task.validate().map_err(|e| anyhow::anyhow!("--task: {e}"))?;

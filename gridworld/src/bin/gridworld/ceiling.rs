@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use gridworld::task::ceiling::{Ceiling, ceiling};
+use gridworld::task::ceiling::{CSV_HEADER, Ceiling, ceiling};
 use gridworld::task::{PersonFollowingConfig, Split};
 
 /// What `gridworld ceiling` was asked for.
@@ -84,19 +84,7 @@ fn write_csv(path: &Path, c: &Ceiling) -> Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     let mut w = csv::Writer::from_path(path)?;
-    w.write_record([
-        "episode",
-        "key",
-        "d0",
-        "omniscient_escort",
-        "omniscient_return",
-        "true_pose_escort",
-        "true_pose_return",
-        "observed_escort",
-        "observed_return",
-        "blind_escort",
-        "blind_return",
-    ])?;
+    w.write_record(CSV_HEADER)?;
     for (i, e) in c.episodes.iter().enumerate() {
         let b = |v: bool| u8::from(v).to_string();
         w.write_record([

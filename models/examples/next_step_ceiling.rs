@@ -9,7 +9,7 @@
 //! same held-out set `models pretrain` reports (seed 1 000 003, 8 000 tuples, half expert).
 //! Keys the large sample never saw fall back to "the cell does not change" and are counted apart.
 //!
-//!     cargo run --release -p models --example next_step_ceiling [-- SAMPLE_TRANSITIONS]
+//!     cargo run --release -p models --example next_step_ceiling [-- SAMPLE_TRANSITIONS [TASK_PRESET]]
 
 use std::collections::HashMap;
 
@@ -26,7 +26,10 @@ const CLASSES: usize = 11;
 
 fn main() {
     let sample: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(2_000_000);
-    let task = PersonFollowingConfig::default();
+    let task = match std::env::args().nth(2) {
+        Some(name) => PersonFollowingConfig::preset(&name).unwrap_or_else(|e| panic!("{e}")),
+        None => PersonFollowingConfig::default(),
+    };
     let cells = task.view_size * task.view_size;
     // as `models pretrain` (seed 0): training set seed 0, held-out seed 0 + 1 000 003
     let held = Rollouts::collect(task, 8_000, 1_000_003, 0.5);

@@ -8,7 +8,9 @@
 //! Per step, in this order: the follower takes a MiniGrid step; its view is generated; the leader
 //! waits or moves; the reward is computed from the plan distance `d` after both moved; the
 //! leader's view, the follower's estimate of the leader's relative pose and the local plan are
-//! refreshed. Nothing here allocates after construction.
+//! refreshed. Nothing here allocates after construction, with one exception: a v2 reset whose
+//! winnability the scripted check cannot show runs the exact search, which allocates its visited
+//! set (a few percent of resets).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -157,13 +157,16 @@ pub struct LearnerConfig {
     pub checkpoint_every_s: f64,
     /// Checkpoints kept; older ones are deleted after each new one (3).
     pub checkpoints_kept: usize,
-    /// Learner iterations between greedy evaluations on held-out seeds (1000; 0 = never); one more
+    /// Learner iterations between greedy evaluations on held-out episodes (1000; 0 = never); one more
     /// runs when the learner stops.
     pub eval_every: u64,
-    /// Greedy evaluation episodes (200, SPEC §7: returns are bimodal), on seeds `eval_seed + i`.
+    /// Greedy evaluation episodes (200, SPEC §7: returns are bimodal): the first episode of each of
+    /// the evaluation streams `(eval_seed, 0..eval_episodes)`, held out from training by
+    /// `gridworld::task::split` and the same for every run and condition.
     pub eval_episodes: usize,
     /// Perspective shifts the greedy evaluation keeps (as `actor.belief_cache`; 0 = off).
     pub eval_cache: usize,
+    /// Seed of the evaluation streams (1 000 000, `gridworld ceiling`'s default).
     pub eval_seed: u64,
     /// Budget: stop after this many environment steps received (80 000: the Fig. 2(b) budget,
     /// where every condition's greedy curve has flattened; 0 = no limit) ...
@@ -205,7 +208,7 @@ impl Default for LearnerConfig {
             eval_every: 1_000,
             eval_episodes: 200,
             eval_cache: 100_000,
-            eval_seed: 1_000_000,
+            eval_seed: gridworld::task::split::EVAL_SEED,
             max_env_steps: 80_000,
             max_seconds: 720.0,
             progress_every_s: 5.0,

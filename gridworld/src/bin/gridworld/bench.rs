@@ -57,10 +57,10 @@ pub fn empty_8x8_steps_per_s(seconds: f64, see_through: bool) -> f64 {
     })
 }
 
-/// PersonFollowing-9x9 with random follower actions: one stream stepped directly (`envs == 1`)
-/// or a `BatchEnv` of `envs` streams writing into its output buffers.
-pub fn person_following_steps_per_s(envs: usize, seconds: f64) -> f64 {
-    let cfg = PersonFollowingConfig::default();
+/// A person-following task with random follower actions (resets included: task v2's winnability
+/// check runs in each): one stream stepped directly (`envs == 1`) or a `BatchEnv` of `envs`
+/// streams writing into its output buffers.
+pub fn person_following_steps_per_s(cfg: PersonFollowingConfig, envs: usize, seconds: f64) -> f64 {
     let actions = random_actions(NUM_ACTIONS as u8, 2);
     if envs == 1 {
         let mut env = PersonFollowing::new(cfg, 0, 0).unwrap();
@@ -107,8 +107,14 @@ pub fn run(seconds: f64, with_python: bool) -> Result<()> {
     eprintln!("measuring gridworld ...");
     let empty = empty_8x8_steps_per_s(seconds, true);
     let empty_occluded = empty_8x8_steps_per_s(seconds, false);
-    let pf1 = person_following_steps_per_s(1, seconds);
-    let pf64 = person_following_steps_per_s(64, seconds);
+    let pf = PersonFollowingConfig::default();
+    let pf1 = person_following_steps_per_s(pf, 1, seconds);
+    let pf64 = person_following_steps_per_s(pf, 64, seconds);
+    let preset = |name: &str| PersonFollowingConfig::preset(name).expect("a preset");
+    let v2: Vec<(&str, f64)> = ["pf9-v2", "pf13-v2"]
+        .into_iter()
+        .map(|name| (name, person_following_steps_per_s(preset(name), 1, seconds)))
+        .collect();
     let base = python.as_ref().map(|p| p.0);
     let ratio = |x: f64| base.map_or("—".to_string(), |b| format!("{:.0}×", x / b));
     println!("| environment | implementation | steps/s (one core) | vs MiniGrid Python |");
@@ -123,6 +129,9 @@ pub fn run(seconds: f64, with_python: bool) -> Result<()> {
     );
     println!("| PersonFollowing-9x9, 5×5 views, 1 stream | gridworld | {pf1:.0} | — |");
     println!("| PersonFollowing-9x9, 5×5 views, batch of 64 | gridworld | {pf64:.0} | — |");
+    for (name, sps) in v2 {
+        println!("| {name} (task v2, winnable draws only), 1 stream | gridworld | {sps:.0} | — |");
+    }
     println!();
     println!(
         "Goals: ≥ 100× MiniGrid Python on Empty-8x8; ≥ 500 k steps/s for PersonFollowing-9x9 on one core."

@@ -213,8 +213,8 @@ fn main() -> Result<()> {
                     e.mean_steps
                 );
             }
-            let sps = bench::person_following_steps_per_s(1, seconds);
-            let sps16 = bench::person_following_steps_per_s(16, seconds);
+            let sps = bench::person_following_steps_per_s(PersonFollowingConfig::default(), 1, seconds);
+            let sps16 = bench::person_following_steps_per_s(PersonFollowingConfig::default(), 16, seconds);
             println!(
                 "PersonFollowing-9x9 throughput, one core: {:.0} steps/s (1 env), {:.0} steps/s (batch of 16)",
                 sps, sps16

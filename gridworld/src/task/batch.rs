@@ -118,6 +118,11 @@ impl BatchEnv {
         Ok(BatchEnv { envs, done: vec![false; num_envs] })
     }
 
+    /// The streams themselves, each at the start of its first episode after construction.
+    pub fn into_envs(self) -> Vec<PersonFollowing> {
+        self.envs
+    }
+
     /// Number of streams.
     pub fn len(&self) -> usize {
         self.envs.len()

@@ -17,6 +17,7 @@
 
 use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
 
+use super::batch::BatchEnv;
 use super::config::PersonFollowingConfig;
 use super::person_following::{
     EndReason, JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_true_pose,
@@ -204,7 +205,7 @@ pub fn first_episodes(
     seed: u64,
     split: Split,
 ) -> Result<Vec<PersonFollowing>, TaskError> {
-    (0..n).map(|i| PersonFollowing::with_split(cfg, seed, i as u64, split)).collect()
+    Ok(BatchEnv::with_split(cfg, n, seed, split)?.into_envs())
 }
 
 /// The ceiling of the first episodes of `n` streams of `split` of `seed` (with [`Split::Eval`]

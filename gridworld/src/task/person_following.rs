@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{ConfigError, Generator, PersonFollowingConfig};
 use super::plan::{FORWARD, LEFT, PoseSearch, RIGHT, STAY, UNREACHABLE};
-use super::split::{Split, episode_key};
+use super::split::{FNV_OFFSET, Split, episode_key, fnv};
 use crate::grid::{Action, Grid, Pose};
 use crate::minigrid::{MiniGrid, MiniGridConfig};
 use crate::object::{Kind, Object};
@@ -478,21 +478,11 @@ impl PersonFollowing {
         for &(x, y) in &self.openings {
             g.set(x, y, None);
         }
-        // FNV-1a over the map's description.
-        let mut h: u64 = 0xcbf29ce484222325;
-        let mut eat = |v: i32| {
-            h ^= v as u32 as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        };
-        self.vertical.iter().for_each(|&v| eat(v));
-        eat(-1);
-        self.horizontal.iter().for_each(|&v| eat(v));
-        eat(-1);
-        self.openings.iter().for_each(|&(x, y)| {
-            eat(x);
-            eat(y)
-        });
-        self.map_key = h;
+        // FNV-1a over the map's description: rivers, a separator, openings.
+        let rivers =
+            self.vertical.iter().copied().chain([-1]).chain(self.horizontal.iter().copied()).chain([-1]);
+        let openings = self.openings.iter().flat_map(|&(x, y)| [x, y]);
+        self.map_key = rivers.chain(openings).fold(FNV_OFFSET, fnv);
         if self.cfg.generator == Generator::V1 {
             self.set_goal((n - 2, n - 2));
         }
@@ -503,12 +493,7 @@ impl PersonFollowing {
     fn set_goal(&mut self, goal: (i32, i32)) {
         self.goal = goal;
         self.world.grid.set(goal.0, goal.1, Some(Object::of(Kind::Goal)));
-        let mut h = self.map_key;
-        for v in [goal.0, goal.1] {
-            h ^= v as u32 as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        }
-        self.layout_key = Some(h);
+        self.layout_key = Some(fnv(fnv(self.map_key, goal.0), goal.1));
         self.load_goal_field();
     }
 
@@ -566,19 +551,15 @@ impl PersonFollowing {
         self.world.agent = follower;
         self.observe_ego();
         let vs = self.cfg.view_size as i32;
+        let grid = &self.world.grid;
+        self.world_search.cell_distances_from(|x, y| passable(grid, x, y), follower, &mut self.reach);
         self.candidates.clear();
-        for i in 0..self.component.len() {
-            let (x, y) = self.component[i];
+        for &(x, y) in &self.component {
             let (vx, vy) = world_to_view(follower, self.cfg.view_size, x, y);
             let seen = (0..vs).contains(&vx)
                 && (0..vs).contains(&vy)
                 && self.ego_scratch.visible(vx as usize, vy as usize);
-            if (x, y) == (fx, fy) || !seen {
-                continue;
-            }
-            let grid = &self.world.grid;
-            let d = self.world_search.distance_to_cell(|x, y| passable(grid, x, y), follower, (x, y));
-            if d <= self.cfg.near {
+            if (x, y) != (fx, fy) && seen && self.reach[(y * n + x) as usize] <= self.cfg.near {
                 self.candidates.push((x, y));
             }
         }

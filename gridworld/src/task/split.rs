@@ -39,26 +39,30 @@ impl Split {
     }
 }
 
+/// FNV-1a's offset basis: the start of every hash of [`fnv`].
+pub(crate) const FNV_OFFSET: u64 = 0xcbf29ce484222325;
+
+/// One FNV-1a step over the low 32 bits of `v` (the task's map, field-cache and episode keys).
+pub(crate) fn fnv(h: u64, v: i32) -> u64 {
+    (h ^ v as u32 as u64).wrapping_mul(0x100000001b3)
+}
+
 /// The episode's identity: FNV-1a over the map's description hash, the goal cell and both start
 /// poses, then SplitMix64's finaliser so that every residue is equally likely.
 pub fn episode_key(map: u64, goal: (i32, i32), follower: Pose, leader: Pose) -> u64 {
-    let mut h: u64 = 0xcbf29ce484222325;
     let words = [
-        map as i64,
-        (map >> 32) as i64,
-        goal.0 as i64,
-        goal.1 as i64,
-        follower.x as i64,
-        follower.y as i64,
-        follower.dir as i64,
-        leader.x as i64,
-        leader.y as i64,
-        leader.dir as i64,
+        map as u32 as i32,
+        (map >> 32) as u32 as i32,
+        goal.0,
+        goal.1,
+        follower.x,
+        follower.y,
+        follower.dir as i32,
+        leader.x,
+        leader.y,
+        leader.dir as i32,
     ];
-    for w in words {
-        h ^= w as u32 as u64;
-        h = h.wrapping_mul(0x100000001b3);
-    }
+    let mut h = words.into_iter().fold(FNV_OFFSET, fnv);
     h ^= h >> 30;
     h = h.wrapping_mul(0xbf58476d1ce4e5b9);
     h ^= h >> 27;

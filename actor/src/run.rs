@@ -198,22 +198,28 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     let _ctl_sub = {
         let (stop, paused, held, run, me) =
             (stop.clone(), paused.clone(), held.clone(), cfg.run_id.clone(), opts.id);
+        // a held actor parks; a release wakes it at once instead of after its nap, so the learner
+        // does not idle waiting for experience that a sleeping actor could have been making
+        let stepper = std::thread::current();
         session
             .declare_subscriber(keys.ctl_all())
             .callback(move |sample| {
                 let target = proto::ctl_target_from_key(sample.key_expr().as_str());
                 let for_me = target.is_some_and(|t| t.includes(me));
                 match proto::decode_control(&sample.payload().to_bytes(), &limits) {
-                    Ok(c) if c.run_id == run && for_me => match c.command {
-                        ControlCommand::Stop => {
-                            tracing::info!("ctl stop");
-                            stop.set()
+                    Ok(c) if c.run_id == run && for_me => {
+                        match c.command {
+                            ControlCommand::Stop => {
+                                tracing::info!("ctl stop");
+                                stop.set()
+                            }
+                            ControlCommand::Pause => paused.store(true, Ordering::SeqCst),
+                            ControlCommand::Resume => paused.store(false, Ordering::SeqCst),
+                            ControlCommand::Hold => held.store(true, Ordering::SeqCst),
+                            ControlCommand::Release => held.store(false, Ordering::SeqCst),
                         }
-                        ControlCommand::Pause => paused.store(true, Ordering::SeqCst),
-                        ControlCommand::Resume => paused.store(false, Ordering::SeqCst),
-                        ControlCommand::Hold => held.store(true, Ordering::SeqCst),
-                        ControlCommand::Release => held.store(false, Ordering::SeqCst),
-                    },
+                        stepper.unpark();
+                    }
                     Ok(_) => {}
                     Err(e) => tracing::warn!("refused a control message: {e}"),
                 }
@@ -264,7 +270,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             }
         }
         if paused.load(Ordering::SeqCst) || held.load(Ordering::SeqCst) {
-            std::thread::sleep(Duration::from_millis(50));
+            std::thread::park_timeout(Duration::from_millis(50)); // a control message unparks it
             continue;
         }
         let out = core.step()?;

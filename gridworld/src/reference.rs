@@ -31,9 +31,15 @@ pub fn python() -> Result<PathBuf, String> {
     }
 }
 
-/// The repository's `python/` folder (reference scripts).
+/// The repository's `python/` folder (reference scripts): the one above the current directory
+/// (a checkout run from inside it), else the one this crate was compiled in. The compile-time path
+/// alone goes stale when one cargo target directory serves several clones (`~/.cache/mindbridge`).
 pub fn scripts_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../python")
+    let marker = |d: &std::path::Path| d.join("python/requirements.txt").is_file();
+    std::env::current_dir()
+        .ok()
+        .and_then(|cwd| cwd.ancestors().find(|d| marker(d)).map(|d| d.join("python")))
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../python"))
 }
 
 /// Runs `python/<script> args…` in the reference venv with `input` on stdin and returns its

@@ -2,10 +2,12 @@
 //! in one process, and for what reads many runs at once. [`serial`] is serial mode (the `mbserial`
 //! binary), the deterministic one-process twin of a distributed run; `mbbench` is the system
 //! benchmark; [`experiment`] summarises an experiment's runs into Fig. 2(b) (the `mbexperiment`
-//! binary), with the statistics in [`stats`]; [`shift_figure`] draws Fig. 2(a), one perspective
+//! binary), with the statistics in [`stats`]; [`peer`] runs the main job against Stable-Baselines3
+//! (`mbbench --only peer`); [`shift_figure`] draws Fig. 2(a), one perspective
 //! shift with all its intermediates (`mbexperiment shift`).
 
 pub mod experiment;
+pub mod peer;
 pub mod serial;
 pub mod shift_figure;
 pub mod stats;

@@ -118,6 +118,7 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
+    models::device::keep_freed_memory();
     let args = Args::parse();
     node::logging::init(args.log_json);
     let listen: Vec<String> = args.listen.iter().map(|l| format!("net.listen={l:?}")).collect();

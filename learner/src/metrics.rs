@@ -32,6 +32,9 @@ pub struct LearnerMetrics {
     pub eval_cache: IntGaugeVec,
     pub actor_restarts: IntCounter,
     pub rss: IntGauge,
+    /// Wall seconds of the training loop, by stage ([`crate::run::Stage`]): where the learner's
+    /// time goes in a real run, beside the updates themselves.
+    pub loop_seconds: prometheus::CounterVec,
 }
 
 impl LearnerMetrics {
@@ -89,6 +92,11 @@ impl LearnerMetrics {
             ),
             actor_restarts: set.counter("actor_restarts_total", "Local actor processes restarted"),
             rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
+            loop_seconds: set.float_counter_vec(
+                "learner_loop_seconds_total",
+                "Wall seconds of the training loop, by stage (experience, reports, pace, update, broadcast, housekeeping, idle)",
+                &["stage"],
+            ),
             set,
         };
         for reason in proto::RejectReason::ALL {

@@ -39,10 +39,16 @@ pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Resul
         return Ok(dir);
     }
     let p = &cfg.pretrain;
+    // phase 1 runs before the local actors start: it may use every core (`pretrain.threads`),
+    // and the learner's own intra-op count comes back after
+    let learner_threads = tch::get_num_threads();
+    let threads = p.resolved_threads();
     tracing::info!(
         tuples = p.tuples,
         wm_steps = p.wm_steps,
         bridge_steps = p.bridge_steps,
+        batch = p.batch,
+        threads,
         "phase 1: pre-training the world model and the bridge (frozen protocol)"
     );
     let pre = PretrainConfig {
@@ -55,12 +61,15 @@ pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Resul
         sizes: p.clone(),
         seed: cfg.seed,
         device,
-        log_every: 0,
+        progress_every_s: cfg.learner.progress_every_s,
     };
-    let report = run(&pre).context("phase 1 pre-training")?;
+    tch::set_num_threads(threads as i32);
+    let report = run(&pre);
+    tch::set_num_threads(learner_threads);
+    let report = report.context("phase 1 pre-training")?;
     report.save(&dir).with_context(|| format!("saving the pre-trained models into {}", dir.display()))?;
     tracing::info!(
-        seconds = report.seconds_wm + report.seconds_bridge,
+        seconds = report.seconds_data + report.seconds_wm + report.seconds_bridge + report.seconds_report,
         reconstruction = report.world_model.recon_acc,
         next_step = report.world_model.next_acc,
         "phase 1 done; report in {}",

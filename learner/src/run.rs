@@ -113,6 +113,7 @@ fn log_housekeeping(done: &Housekeeping, what: &str) {
 
 /// Runs the learner until the budget is spent or a signal arrives.
 pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
+    let started = Instant::now();
     tch::set_num_threads(cfg.learner.threads.max(1) as i32);
     let device = models::device::parse(&cfg.learner.device).map_err(|e| anyhow::anyhow!(e))?;
     let run_dir = opts.run_dir.clone();
@@ -253,8 +254,11 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         (true, Instant::now().checked_sub(Duration::from_secs(2)).unwrap_or_else(Instant::now));
     let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, Alive::new());
     let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
+    let mut pace_now = false;
     let reason;
+    let mut clock = StageClock::new();
     loop {
+        clock.lap(Stage::Progress);
         if stop.is_set() {
             reason = "signal";
             break;
@@ -281,6 +285,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         if drained > 0 {
             learner.metrics.queue_depth.observe(drained as f64);
         }
+        clock.lap(Stage::Experience);
         // 2. episode reports and liveliness
         while let Ok(Some(sample)) = stats.try_recv() {
             match proto::decode_report(&sample.payload().to_bytes(), &limits) {
@@ -294,6 +299,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                 }
                 Ok(ActorReport::Hello { actor_id, pid, belief, .. }) => {
                     tracing::info!(actor = actor_id, pid, belief = %belief, "actor joined");
+                    // a new actor starts held: tell it the limiter's state now, not at the next
+                    // 2-s repeat (which cost every run ~2 s of idle start-up)
+                    pace_now = true;
                 }
                 Ok(_) => {}
                 Err(e) => tracing::warn!("refused a stats message: {e}"),
@@ -301,7 +309,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         }
         while let Ok(Some(sample)) = alive_sub.try_recv() {
             if let Some(id) = proto::actor_from_key(sample.key_expr().as_str()) {
-                alive.event(id, sample.kind() == SampleKind::Put);
+                let put = sample.kind() == SampleKind::Put;
+                alive.event(id, put);
+                pace_now |= put;
             }
         }
         alive.resync(&session, &keys);
@@ -310,10 +320,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             let n = launcher.supervise();
             learner.metrics.actor_restarts.inc_by(n as u64);
         }
+        clock.lap(Stage::Reports);
         // 3. the rate limiter's other half: hold the actors while inserts run ahead (said again
         // every 2 s for actors that joined since)
         let allowed = learner.inserts_allowed();
-        if allowed != inserting || last_pace.elapsed() >= Duration::from_secs(2) {
+        if allowed != inserting || pace_now || last_pace.elapsed() >= Duration::from_secs(2) {
+            pace_now = false;
             let command = if allowed { ControlCommand::Release } else { ControlCommand::Hold };
             let msg = Control::new(&cfg.run_id, command);
             if let Err(e) = ctl_pub.put(proto::encode(&msg)).wait() {
@@ -322,14 +334,30 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             learner.metrics.held.set(!allowed as i64);
             (inserting, last_pace) = (allowed, Instant::now());
         }
+        clock.lap(Stage::Pace);
         // 4. training
         let it = learner.iterate()?;
+        clock.lap(Stage::Update);
         if it.broadcast {
             broadcast(&mut learner)?;
+            clock.lap(Stage::Broadcast);
         }
         log_housekeeping(&learner.housekeeping(&mut records, &run_dir, wall(t0))?, "greedy evaluation");
+        clock.lap(Stage::Housekeeping);
         if !it.worked {
-            std::thread::sleep(Duration::from_millis(5));
+            // nothing to do until experience arrives: wait for it, not a fixed nap
+            if let Ok(Some(sample)) = experience.recv_timeout(IDLE_WAIT) {
+                clock.lap(Stage::Idle);
+                let key_actor = proto::actor_from_key(sample.key_expr().as_str());
+                if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
+                    && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
+                {
+                    tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
+                }
+                clock.lap(Stage::Experience);
+            } else {
+                clock.lap(Stage::Idle);
+            }
         }
         // 5. bookkeeping
         if last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
@@ -353,6 +381,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                 learner.last_loss[ModelId::Dqn],
             );
             learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
+            clock.export(&learner.metrics.loop_seconds);
             steps_at_progress = c.env_steps;
             last_progress = Instant::now();
         }
@@ -375,8 +404,13 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             }
         }
     }
+    clock.lap(Stage::Finish);
+    let loop_s = t0.elapsed().as_secs_f64();
     let done = learner.finish(&mut records, &run_dir, wall(t0))?;
     log_housekeeping(&done, "final greedy evaluation");
+    clock.lap(Stage::Finish);
+    clock.export(&learner.metrics.loop_seconds);
+    write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), started, loop_s, &clock))?;
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
     let _ = session.close().wait();
     eprintln!(
@@ -457,4 +491,154 @@ impl Alive {
         }
         self.ids = seen;
     }
+}
+
+/// How long the loop waits for experience when it has nothing else to do.
+const IDLE_WAIT: Duration = Duration::from_millis(5);
+
+/// The stages of one pass of the training loop, for `mindbridge_learner_loop_seconds_total` and
+/// `summary.json`: where a real run's time goes beside the updates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Draining experience and `Learner::accept` (validation, replay insert).
+    Experience,
+    /// Episode reports, liveliness, supervising local actors.
+    Reports,
+    /// The rate limiter's hold/release messages.
+    Pace,
+    /// `Learner::iterate`: sampling and the updates.
+    Update,
+    /// Exporting, encoding and publishing weights.
+    Broadcast,
+    /// Greedy evaluation, curves, checkpoints.
+    Housekeeping,
+    /// Waiting for experience (nothing to train on: the actors are the bottleneck).
+    Idle,
+    /// The budget checks and the progress line.
+    Progress,
+    /// After the loop: stopping the local actors and taking their last batches, the last
+    /// evaluation and checkpoint.
+    Finish,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 9] = [
+        Stage::Experience,
+        Stage::Reports,
+        Stage::Pace,
+        Stage::Update,
+        Stage::Broadcast,
+        Stage::Housekeeping,
+        Stage::Idle,
+        Stage::Progress,
+        Stage::Finish,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stage::Experience => "experience",
+            Stage::Reports => "reports",
+            Stage::Pace => "pace",
+            Stage::Update => "update",
+            Stage::Broadcast => "broadcast",
+            Stage::Housekeeping => "housekeeping",
+            Stage::Idle => "idle",
+            Stage::Progress => "progress",
+            Stage::Finish => "finish",
+        }
+    }
+}
+
+/// Wall time per stage: each `lap` charges the time since the previous one to its stage.
+pub struct StageClock {
+    last: Instant,
+    seconds: [f64; Stage::ALL.len()],
+    exported: [f64; Stage::ALL.len()],
+}
+
+impl StageClock {
+    pub fn new() -> StageClock {
+        StageClock { last: Instant::now(), seconds: [0.0; Stage::ALL.len()], exported: [0.0; Stage::ALL.len()] }
+    }
+
+    pub fn lap(&mut self, stage: Stage) {
+        let now = Instant::now();
+        self.seconds[stage as usize] += (now - self.last).as_secs_f64();
+        self.last = now;
+    }
+
+    pub fn seconds(&self, stage: Stage) -> f64 {
+        self.seconds[stage as usize]
+    }
+
+    /// Adds what was charged since the last export to the counter.
+    pub fn export(&mut self, counter: &prometheus::CounterVec) {
+        for stage in Stage::ALL {
+            let i = stage as usize;
+            counter.with_label_values(&[stage.as_str()]).inc_by(self.seconds[i] - self.exported[i]);
+            self.exported[i] = self.seconds[i];
+        }
+    }
+}
+
+impl Default for StageClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// `RUN/summary.json`, written when the learner stops: what this process did, for tools
+/// (`mbbench --only peer`) that must not read log lines. Counters are the run's totals (a resumed
+/// run's include what came before); the seconds are this process's.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct RunSummary {
+    pub reason: String,
+    pub belief: String,
+    pub env_steps: u64,
+    pub episodes: usize,
+    pub dqn_updates: u64,
+    pub wm_updates: u64,
+    pub bridge_updates: u64,
+    pub version: u64,
+    /// From the start of `run` (models loaded, Zenoh opened, actors started) to the summary.
+    pub run_seconds: f64,
+    /// The training loop alone.
+    pub loop_seconds: f64,
+    /// Wall seconds by [`Stage`], the loop's and the finish's.
+    pub stages: std::collections::BTreeMap<String, f64>,
+}
+
+impl RunSummary {
+    fn new(
+        reason: &str,
+        learner: &Learner,
+        episodes: usize,
+        started: Instant,
+        loop_seconds: f64,
+        clock: &StageClock,
+    ) -> RunSummary {
+        let c = &learner.counters;
+        RunSummary {
+            reason: reason.to_string(),
+            belief: learner.cfg.belief.to_string(),
+            env_steps: c.env_steps,
+            episodes,
+            dqn_updates: c.dqn_updates,
+            wm_updates: c.wm_updates,
+            bridge_updates: c.bridge_updates,
+            version: c.version,
+            run_seconds: started.elapsed().as_secs_f64(),
+            loop_seconds,
+            stages: Stage::ALL.iter().map(|&s| (s.as_str().to_string(), clock.seconds(s))).collect(),
+        }
+    }
+}
+
+/// The summary file's name in the run directory.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+fn write_summary(run_dir: &std::path::Path, summary: &RunSummary) -> anyhow::Result<()> {
+    let path = run_dir.join(SUMMARY_FILE);
+    let text = serde_json::to_string_pretty(summary)?;
+    models::fsio::write_atomic(&path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }

@@ -40,6 +40,9 @@ pub struct BridgeConfig {
     /// Exact-bridge tolerance and iteration cap for the distillation targets (1e-4, 100).
     pub exact_tol: f64,
     pub exact_max_iter: usize,
+    /// Solve the exact bridge (the distillation teacher) on every this many updates (1: every
+    /// update). The updates in between train on the endpoint and path KLs alone.
+    pub teacher_every: usize,
     /// Adam learning rate (1e-3).
     pub lr: f64,
 }
@@ -58,6 +61,7 @@ impl Default for BridgeConfig {
             distill_weight: 0.05,
             exact_tol: 1e-4,
             exact_max_iter: 100,
+            teacher_every: 1,
             lr: 1e-3,
         }
     }
@@ -87,8 +91,9 @@ pub fn reference_rollout(wm: &WorldModel, b0: &Tensor, plan: &Tensor) -> Rollout
     let n = plan.size()[1];
     let mut kernels = Vec::with_capacity(n as usize);
     let mut beliefs = vec![b0.shallow_clone()];
+    let consts = wm.transition.kernel_consts();
     for t in 0..n {
-        let kt = wm.transition.kernels(beliefs.last().unwrap(), &plan.select(1, t)); // [B, N, K, K]
+        let kt = wm.transition.kernels_with(&consts, beliefs.last().unwrap(), &plan.select(1, t)); // [B, N, K, K]
         let next = beliefs.last().unwrap().unsqueeze(-2).matmul(&kt).squeeze_dim(-2); // [B, N, K]
         kernels.push(kt);
         beliefs.push(next);
@@ -197,7 +202,8 @@ pub struct BridgeStats {
     pub endpoint_kl: f64,
     pub path_kl: f64,
     pub distill: f64,
-    /// Fraction of (problem, factor) pairs whose exact solve converged (the confidence gate).
+    /// Fraction of (problem, factor) pairs whose exact solve converged (the confidence gate; NaN
+    /// on an update without the teacher, see `BridgeConfig::teacher_every`).
     pub exact_converged: f64,
 }
 
@@ -230,13 +236,17 @@ impl BridgeTrainer {
         let (tilted, marginals) = tilt(&rollout, &pot);
         let endpoint = factor_kl(&bn, marginals.last().unwrap());
         let path = path_kl(&marginals, &tilted, &rollout.kernels).mean(Kind::Float);
-        // teacher: the exact bridge between b_0 and b_n on the same kernels
+        // teacher: the exact bridge between b_0 and b_n on the same kernels, every
+        // `teacher_every` updates (the first one included)
+        let teach = self.step % cfg.teacher_every.max(1) as u64 == 0;
         let exact = tch::no_grad(|| {
-            sinkhorn::solve(&rollout.kernels, &rollout.beliefs[0], &bn, cfg.exact_tol, cfg.exact_max_iter)
-                .ok()
+            teach.then(|| {
+                sinkhorn::solve(&rollout.kernels, &rollout.beliefs[0], &bn, cfg.exact_tol, cfg.exact_max_iter)
+                    .ok()
+            })
         });
         let (distill, converged) = match exact {
-            Some(sol) => {
+            Some(Some(sol)) => {
                 let mask = sol.converged.to_kind(Kind::Float).unsqueeze(-1); // [B, N, 1]
                 let targets = gauge_fixed(&sol.log_psi[1..]);
                 let preds: Vec<Tensor> =
@@ -254,7 +264,8 @@ impl BridgeTrainer {
                     sol.converged.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
                 )
             }
-            None => (Tensor::zeros([], (Kind::Float, batch.plan.device())), 0.0),
+            Some(None) => (Tensor::zeros([], (Kind::Float, batch.plan.device())), 0.0),
+            None => (Tensor::zeros([], (Kind::Float, batch.plan.device())), f64::NAN),
         };
         let loss = &endpoint + cfg.path_weight * &path + cfg.distill_weight * &distill;
         self.opt.backward_step_clip_norm(&loss, 10.0);

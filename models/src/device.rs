@@ -26,6 +26,23 @@ pub fn parse(name: &str) -> Result<Device, String> {
     }
 }
 
+/// Keeps memory that libtorch frees inside the process instead of handing it back to the kernel
+/// (glibc's `mallopt`: mmap threshold 64 MiB, trim threshold 256 MiB). A DQN update allocates and
+/// frees tensors of 128 KiB and more, glibc's default mmap threshold: each one was a fresh `mmap`
+/// whose pages faulted in and were zeroed again on every update (a third of the update's time,
+/// DECISIONS 99). Call once at the start of a process that runs models; a no-op off glibc.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const MIB: libc::c_int = 1 << 20;
+        // SAFETY: mallopt only sets allocator parameters; called before any worker thread starts.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 64 * MIB);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 256 * MIB);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -16,7 +16,9 @@
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module, OptimizerConfig};
+use tch::nn::{self, Module};
+
+use crate::flat_mlp::{FlatAdam, FlatParams};
 use tch::{Device, Kind, Reduction, Tensor};
 
 /// Every DQN hyperparameter, with its default (SPEC §5).
@@ -175,7 +177,11 @@ pub struct Dqn {
     online: QNetwork,
     target_vs: nn::VarStore,
     target: QNetwork,
-    opt: nn::Optimizer,
+    /// The online and target parameters as views of one buffer each, and the gradient's buffer.
+    online_flat: FlatParams,
+    target_flat: FlatParams,
+    grad: FlatParams,
+    opt: FlatAdam,
     updates: u64,
 }
 
@@ -198,8 +204,24 @@ impl Dqn {
         let target = QNetwork::new(&(target_vs.root() / "q"), &config);
         target_vs.copy(&online_vs)?;
         target_vs.freeze();
-        let opt = nn::Adam::default().build(&online_vs, config.lr)?;
-        Ok(Self { config, device, online_vs, online, target_vs, target, opt, updates: 0 })
+        let n_layers = config.hidden.len() + 1;
+        let online_flat = FlatParams::adopt(&online_vs, "q", n_layers);
+        let target_flat = FlatParams::adopt(&target_vs, "q", n_layers);
+        let grad = online_flat.zeros_like();
+        let opt = FlatAdam::new(&online_flat.flat, config.lr);
+        Ok(Self {
+            config,
+            device,
+            online_vs,
+            online,
+            target_vs,
+            target,
+            online_flat,
+            target_flat,
+            grad,
+            opt,
+            updates: 0,
+        })
     }
 
     /// The configuration this learner was built with.
@@ -239,18 +261,14 @@ impl Dqn {
 
     /// Hard target update: Q_target ← Q_online, exactly.
     pub fn update_target(&mut self) {
-        // Both stores are built by the same `QNetwork::new` under the same path, so names always match.
-        self.target_vs.copy(&self.online_vs).expect("online and target networks have the same variables");
+        // both buffers hold the same layers in the same order (`FlatParams::adopt`)
+        tch::no_grad(|| self.target_flat.flat.shallow_clone().copy_(&self.online_flat.flat));
     }
 
     /// Polyak target update: Q_target ← τ·Q_online + (1 − τ)·Q_target.
     pub fn soft_update_target(&mut self, tau: f64) {
-        let online = self.online_vs.variables();
         tch::no_grad(|| {
-            for (name, mut t) in self.target_vs.variables() {
-                let o = online.get(&name).expect("online and target networks have the same variables");
-                t.copy_(&(&t * (1.0 - tau) + o * tau));
-            }
+            let _ = self.target_flat.flat.shallow_clone().lerp_(&self.online_flat.flat, tau);
         });
     }
 
@@ -289,24 +307,53 @@ impl Dqn {
         })
     }
 
-    /// One double-DQN update on `batch`: weighted Huber loss on Q_online(s, a) against [`Dqn::td_target`],
-    /// gradient norm clipped, one Adam step, and a hard target update every `target_period` updates.
+    /// One double-DQN update on `batch`: weighted Huber loss on Q_online(s, a) against the
+    /// [`Dqn::td_target`] value, gradient norm clipped, one Adam step, and a hard target update
+    /// every `target_period` updates. Computed by hand ([`crate::flat_mlp`]): one online forward
+    /// over [s; s′], the target forward on s′, the MLP's backward pass into one flat gradient.
     pub fn train_step(&mut self, batch: &DqnBatch) -> DqnStats {
-        let target = self.td_target(batch); // [B]
-        let obs = self.to_input(&batch.obs); // [B, D]
-        let action = batch.action.to_device(self.device).to_kind(Kind::Int64).unsqueeze(1); // [B, 1]
-        let q_sa = self.online.forward(&obs).gather(1, &action, false).squeeze_dim(1); // [B]
-        let per_sample = q_sa.huber_loss(&target, Reduction::None, self.config.huber_delta); // [B]
-        let loss = match &batch.weights {
-            Some(w) => (per_sample * w.to_device(self.device).to_kind(Kind::Float)).mean(Kind::Float),
-            None => per_sample.mean(Kind::Float),
-        };
-        let td_abs = (q_sa.detach() - &target).abs(); // [B]
-
-        self.opt.zero_grad();
-        loss.backward();
-        let grad_norm = self.clip_grad_norm();
-        self.opt.step();
+        let (loss, q_sa, td_abs, grad_norm) = tch::no_grad(|| {
+            let obs = self.to_input(&batch.obs); // [B, D]
+            let rows = obs.size()[0];
+            let both = Tensor::cat(&[obs, self.to_input(&batch.next_obs)], 0); // [2B, D]
+            let acts = self.online_flat.forward_keep(&both);
+            let q_all = acts.last().expect("at least one layer"); // [2B, A]
+            let (q_s, q_next) = (q_all.narrow(0, 0, rows), q_all.narrow(0, rows, rows)); // [B, A] each
+            // SPEC §5, double DQN: a′ = argmax Q_online(s′), valued by Q_target(s′, a′)
+            let next_a = q_next.argmax(1, true); // [B, 1]
+            let next_q = self.target.forward(&both.narrow(0, rows, rows)).gather(1, &next_a, false).squeeze_dim(1); // [B]
+            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
+            let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
+            let bootstrap = match &batch.discount {
+                Some(d) => not_done * next_q * d.to_device(self.device).to_kind(Kind::Float),
+                None => not_done * next_q * self.config.gamma,
+            };
+            let target = reward + bootstrap; // [B]
+            let action = batch.action.to_device(self.device).to_kind(Kind::Int64).unsqueeze(1); // [B, 1]
+            let q_sa = q_s.gather(1, &action, false).squeeze_dim(1); // [B]
+            let delta = self.config.huber_delta;
+            let per_sample = q_sa.huber_loss(&target, Reduction::None, delta); // [B]
+            let diff = &q_sa - &target; // [B]
+            // dHuber/dq = clamp(q − y, −δ, δ); the mean divides by B
+            let mut d_qsa = diff.clamp(-delta, delta) / rows as f64; // [B]
+            let loss = match &batch.weights {
+                Some(w) => {
+                    let w = w.to_device(self.device).to_kind(Kind::Float); // [B]
+                    d_qsa = d_qsa * &w;
+                    (per_sample * w).mean(Kind::Float)
+                }
+                None => per_sample.mean(Kind::Float),
+            };
+            let d_q = q_s.zeros_like().scatter(1, &action, &d_qsa.unsqueeze(1)); // [B, A]
+            self.online_flat.backward_into(&acts, &d_q, rows, &self.grad);
+            let grad_norm = self.grad.flat.norm().double_value(&[]);
+            let coef = self.config.grad_clip_norm / (grad_norm + 1e-6);
+            if coef < 1.0 {
+                let _ = self.grad.flat.g_mul_scalar_(coef);
+            }
+            (loss, q_sa, diff.abs(), grad_norm)
+        });
+        self.opt.step(&self.online_flat.flat, &self.grad.flat);
 
         self.updates += 1;
         let tau = self.config.target_tau;
@@ -321,37 +368,12 @@ impl Dqn {
         };
         DqnStats {
             loss: loss.double_value(&[]),
-            mean_q: q_sa.detach().mean(Kind::Float).double_value(&[]) / self.config.reward_scale,
+            mean_q: q_sa.mean(Kind::Float).double_value(&[]) / self.config.reward_scale,
             td_abs: Vec::<f32>::try_from(td_abs.to_device(Device::Cpu)).expect("a 1-D f32 tensor"),
             grad_norm,
             updates: self.updates,
             target_updated,
         }
-    }
-
-    /// Scales the online gradients to global L2 norm ≤ `grad_clip_norm`; returns the norm before clipping.
-    fn clip_grad_norm(&self) -> f64 {
-        tch::no_grad(|| {
-            let grads: Vec<Tensor> = self
-                .online_vs
-                .trainable_variables()
-                .iter()
-                .map(|v| v.grad())
-                .filter(|g| g.defined())
-                .collect();
-            if grads.is_empty() {
-                return 0.0;
-            }
-            let norms: Vec<Tensor> = grads.iter().map(|g| g.norm()).collect();
-            let total = Tensor::stack(&norms, 0).norm().double_value(&[]);
-            let coef = self.config.grad_clip_norm / (total + 1e-6);
-            if coef < 1.0 {
-                for mut g in grads {
-                    let _ = g.g_mul_scalar_(coef);
-                }
-            }
-            total
-        })
     }
 
     fn to_input(&self, x: &Tensor) -> Tensor {
@@ -572,6 +594,114 @@ mod tests {
         b.weights = Some(Tensor::from_slice(&[1.0f32, 0.0]));
         let weighted = dqn.train_step(&b);
         assert!((weighted.loss - 0.125 / 2.0).abs() < 1e-6, "{}", weighted.loss);
+    }
+
+    /// The update as autograd, `clip_grad_norm` and tch's Adam compute it (the code `train_step`
+    /// ran before the hand-written update): the reference the flat update must match.
+    struct AutogradDqn {
+        config: DqnConfig,
+        vs: nn::VarStore,
+        online: QNetwork,
+        target: QNetwork,
+        opt: nn::Optimizer,
+    }
+
+    impl AutogradDqn {
+        fn like(dqn: &Dqn) -> AutogradDqn {
+            use tch::nn::OptimizerConfig;
+            let config = dqn.config().clone();
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let online = QNetwork::new(&(vs.root() / "q"), &config);
+            vs.copy(dqn.online_vs()).unwrap();
+            let mut target_vs = nn::VarStore::new(Device::Cpu);
+            let target = QNetwork::new(&(target_vs.root() / "q"), &config);
+            target_vs.copy(dqn.target_vs()).unwrap();
+            target_vs.freeze();
+            std::mem::forget(target_vs); // `target` keeps its tensors; the store is not needed again
+            let opt = nn::Adam::default().build(&vs, config.lr).unwrap();
+            AutogradDqn { config, vs, online, target, opt }
+        }
+
+        /// Returns (loss, |td| per sample, grad norm before clipping).
+        fn step(&mut self, b: &DqnBatch) -> (f64, Vec<f32>, f64) {
+            let c = &self.config;
+            let target = tch::no_grad(|| {
+                let next_a = self.online.forward(&b.next_obs).argmax(1, true);
+                let next_q = self.target.forward(&b.next_obs).gather(1, &next_a, false).squeeze_dim(1);
+                let disc = b.discount.as_ref().map(|d| d.shallow_clone()).unwrap_or_else(|| next_q.ones_like() * c.gamma);
+                &b.reward * c.reward_scale + (1.0 - &b.terminated) * next_q * disc
+            });
+            let q_sa = self.online.forward(&b.obs).gather(1, &b.action.unsqueeze(1), false).squeeze_dim(1);
+            let per = q_sa.huber_loss(&target, Reduction::None, c.huber_delta);
+            let loss = match &b.weights {
+                Some(w) => (per * w).mean(Kind::Float),
+                None => per.mean(Kind::Float),
+            };
+            self.opt.zero_grad();
+            loss.backward();
+            let grads: Vec<Tensor> = self.vs.trainable_variables().iter().map(|v| v.grad()).collect();
+            let norm = tch::no_grad(|| {
+                let norms: Vec<Tensor> = grads.iter().map(|g| g.norm()).collect();
+                let total = Tensor::stack(&norms, 0).norm().double_value(&[]);
+                let coef = c.grad_clip_norm / (total + 1e-6);
+                if coef < 1.0 {
+                    for mut g in grads {
+                        let _ = g.g_mul_scalar_(coef);
+                    }
+                }
+                total
+            });
+            self.opt.step();
+            let td = Vec::<f32>::try_from((q_sa.detach() - target).abs()).unwrap();
+            (loss.double_value(&[]), td, norm)
+        }
+    }
+
+    /// The hand-written update (one forward over [s; s′], the MLP's backward pass, flat Adam)
+    /// follows autograd + `clip_grad_norm` + tch's Adam step for step: the same loss, |TD|,
+    /// gradient norm and parameters after 40 updates, with and without clipping, importance
+    /// weights, per-sample discounts and terminals.
+    #[test]
+    fn hand_written_update_matches_autograd_and_adam() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(11);
+        for (clip, weighted) in [(10.0, false), (0.05, true)] {
+            let config = DqnConfig {
+                input_dim: 12,
+                hidden: vec![32, 24],
+                grad_clip_norm: clip,
+                target_period: 1_000,
+                ..DqnConfig::default()
+            };
+            let mut dqn = Dqn::new(config, Device::Cpu).unwrap();
+            let mut reference = AutogradDqn::like(&dqn);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let mut clipped = 0;
+            for u in 0..40 {
+                let n = 16;
+                let b = DqnBatch {
+                    obs: Tensor::randn([n, 12], (Kind::Float, Device::Cpu)),
+                    action: Tensor::from_slice(&(0..n).map(|_| rng.random_range(0..4i64)).collect::<Vec<_>>()),
+                    reward: Tensor::randn([n], (Kind::Float, Device::Cpu)) * 3.0,
+                    next_obs: Tensor::randn([n, 12], (Kind::Float, Device::Cpu)),
+                    terminated: Tensor::from_slice(&(0..n).map(|i| (i % 5 == 0) as i32 as f32).collect::<Vec<_>>()),
+                    discount: weighted.then(|| Tensor::rand([n], (Kind::Float, Device::Cpu))),
+                    weights: weighted.then(|| Tensor::rand([n], (Kind::Float, Device::Cpu)) + 0.5),
+                };
+                let (loss, td, norm) = reference.step(&b);
+                let s = dqn.train_step(&b);
+                clipped += (norm > clip) as usize;
+                assert!((s.loss - loss).abs() <= 1e-5 * (1.0 + loss.abs()), "update {u}: loss {} vs {loss}", s.loss);
+                assert!((s.grad_norm - norm).abs() <= 1e-4 * (1.0 + norm), "update {u}: grad norm {} vs {norm}", s.grad_norm);
+                assert!(s.td_abs.iter().zip(&td).all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + b.abs())), "update {u}: |td|");
+                let ours = dqn.online_vs().variables();
+                for (name, t) in reference.vs.variables() {
+                    let diff = (&ours[&name] - &t).abs().max().double_value(&[]);
+                    assert!(diff <= 1e-5, "update {u}: {name} differs by {diff}");
+                }
+            }
+            assert!(clip > 1.0 || clipped > 30, "the small clip norm must clip most updates ({clipped})");
+        }
     }
 
     #[test]

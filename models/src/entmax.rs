@@ -50,9 +50,70 @@ pub fn entmax_bisect(x: &Tensor, alpha: f64, dim: i64) -> Tensor {
 ///
 /// SPEC §3. Same contract as [`entmax_bisect`] with α = 1.5.
 pub fn entmax15(x: &Tensor, dim: i64) -> Tensor {
+    if let Some(p) = entmax15_inference(x, dim) {
+        return p;
+    }
     let frame = Frame::new(x, 1.5, dim);
     let tau = tch::no_grad(|| sorted_threshold(&frame.y_sg, frame.dim, Exact::Entmax15));
     frame.finish(&tau, 1.5)
+}
+
+/// 1.5-entmax along the last dim of a CPU f32 tensor that needs no gradient (decision time:
+/// Ṫ's attention at every step of every perspective shift), row by row in plain Rust, the same
+/// sort-based τ* as [`sorted_threshold`]. The tensor route spends ~30 libtorch kernels on rows of
+/// 9 entries (0.18 ms at batch 1, a third of a kernels call); this is two copies. `None` where it
+/// does not apply (gradient, device, dtype, dim, NaN): the caller takes the tensor route.
+fn entmax15_inference(x: &Tensor, dim: i64) -> Option<Tensor> {
+    let rank = x.dim() as i64;
+    if rank == 0
+        || dim.rem_euclid(rank) != rank - 1
+        || x.requires_grad()
+        || x.device() != tch::Device::Cpu
+        || x.kind() != Kind::Float
+    {
+        return None;
+    }
+    let d = *x.size().last()? as usize;
+    let v = Vec::<f32>::try_from(x.contiguous().view(-1)).ok()?;
+    if d == 0 || v.iter().any(|z| z.is_nan()) {
+        return None;
+    }
+    let mut out = vec![0f32; v.len()];
+    let (mut sorted, mut taus) = (Vec::with_capacity(d), Vec::with_capacity(d));
+    for (row, p) in v.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        let max = row.iter().copied().filter(|z| z.is_finite()).fold(f32::NEG_INFINITY, f32::max);
+        if max == f32::NEG_INFINITY {
+            continue; // all masked: p stays 0
+        }
+        sorted.clear();
+        sorted.extend(row.iter().filter(|z| z.is_finite()).map(|z| (z - max) * 0.5)); // y = (α−1)(z − max z)
+        sorted.sort_unstable_by(|a, b| b.total_cmp(a));
+        let (mut cum, mut cum_sq, mut support) = (0f64, 0f64, 0usize);
+        taus.clear();
+        for (i, &y) in sorted.iter().enumerate() {
+            let k = (i + 1) as f64;
+            cum += y as f64;
+            cum_sq += (y as f64) * (y as f64);
+            let mean = cum / k;
+            let delta = (1.0 - k * (cum_sq / k - mean * mean)) / k;
+            let tau = mean - delta.max(0.0).sqrt(); // τ_k: Σ_{i≤k} p_i = 1 on the top k
+            support += (tau <= y as f64) as usize;
+            taus.push(tau);
+        }
+        let tau_star = taus[support.max(1) - 1];
+        let mut total = 0f64;
+        for (pi, &z) in p.iter_mut().zip(row) {
+            if z.is_finite() {
+                let u = (((z - max) * 0.5) as f64 - tau_star).max(0.0);
+                *pi = (u * u) as f32;
+                total += (u * u) as f64;
+            }
+        }
+        if total > 0.0 {
+            p.iter_mut().for_each(|pi| *pi = (*pi as f64 / total) as f32);
+        }
+    }
+    Some(Tensor::from_slice(&out).view(x.size().as_slice()))
 }
 
 /// sparsemax (α = 2) along `dim`, exact (sort-based).
@@ -377,6 +438,36 @@ mod tests {
             worst[1][1]
         );
         assert!(compared >= cases.len() * 9 / 10, "only {compared} of {} gradients compared", cases.len());
+    }
+
+    /// The row-by-row 1.5-entmax of decision time (CPU, f32, no gradient, last dim) gives the
+    /// tensor route's probabilities, masked entries and all-masked rows included; tensors that
+    /// need a gradient or reduce another dim take the tensor route.
+    #[test]
+    fn inference_rows_match_the_tensor_route() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for (shape, masked) in [(vec![64, 8, 8, 9], 0.0), (vec![7, 9], 0.3), (vec![3, 4, 5], 0.5), (vec![1, 1], 0.0)] {
+            let x = scores(&mut rng, &shape, -1, masked, Kind::Float);
+            let mut x = Tensor::from_slice(&x).to_kind(Kind::Float).view(shape.as_slice());
+            if masked > 0.0 {
+                // one all-masked row: p stays 0
+                let _ = x.select(0, 0).narrow(-1, 0, 1).flatten(0, -1).fill_(f64::NEG_INFINITY);
+                if shape.len() == 2 {
+                    let _ = x.select(0, 0).fill_(f64::NEG_INFINITY);
+                }
+            }
+            let fast = entmax15_inference(&x, -1).expect("the inference route applies");
+            let frame = Frame::new(&x, 1.5, -1);
+            let tau = sorted_threshold(&frame.y_sg, frame.dim, Exact::Entmax15);
+            let reference = frame.finish(&tau, 1.5);
+            let diff = (&fast - &reference).abs().max().double_value(&[]);
+            assert!(diff < 1e-6, "{shape:?}: |Δp| {diff:e}");
+            assert_eq!(fast.size(), reference.size());
+        }
+        let x = Tensor::randn([4, 9], (Kind::Float, tch::Device::Cpu));
+        assert!(entmax15_inference(&x.set_requires_grad(true), -1).is_none());
+        assert!(entmax15_inference(&x, 0).is_none());
+        assert!(entmax15_inference(&x.to_kind(Kind::Double), -1).is_none());
     }
 
     #[test]

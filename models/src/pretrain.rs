@@ -15,6 +15,7 @@ use tch::{Device, Kind};
 use crate::belief::{BeliefProvider, Models, NoBelief, Perfect, Reference, Sb};
 use crate::bridge::{BridgeConfig, BridgeTrainer, factor_kl};
 use crate::diagnostics::{self, ChainReport};
+use crate::progress::Progress;
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 
@@ -28,10 +29,15 @@ pub struct PretrainSizes {
     pub held_out: usize,
     /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
     pub expert_frac: f64,
-    /// World-model and bridge updates (20 000 and 2 000) of `batch` tuples (64).
+    /// World-model updates (20 000) of `batch` tuples (64).
     pub wm_steps: usize,
-    pub bridge_steps: usize,
     pub batch: usize,
+    /// Bridge updates (2 000) of `bridge_batch` tuples (64).
+    pub bridge_steps: usize,
+    pub bridge_batch: usize,
+    /// libtorch intra-op threads while phase 1 runs (0: one per core). Phase 1 runs before any
+    /// local actor starts, so it may use every core; the learner restores its own count after.
+    pub threads: usize,
 }
 
 impl Default for PretrainSizes {
@@ -43,6 +49,18 @@ impl Default for PretrainSizes {
             wm_steps: 20_000,
             bridge_steps: 2_000,
             batch: 64,
+            bridge_batch: 64,
+            threads: 0,
+        }
+    }
+}
+
+impl PretrainSizes {
+    /// `threads`, with 0 resolved to the number of cores.
+    pub fn resolved_threads(&self) -> usize {
+        match self.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
         }
     }
 }
@@ -56,8 +74,8 @@ pub struct PretrainConfig {
     pub sizes: PretrainSizes,
     pub seed: u64,
     pub device: Device,
-    /// Print progress every this many updates (0: never).
-    pub log_every: usize,
+    /// Seconds between progress lines on stderr (5; 0: none).
+    pub progress_every_s: f64,
 }
 
 impl Default for PretrainConfig {
@@ -69,7 +87,7 @@ impl Default for PretrainConfig {
             sizes: PretrainSizes::default(),
             seed: 0,
             device: Device::Cpu,
-            log_every: 500,
+            progress_every_s: 5.0,
         }
     }
 }
@@ -92,10 +110,13 @@ pub struct PretrainReport {
     pub chain: ChainReport,
     pub wm: WorldModelTrainer,
     pub bridge: BridgeTrainer,
+    /// Wall time of each stage: data collection, world model, bridge, held-out report.
+    pub seconds_data: f64,
     pub seconds_wm: f64,
     /// World-model restarts after a collapsed start.
     pub restarts: usize,
     pub seconds_bridge: f64,
+    pub seconds_report: f64,
 }
 
 /// Trains a world model on `data` for `steps` updates of `batch` random tuples. A fraction of
@@ -111,7 +132,7 @@ pub fn train_world_model(
     batch: usize,
     rng: &mut ChaCha8Rng,
     device: Device,
-    log_every: usize,
+    progress_every_s: f64,
     max_restarts: usize,
 ) -> Result<(WorldModelTrainer, usize), tch::TchError> {
     let probe: Vec<usize> = (0..data.len().min(1000)).collect();
@@ -120,15 +141,16 @@ pub fn train_world_model(
     let mut restarts = 0;
     'attempt: loop {
         let mut wm = WorldModelTrainer::new(cfg, device)?;
+        let mut progress = Progress::new("world model", "updates", steps, progress_every_s);
         for step in 1..=steps {
             let idx: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len())).collect();
             let s = wm.train_step(&data.batch(&idx, device));
-            if log_every > 0 && step % log_every == 0 {
-                eprintln!(
-                    "world model {step:>6}: loss {:.4} recon {:.4} trans_kl {:.4} next {:.4} tau {:.3}",
-                    s.loss, s.recon, s.trans_kl, s.next_recon, s.tau
-                );
-            }
+            progress.tick(step, Some(s.loss), || {
+                format!(
+                    "recon {:.4} trans_kl {:.4} next {:.4} tau {:.3}",
+                    s.recon, s.trans_kl, s.next_recon, s.tau
+                )
+            });
             if step == steps / 4 && restarts < max_restarts {
                 let acc = wm.evaluate(&probe_batch).recon_acc;
                 if acc < constant + 0.02 {
@@ -142,6 +164,7 @@ pub fn train_world_model(
                 }
             }
         }
+        progress.finish(steps);
         return Ok((wm, restarts));
     }
 }
@@ -167,8 +190,22 @@ fn evaluate_world_model(
 /// Collects, trains and measures.
 pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     tch::manual_seed(cfg.seed as i64);
-    let train = Rollouts::collect(cfg.task, cfg.sizes.tuples, cfg.seed, cfg.sizes.expert_frac);
-    let test = Rollouts::collect(cfg.task, cfg.sizes.held_out, cfg.seed + 1_000_003, cfg.sizes.expert_frac);
+    let t_data = std::time::Instant::now();
+    let every = cfg.progress_every_s;
+    let sizes = &cfg.sizes;
+    let mut progress = Progress::new("data collection", "tuples", sizes.tuples, every);
+    let (task, frac) = (cfg.task, sizes.expert_frac);
+    // the held-out stream on a second thread (pure simulation, no libtorch): the same data as
+    // collecting the two one after the other
+    let (train, test) = std::thread::scope(|scope| {
+        let test = scope.spawn(|| Rollouts::collect(task, sizes.held_out, cfg.seed + 1_000_003, frac));
+        let train = Rollouts::collect_observed(task, sizes.tuples, cfg.seed, frac, |i| {
+            progress.tick(i + 1, None, String::new)
+        });
+        (train, test.join().expect("the held-out collection does not panic"))
+    });
+    progress.finish(sizes.tuples);
+    let seconds_data = t_data.elapsed().as_secs_f64();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xb47c);
 
     let t0 = std::time::Instant::now();
@@ -179,11 +216,11 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         cfg.sizes.batch,
         &mut rng,
         cfg.device,
-        cfg.log_every,
+        every,
         3,
     )?;
     let seconds_wm = t0.elapsed().as_secs_f64();
-    if cfg.log_every > 0 {
+    if every > 0.0 {
         // the same measures on (up to 8 000) training tuples: the gap to the held-out ones
         // below is what the model did not generalise
         let seen: Vec<usize> = (0..train.len().min(8_000)).collect();
@@ -196,22 +233,22 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
         );
     }
     let mut sample =
-        |n: usize| -> Vec<usize> { (0..cfg.sizes.batch).map(|_| rng.random_range(0..n)).collect() };
+        |n: usize| -> Vec<usize> { (0..sizes.bridge_batch).map(|_| rng.random_range(0..n)).collect() };
 
     let t1 = std::time::Instant::now();
     let mut bridge = BridgeTrainer::new(&cfg.bridge, cfg.device)?;
-    for step in 1..=cfg.sizes.bridge_steps {
+    let mut progress = Progress::new("bridge", "updates", sizes.bridge_steps, every);
+    for step in 1..=sizes.bridge_steps {
         let s = bridge.train_step(&wm.model, &train.tensors(&sample(train.len()), cfg.device));
-        if cfg.log_every > 0 && step % cfg.log_every == 0 {
-            eprintln!(
-                "bridge {step:>6}: loss {:.4} endpoint_kl {:.4} path_kl {:.4} distill {:.4} exact converged {:.2}",
-                s.loss, s.endpoint_kl, s.path_kl, s.distill, s.exact_converged
-            );
-        }
+        progress.tick(step, Some(s.loss), || {
+            format!("endpoint_kl {:.4} path_kl {:.4} distill {:.4}", s.endpoint_kl, s.path_kl, s.distill)
+        });
     }
+    progress.finish(sizes.bridge_steps);
     let seconds_bridge = t1.elapsed().as_secs_f64();
 
     // held-out evaluation, in fixed chunks over the whole held-out set
+    let t2 = std::time::Instant::now();
     let mut idx: Vec<usize> = (0..test.len()).collect();
     idx.shuffle(&mut rng);
     let chunks: Vec<&[usize]> = idx.chunks(512).collect();
@@ -220,9 +257,11 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     let providers: [&dyn BeliefProvider; 4] = [&Sb, &Reference, &NoBelief, &Perfect];
     let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
     let mut quality = Vec::new();
-    for p in providers {
+    let batches = providers.len() * chunks.len();
+    let mut progress = Progress::new("held-out report", "batches", batches, every);
+    for (i, p) in providers.into_iter().enumerate() {
         let (mut kl, mut acc) = (0.0, 0.0);
-        for c in &chunks {
+        for (j, c) in chunks.iter().enumerate() {
             let b = test.tensors(c, cfg.device);
             let est = p.estimate(&models, &b).expect("the bridge is present");
             let (k, a) = tch::no_grad(|| {
@@ -233,21 +272,26 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
             });
             kl += weight(c) * k;
             acc += weight(c) * a;
+            progress.tick(i * chunks.len() + j + 1, None, String::new);
         }
         quality.push(ProviderQuality { name: p.condition().as_str(), kl, leader_view_acc: acc });
     }
     let probe = chunks[0];
     let x = test.tensors(probe, cfg.device);
     let chain = diagnostics::chain(&wm.model, &x.ego, &x.leader, &x.plan, &test.batch(probe, cfg.device));
+    progress.finish(batches);
+    let seconds_report = t2.elapsed().as_secs_f64();
     Ok(PretrainReport {
         world_model: eval,
         providers: quality,
         chain,
         wm,
         bridge,
+        seconds_data,
         seconds_wm,
         restarts,
         seconds_bridge,
+        seconds_report,
     })
 }
 
@@ -342,7 +386,7 @@ mod tests {
                 bridge_steps: 150,
                 ..PretrainSizes::default()
             },
-            log_every: 0,
+            progress_every_s: 0.0,
             ..PretrainConfig::default()
         };
         let r = run(&cfg).unwrap();

@@ -35,6 +35,17 @@ impl Rollouts {
     /// Collects `tuples` tuples from one seeded stream; each step's follower move is the expert's
     /// with probability `expert_frac`, else random.
     pub fn collect(task: PersonFollowingConfig, tuples: usize, seed: u64, expert_frac: f64) -> Rollouts {
+        Rollouts::collect_observed(task, tuples, seed, expert_frac, |_| {})
+    }
+
+    /// [`Rollouts::collect`], calling `on_tuple(i)` after each tuple `i` (for progress lines).
+    pub fn collect_observed(
+        task: PersonFollowingConfig,
+        tuples: usize,
+        seed: u64,
+        expert_frac: f64,
+        mut on_tuple: impl FnMut(usize),
+    ) -> Rollouts {
         let mut env = PersonFollowing::new(task, seed, 0).expect("valid task config");
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
         let mut data = Tuples::zeroed(tuples, task.view_size, task.horizon);
@@ -55,6 +66,7 @@ impl Rollouts {
             if first {
                 env.reset();
             }
+            on_tuple(i);
         }
         Rollouts { data }
     }

@@ -138,14 +138,49 @@ impl WorldModelConfig {
     }
 }
 
-/// Two-layer ReLU MLP.
-fn mlp(p: nn::Path, i: i64, h: i64, o: i64) -> nn::Sequential {
-    nn::seq()
-        .add(nn::linear(&p / "l1", i, h, Default::default()))
-        .add_fn(|x| x.relu())
-        .add(nn::linear(&p / "l2", h, h, Default::default()))
-        .add_fn(|x| x.relu())
-        .add(nn::linear(&p / "l3", h, o, Default::default()))
+/// Two-hidden-layer ReLU MLP (variables `l1`, `l2`, `l3` under its path).
+#[derive(Debug)]
+pub struct Mlp {
+    l1: nn::Linear,
+    l2: nn::Linear,
+    l3: nn::Linear,
+}
+
+impl nn::Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.l3.forward(&self.l2.forward(&self.l1.forward(x).relu()).relu())
+    }
+}
+
+fn mlp(p: nn::Path, i: i64, h: i64, o: i64) -> Mlp {
+    Mlp {
+        l1: nn::linear(&p / "l1", i, h, Default::default()),
+        l2: nn::linear(&p / "l2", h, h, Default::default()),
+        l3: nn::linear(&p / "l3", h, o, Default::default()),
+    }
+}
+
+/// The belief-independent parts of Ṫ's kernels ([`TransitionModel::kernel_consts`]); H is
+/// `trans_hidden`, A the number of actions.
+#[derive(Debug)]
+pub struct KernelConsts {
+    /// A factor token's key and W_1c·value per unit of belief on class x: [K, d + H].
+    m_ku: Tensor,
+    /// The same for factor j's token without belief (bias and position): [N, d + H].
+    c_ku: Tensor,
+    /// The action token's key and W_1c·value per action: [A, d + H].
+    a_ku: Tensor,
+    /// Queries / √d: [N, d].
+    q_scaled: Tensor,
+    /// own[j, x] (query j against factor j set to class x) at m = j, else 0: [1, N, K, N+1].
+    own_diag: Tensor,
+    /// 1 at m = j, else 0, and its complement: [1, N, 1, N+1].
+    diag: Tensor,
+    not_diag: Tensor,
+    /// W_1c·value of factor j set to class x: [1, N, K, H].
+    rep_u: Tensor,
+    /// W_1q q_j + b_1: [1, N, 1, H].
+    out_q: Tensor,
 }
 
 /// The local transition Ṫ(s' | s, a) with entmax cross-attention.
@@ -157,7 +192,7 @@ pub struct TransitionModel {
     queries: Tensor,
     key: nn::Linear,
     value: nn::Linear,
-    out: nn::Sequential,
+    out: Mlp,
     /// W [N, K, K] of the skip term, when on.
     skip: Option<Tensor>,
     n: i64,
@@ -229,32 +264,73 @@ impl TransitionModel {
     /// Only query j's output is needed for factor j, and replacing input factor j changes only key
     /// and value j, so this evaluates B·N·K query outputs instead of B·N·K full Ṫ outputs.
     pub fn kernels(&self, belief: &Tensor, a: &Tensor) -> Tensor {
+        self.kernels_with(&self.kernel_consts(), belief, a)
+    }
+
+    /// What [`TransitionModel::kernels`] needs that does not depend on the belief or the action:
+    /// compute it once per rollout ([`crate::bridge::reference_rollout`]) and pass it to
+    /// [`TransitionModel::kernels_with`] at every step.
+    ///
+    /// Everything from a factor's belief to its key and to its value's contribution to the first
+    /// layer of `out` is affine: token_j = W_f b_j + b_f + pos_j, key = W_k token + b_k, and the
+    /// context enters `out`'s first layer only through W_1c·ctx = Σ_m attn_m · W_1c v_m. So the
+    /// products W_k W_f and W_1c W_v W_f are folded here, the query half of `out`'s first layer
+    /// (W_1q q_j + b_1, no batch dependence) is precomputed, and a step does one small matmul from
+    /// the belief instead of three linears over [B, N, K, 2d] (the same function up to float
+    /// rounding; tested against the literal Ṫ).
+    pub fn kernel_consts(&self) -> KernelConsts {
+        let (n, k, d) = (self.n, self.k, self.d);
+        let opts = (self.queries.kind(), self.queries.device());
+        let (wf, bf) = (&self.factor_in.ws, self.factor_in.bs.as_ref().expect("factor_in has a bias")); // [d, K], [d]
+        let (wk, bk) = (&self.key.ws, self.key.bs.as_ref().expect("key has a bias")); // [d, d], [d]
+        let (wv, bv) = (&self.value.ws, self.value.bs.as_ref().expect("value has a bias"));
+        let w1 = &self.out.l1.ws; // [H, 2d]: the query half, then the context half
+        let b1 = self.out.l1.bs.as_ref().expect("out.l1 has a bias"); // [H]
+        let (w1q, w1c) = (w1.narrow(1, 0, d), w1.narrow(1, d, d)); // [H, d] each
+        let tok0 = bf + &self.factor_pos; // [N, d]: a factor token without its belief
+        let to_ku = |t: &Tensor| {
+            // a token's key and W_1c·value: [.., d + H]
+            Tensor::cat(&[t.matmul(&wk.tr()) + bk, (t.matmul(&wv.tr()) + bv).matmul(&w1c.tr())], -1)
+        };
+        let lin_k = wf.tr().matmul(&wk.tr()); // [K, d]
+        let lin_u = wf.tr().matmul(&wv.tr()).matmul(&w1c.tr()); // [K, H]
+        let m_ku = Tensor::cat(&[lin_k, lin_u], -1); // [K, d + H]
+        let c_ku = to_ku(&tok0); // [N, d + H]
+        let a_ku = to_ku(&self.action.ws); // [A, d + H]
+        let rep = m_ku.unsqueeze(0) + c_ku.unsqueeze(1); // [N, K, d + H]: factor j set to class x
+        let q_scaled = &self.queries / (d as f64).sqrt(); // [N, d]
+        let own = (q_scaled.unsqueeze(1) * rep.narrow(-1, 0, d)).sum_dim_intlist(-1, false, Kind::Float); // [N, K]
+        let diag = Tensor::cat(&[Tensor::eye(n, opts), Tensor::zeros([n, 1], opts)], -1).view([1, n, 1, n + 1]); // m = j
+        KernelConsts {
+            own_diag: own.view([1, n, k, 1]) * &diag, // [1, N, K, N+1]
+            not_diag: 1.0 - &diag,
+            diag,
+            rep_u: rep.narrow(-1, d, w1.size()[0]).unsqueeze(0), // [1, N, K, H]
+            out_q: (self.queries.matmul(&w1q.tr()) + b1).view([1, n, 1, -1]), // [1, N, 1, H]
+            m_ku,
+            c_ku,
+            a_ku,
+            q_scaled,
+        }
+    }
+
+    /// [`TransitionModel::kernels`] with the belief-independent parts given.
+    pub fn kernels_with(&self, c: &KernelConsts, belief: &Tensor, a: &Tensor) -> Tensor {
         let (b, n, k, d) = (belief.size()[0], self.n, self.k, self.d);
-        let opts = (belief.kind(), belief.device());
-        let tokens = self.factor_in.forward(belief) + &self.factor_pos; // [B, N, d]
-        let act = self.action.forward(a).unsqueeze(1); // [B, 1, d]
-        let tokens = Tensor::cat(&[tokens, act], 1); // [B, N+1, d]
-        let keys = self.key.forward(&tokens); // [B, N+1, d]
-        let values = self.value.forward(&tokens); // [B, N+1, d]
-        // replacement token of factor j set to class x: [N, K, d] (no batch dependence)
-        let eye = Tensor::eye(k, opts);
-        let rep = self.factor_in.forward(&eye).unsqueeze(0) + self.factor_pos.unsqueeze(1); // [N, K, d]
-        let rep_keys = self.key.forward(&rep); // [N, K, d]
-        let rep_values = self.value.forward(&rep); // [N, K, d]
-        let scale = (d as f64).sqrt();
-        let base = self.queries.unsqueeze(0).matmul(&keys.transpose(1, 2)) / scale; // [B, N, N+1]
-        let own = (self.queries.unsqueeze(1) * &rep_keys).sum_dim_intlist(-1, false, Kind::Float) / scale; // [N, K]
+        let ku = belief.matmul(&c.m_ku) + &c.c_ku; // [B, N, d + H]
+        let ku_a = c.a_ku.index_select(0, a).unsqueeze(1); // [B, 1, d + H]
+        let ku = Tensor::cat(&[ku, ku_a], 1); // [B, N+1, d + H]
+        let h = ku.size()[2] - d;
+        let (keys, u) = (ku.narrow(2, 0, d), ku.narrow(2, d, h)); // [B, N+1, d], [B, N+1, H]
+        let base = c.q_scaled.matmul(&keys.transpose(1, 2)); // [B, N, N+1]
         // scores[b, j, x, m]: base[b, j, m], except m = j where it is own[j, x]
-        let diag = Tensor::eye(n, opts).view([1, n, 1, n]); // [1, N, 1, N] (m = j)
-        let diag = Tensor::cat(&[diag, Tensor::zeros([1, n, 1, 1], opts)], -1); // [1, N, 1, N+1]
-        let scores: Tensor = base.unsqueeze(2) * (1.0 - &diag) + own.view([1, n, k, 1]) * &diag; // [B, N, K, N+1]
+        let scores = c.own_diag.addcmul(&base.unsqueeze(2), &c.not_diag); // [B, N, K, N+1]
         let attn = entmax(&scores, self.alpha, -1); // [B, N, K, N+1]
-        // context: attention over the unchanged values, plus the replaced value at m = j
-        let off: Tensor = &attn * (1.0 - &diag);
-        let ctx = off.view([b, n * k, n + 1]).matmul(&values).view([b, n, k, d])
-            + (&attn * &diag).sum_dim_intlist(-1, true, Kind::Float) * rep_values.unsqueeze(0); // [B, N, K, d]
-        let q = self.queries.view([1, n, 1, d]).expand([b, n, k, d], false);
-        let mut logits = self.out.forward(&Tensor::cat(&[q, ctx], -1)); // [B, N, K, K]
+        // out's first layer: W_1q q_j + b_1 + Σ_{m≠j} attn_m W_1c v_m + attn_jj W_1c v_rep(j, x)
+        let off = (&attn * &c.not_diag).view([b, n * k, n + 1]).matmul(&u).view([b, n, k, h]); // [B, N, K, H]
+        let own = (&attn * &c.diag).sum_dim_intlist(-1, true, Kind::Float); // [B, N, K, 1]
+        let h1 = (off + &c.out_q).addcmul(&own, &c.rep_u).relu(); // [B, N, K, H]
+        let mut logits = self.out.l3.forward(&self.out.l2.forward(&h1).relu()); // [B, N, K, K]
         if let Some(w) = &self.skip {
             logits += w.unsqueeze(0);
         }
@@ -296,10 +372,10 @@ fn bounded(x: &Tensor) -> Tensor {
 #[derive(Debug)]
 pub struct WorldModel {
     pub cfg: WorldModelConfig,
-    obs_encoder: nn::Sequential,
-    state_encoder: nn::Sequential,
-    state_decoder: nn::Sequential,
-    obs_decoder: nn::Sequential,
+    obs_encoder: Mlp,
+    state_encoder: Mlp,
+    state_decoder: Mlp,
+    obs_decoder: Mlp,
     pub transition: TransitionModel,
 }
 
@@ -580,7 +656,7 @@ mod tests {
             64,
             &mut rng,
             Device::Cpu,
-            0,
+            0.0,
             4,
         )
         .unwrap();

@@ -44,6 +44,11 @@ impl MetricSet {
     pub fn counter_vec(&self, name: &str, help: &str, labels: &[&str]) -> IntCounterVec {
         self.register(IntCounterVec::new(Opts::new(format!("mindbridge_{name}"), help), labels).unwrap())
     }
+    pub fn float_counter_vec(&self, name: &str, help: &str, labels: &[&str]) -> prometheus::CounterVec {
+        self.register(
+            prometheus::CounterVec::new(Opts::new(format!("mindbridge_{name}"), help), labels).unwrap(),
+        )
+    }
     pub fn gauge(&self, name: &str, help: &str) -> IntGauge {
         self.register(IntGauge::with_opts(Opts::new(format!("mindbridge_{name}"), help)).unwrap())
     }

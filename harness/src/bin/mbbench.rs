@@ -109,9 +109,21 @@ struct Args {
     /// Smoke run: 0.2 s per measurement; checks that every part works, the numbers mean little.
     #[arg(long)]
     quick: bool,
-    /// Run only these parts (transport, actor, learner, memory; repeatable; default all).
-    #[arg(long, value_parser = ["transport", "actor", "learner", "memory"])]
+    /// Run only these parts (transport, actor, learner, memory, peer; repeatable; default all).
+    #[arg(long, value_parser = ["transport", "actor", "learner", "memory", "peer"])]
     only: Vec<String>,
+    /// Peer: env steps of each run (SB3's DQN and our phase 2 per belief).
+    #[arg(long, default_value_t = 40_000)]
+    peer_steps: u64,
+    /// Peer: the task preset of our phase-2 runs (and of the stand-in models).
+    #[arg(long, default_value = "pf9-v1")]
+    peer_task: String,
+    /// Peer: a `models pretrain` output for our phase-2 runs (default: untrained stand-ins, made here).
+    #[arg(long, value_name = "DIR")]
+    peer_pretrained: Option<PathBuf>,
+    /// Peer: our belief conditions, in order.
+    #[arg(long, value_delimiter = ',', default_value = "none,sb")]
+    peer_beliefs: Vec<String>,
     /// Also write one JSON object per measurement per line to PATH (`-`: the JSON lines to
     /// stdout and the tables to stderr).
     #[arg(long, value_name = "PATH")]
@@ -159,6 +171,7 @@ macro_rules! say {
 }
 
 fn main() -> anyhow::Result<()> {
+    models::device::keep_freed_memory();
     let args = Args::parse();
     let secs = if args.quick { 0.2 } else { args.seconds };
     if secs.is_nan() || secs <= 0.0 {
@@ -179,6 +192,9 @@ fn main() -> anyhow::Result<()> {
     if part("memory") {
         memory(&mut rep, learner_rss, args.quick)?;
     }
+    if part("peer") {
+        peer(&mut rep, &args)?;
+    }
     let load = load_average();
     say!(
         rep,
@@ -187,6 +203,96 @@ fn main() -> anyhow::Result<()> {
     );
     rep.record(json!({"part": "end", "load_avg": load}))?;
     rep.finish()
+}
+
+/// Part 5: our main job's phase 2 against Stable-Baselines3's DQN at the same replay ratio
+/// ([`harness::peer`]), one after the other in this run; `--quick` runs 4 000 env steps each.
+fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
+    let steps = if args.quick { 4_000 } else { args.peer_steps };
+    let cfg = RunConfig::default();
+    let bin_dir = std::env::current_exe().context("locating the mbbench executable")?;
+    let bin_dir = bin_dir.parent().context("the mbbench executable's folder")?;
+    let scratch = tempfile::tempdir().context("making a scratch folder for the phase-2 runs")?;
+    let pretrained = harness::peer::pretrained(bin_dir, args.peer_pretrained.as_deref(), &args.peer_task, scratch.path())?;
+    let freq = harness::peer::train_freq(&cfg)?;
+    eprintln!("peer: Stable-Baselines3 DQN, {steps} env steps ...");
+    let mut rows = vec![harness::peer::sb3(&cfg, steps, 1)?];
+    let phase2 = harness::peer::Phase2 {
+        bin_dir,
+        pretrained: &pretrained,
+        task: &args.peer_task,
+        actors: 2,
+        steps,
+        scratch: scratch.path(),
+    };
+    for belief in &args.peer_beliefs {
+        eprintln!("peer: our phase 2 ({belief}, 2 local actors), {steps} env steps ...");
+        rows.push(harness::peer::mindbridge(&phase2, belief, free_port()?)?);
+    }
+    let models = if args.peer_pretrained.is_some() { "the given pre-trained models" } else { "untrained stand-in models" };
+    say!(rep, "## 5. The main job against its peer: env steps/s at equal replay ratio\n");
+    say!(
+        rep,
+        "{steps} env steps each, one after the other. SB3 2.9.2 DQN on CPU (1 torch thread): MiniGrid-Empty-8x8, flattened 7×7×3 image, \
+        MLP 2×256, batch {}, γ {}, lr {}, `train_freq` {freq} (= batch / `samples_per_insert` {}), learning from {} env steps, \
+        target copy every {} updates. Ours: the `learner` binary with 2 local `actor` processes, frozen protocol, task `{}`, {models}, \
+        the same batch, γ, lr, replay ratio and target period, 200-episode greedy evaluations every {} updates and the final checkpoint \
+        included. Rates are over the whole wall time, start-up included; \"loop\" is our learner's training loop alone.\n",
+        cfg.learner.batch_size,
+        cfg.dqn.gamma,
+        cfg.dqn.lr,
+        cfg.learner.samples_per_insert,
+        cfg.learner.min_replay,
+        cfg.dqn.target_period,
+        args.peer_task,
+        cfg.learner.eval_every,
+    );
+    say!(rep, "| system | belief | env steps | DQN updates | seconds | env steps/s | updates/s | × SB3 env steps/s | loop updates/s |");
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let base = rows[0].env_steps_per_s();
+    for r in &rows {
+        let belief = r.belief.clone().unwrap_or_else(|| "—".into());
+        let loop_rate = r.loop_seconds.map_or("—".into(), |l| format!("{:.0}", r.updates as f64 / l));
+        say!(
+            rep,
+            "| {} | {belief} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} | {loop_rate} |",
+            r.system,
+            r.env_steps,
+            r.updates,
+            r.seconds,
+            r.env_steps_per_s(),
+            r.updates_per_s(),
+            r.env_steps_per_s() / base
+        );
+        let mut v = json!({
+            "part": if r.system == "sb3-dqn" { "peer" } else { "system" },
+            "system": r.system,
+            "env_steps": r.env_steps, "updates": r.updates, "seconds": r.seconds,
+            "env_steps_per_s": r.env_steps_per_s(), "updates_per_s": r.updates_per_s(),
+        });
+        if let Some(b) = &r.belief {
+            v["belief"] = json!(b);
+            v["loop_seconds"] = json!(r.loop_seconds);
+            v["stages_s"] = json!(r.stages.iter().cloned().collect::<std::collections::BTreeMap<_, _>>());
+        }
+        rep.record(v)?;
+    }
+    say!(rep);
+    for r in &rows[1..] {
+        let ratio = r.env_steps_per_s() / base;
+        say!(rep, "`{}`: {:.2}× SB3's env steps/s (goal ≥ 5×).", r.belief.as_deref().unwrap_or("?"), ratio);
+        rep.record(json!({"part": "ratio", "name": "system_over_sb3_env_steps", "belief": r.belief, "value": ratio, "goal": 5.0}))?;
+    }
+    say!(rep, "\nWhere our learner's wall time went (seconds, `summary.json`'s stages):\n");
+    let names: Vec<String> = rows.get(1).map(|r| r.stages.iter().map(|(k, _)| k.clone()).collect()).unwrap_or_default();
+    say!(rep, "| belief | {} |", names.join(" | "));
+    say!(rep, "|---|{}", "---:|".repeat(names.len()));
+    for r in &rows[1..] {
+        let cells: Vec<String> = r.stages.iter().map(|(_, v)| format!("{v:.2}")).collect();
+        say!(rep, "| {} | {} |", r.belief.as_deref().unwrap_or("?"), cells.join(" | "));
+    }
+    say!(rep);
+    Ok(())
 }
 
 /// Where the results go: the markdown tables, and with `--json` one JSON object per measurement

@@ -27,6 +27,7 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
+    models::device::keep_freed_memory();
     let args = Args::parse();
     node::logging::init(args.log_json);
     let cfg = args.run.load(&[]).context("loading the run config")?;

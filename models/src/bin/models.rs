@@ -18,16 +18,20 @@ struct Cli {
 enum Cmd {
     /// Collect rollouts, train the world model then the bridge, print held-out quality.
     Pretrain {
-        #[arg(long, default_value_t = 40_000)]
+        /// Training and held-out exploration tuples, world-model and bridge updates, and the
+        /// batch of each update: defaults as in `PretrainSizes` (the `[pretrain]` config section).
+        #[arg(long, default_value_t = PretrainSizes::default().tuples)]
         tuples: usize,
-        #[arg(long, default_value_t = 8_000)]
+        #[arg(long, default_value_t = PretrainSizes::default().held_out)]
         held_out: usize,
-        #[arg(long, default_value_t = 20_000)]
+        #[arg(long, default_value_t = PretrainSizes::default().wm_steps)]
         wm_steps: usize,
-        #[arg(long, default_value_t = 2_000)]
+        #[arg(long, default_value_t = PretrainSizes::default().bridge_steps)]
         bridge_steps: usize,
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = PretrainSizes::default().batch)]
         batch: usize,
+        #[arg(long, default_value_t = PretrainSizes::default().bridge_batch)]
+        bridge_batch: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// cpu, cuda, cuda:N or auto.
@@ -37,11 +41,11 @@ enum Cmd {
         #[arg(long, default_value = "runs/pretrain")]
         out: PathBuf,
         /// libtorch intra-op threads (0: one per core).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = PretrainSizes::default().threads)]
         threads: usize,
-        /// Print progress every this many updates.
-        #[arg(long, default_value_t = 500)]
-        log_every: usize,
+        /// Seconds between progress lines on stderr (0: none).
+        #[arg(long, default_value_t = 5.0)]
+        progress_every: f64,
         /// Keep the world model's learning rate constant (default: cosine decay 1e-3 → 1e-4 over
         /// the run).
         #[arg(long)]
@@ -51,6 +55,10 @@ enum Cmd {
         /// a string).
         #[arg(long = "wm", value_name = "KEY=VALUE")]
         wm_overrides: Vec<String>,
+        /// Override a bridge setting, KEY=VALUE (repeatable; keys as in `BridgeConfig`, e.g.
+        /// `--bridge teacher_every=1`).
+        #[arg(long = "bridge", value_name = "KEY=VALUE")]
+        bridge_overrides: Vec<String>,
         /// The task: a preset first (`--task pf9-v2`; default pf9-v1), then settings KEY=VALUE
         /// (repeatable; keys as in `PersonFollowingConfig`, e.g. `--task see_through=false`): the
         /// rollouts are collected on that task. A learner given these weights needs the same task
@@ -75,6 +83,7 @@ enum Cmd {
 }
 
 fn main() -> Result<()> {
+    models::device::keep_freed_memory();
     match Cli::parse().command {
         Cmd::Pretrain {
             tuples,
@@ -82,30 +91,36 @@ fn main() -> Result<()> {
             wm_steps,
             bridge_steps,
             batch,
+            bridge_batch,
             seed,
             device,
             out,
             threads,
-            log_every,
+            progress_every,
             constant_lr,
             wm_overrides,
+            bridge_overrides,
             task_overrides,
         } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
-            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-            tch::set_num_threads(if threads == 0 { cores } else { threads } as i32);
+            let sizes = PretrainSizes {
+                tuples,
+                held_out,
+                wm_steps,
+                batch,
+                bridge_steps,
+                bridge_batch,
+                threads,
+                ..PretrainSizes::default()
+            };
+            tch::set_num_threads(sizes.resolved_threads() as i32);
             let cfg = PretrainConfig {
-                sizes: PretrainSizes {
-                    tuples,
-                    held_out,
-                    wm_steps,
-                    bridge_steps,
-                    batch,
-                    ..PretrainSizes::default()
-                },
+                sizes,
                 seed,
                 device,
-                log_every,
+                progress_every_s: progress_every,
+                bridge: models::settings::with_overrides(&models::bridge::BridgeConfig::default(), &bridge_overrides)
+                    .map_err(|e| anyhow::anyhow!("--bridge: {e}"))?,
                 world_model: models::world_model::WorldModelConfig {
                     lr_decay_steps: if constant_lr { 0 } else { wm_steps as u64 },
                     ..Default::default()
@@ -125,8 +140,19 @@ fn main() -> Result<()> {
             let report = run(&cfg).context("pre-training")?;
             println!("{}", report.table());
             println!(
-                "world model: {} updates in {:.0} s; bridge: {} updates in {:.0} s; device {:?}",
-                wm_steps, report.seconds_wm, bridge_steps, report.seconds_bridge, device
+                "data: {} + {} tuples in {:.0} s; world model: {} updates of {} in {:.0} s; bridge: {} updates of {} in {:.0} s; held-out report in {:.0} s; {} thread(s), device {:?}",
+                tuples,
+                held_out,
+                report.seconds_data,
+                wm_steps,
+                batch,
+                report.seconds_wm,
+                bridge_steps,
+                bridge_batch,
+                report.seconds_bridge,
+                report.seconds_report,
+                tch::get_num_threads(),
+                device
             );
             for path in report.save(&out).with_context(|| format!("saving into {}", out.display()))? {
                 println!("wrote {}", path.display());

@@ -103,7 +103,7 @@ mb_quick_pretrained() {
     mkdir -p "$(dirname "$dir")"
     rm -rf "$dir.partial"
     "$CARGO_TARGET_DIR/release/models" pretrain --device cpu --threads 2 --out "$dir.partial" \
-        --tuples 4000 --held-out 600 --wm-steps 1200 --bridge-steps 150 > "$log" 2>&1 ||
+        --tuples 4000 --held-out 600 --wm-steps 1200 --batch 64 --bridge-steps 150 > "$log" 2>&1 ||
         { tail -n 20 "$log" >&2; mb_log "phase 1 failed; see $log"; return 1; }
     mv "$dir.partial" "$dir"
 }

@@ -120,6 +120,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let config_path = write_config(&cfg, &run_dir)?;
     let mut learner = Learner::new(&cfg, device)?;
     learner.prepare_models(&run_dir)?;
+    let phase1_s = started.elapsed().as_secs_f64();
     let mut wall_before = 0.0;
     if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
         wall_before = checkpoint::restore(&mut learner, &dir)?;
@@ -410,11 +411,17 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     log_housekeeping(&done, "final greedy evaluation");
     clock.lap(Stage::Finish);
     clock.export(&learner.metrics.loop_seconds);
-    write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), started, loop_s, &clock))?;
+    let summary = RunSummary {
+        phase1_seconds: phase1_s,
+        ..RunSummary::new(reason, &learner, records.episodes(), started, loop_s, &clock)
+    };
+    write_summary(&run_dir, &summary)?;
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
     let _ = session.close().wait();
     eprintln!(
-        "mindbridge learner stopped ({reason}): {} env steps, {} episodes, median return of the last 100 {:.2}, version {}\n  checkpoint {}\n  curve {}",
+        "mindbridge learner stopped ({reason}) after {:.0} s (phase 1 {:.0} s): {} env steps, {} episodes, median return of the last 100 {:.2}, version {}\n  checkpoint {}\n  curve {}",
+        started.elapsed().as_secs_f64(),
+        phase1_s,
         learner.counters.env_steps,
         records.episodes(),
         records.median_recent(),
@@ -600,8 +607,10 @@ pub struct RunSummary {
     pub wm_updates: u64,
     pub bridge_updates: u64,
     pub version: u64,
-    /// From the start of `run` (models loaded, Zenoh opened, actors started) to the summary.
+    /// From the start of `run` (models loaded or phase 1 run, Zenoh opened, actors started) to the summary.
     pub run_seconds: f64,
+    /// Of which preparing the models (phase 1 when it ran here, else loading them).
+    pub phase1_seconds: f64,
     /// The training loop alone.
     pub loop_seconds: f64,
     /// Wall seconds by [`Stage`], the loop's and the finish's.
@@ -628,6 +637,7 @@ impl RunSummary {
             bridge_updates: c.bridge_updates,
             version: c.version,
             run_seconds: started.elapsed().as_secs_f64(),
+            phase1_seconds: 0.0,
             loop_seconds,
             stages: Stage::ALL.iter().map(|&s| (s.as_str().to_string(), clock.seconds(s))).collect(),
         }

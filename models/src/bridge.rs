@@ -40,7 +40,7 @@ pub struct BridgeConfig {
     /// Exact-bridge tolerance and iteration cap for the distillation targets (1e-4, 100).
     pub exact_tol: f64,
     pub exact_max_iter: usize,
-    /// Solve the exact bridge (the distillation teacher) on every this many updates (1: every
+    /// Solve the exact bridge (the distillation teacher) on every this many updates (4; 1: every
     /// update). The updates in between train on the endpoint and path KLs alone.
     pub teacher_every: usize,
     /// Adam learning rate (1e-3).
@@ -61,7 +61,7 @@ impl Default for BridgeConfig {
             distill_weight: 0.05,
             exact_tol: 1e-4,
             exact_max_iter: 100,
-            teacher_every: 1,
+            teacher_every: 4,
             lr: 1e-3,
         }
     }
@@ -508,15 +508,21 @@ mod tests {
         let r = data(300, 4);
         let idx: Vec<usize> = (0..300).step_by(20).collect();
         let bb = r.tensors(&idx, CPU);
-        let mut bridge = BridgeTrainer::new(&bridge_config(), CPU).unwrap();
+        // the teacher on every third update (the first one included)
+        let cfg = BridgeConfig { teacher_every: 3, ..bridge_config() };
+        let mut bridge = BridgeTrainer::new(&cfg, CPU).unwrap();
         let stats: Vec<BridgeStats> = (0..100).map(|_| bridge.train_step(&wm.model, &bb)).collect();
         assert_eq!(bridge.step, 100);
-        for s in &stats {
+        for (i, s) in stats.iter().enumerate() {
             assert!(
                 s.loss.is_finite() && s.endpoint_kl >= 0.0 && s.path_kl >= -1e-6 && s.distill >= 0.0,
                 "{s:?}"
             );
-            assert!((0.0..=1.0).contains(&s.exact_converged), "{s:?}");
+            if i % 3 == 0 {
+                assert!((0.0..=1.0).contains(&s.exact_converged), "update {i}: {s:?}");
+            } else {
+                assert!(s.exact_converged.is_nan() && s.distill == 0.0, "update {i} has no teacher: {s:?}");
+            }
         }
         let first = stats[0].endpoint_kl;
         let last: f64 = stats[90..].iter().map(|s| s.endpoint_kl).sum::<f64>() / 10.0;

@@ -448,7 +448,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         for (shape, masked) in [(vec![64, 8, 8, 9], 0.0), (vec![7, 9], 0.3), (vec![3, 4, 5], 0.5), (vec![1, 1], 0.0)] {
             let x = scores(&mut rng, &shape, -1, masked, Kind::Float);
-            let mut x = Tensor::from_slice(&x).to_kind(Kind::Float).view(shape.as_slice());
+            let x = Tensor::from_slice(&x).to_kind(Kind::Float).view(shape.as_slice());
             if masked > 0.0 {
                 // one all-masked row: p stays 0
                 let _ = x.select(0, 0).narrow(-1, 0, 1).flatten(0, -1).fill_(f64::NEG_INFINITY);

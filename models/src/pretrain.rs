@@ -29,10 +29,11 @@ pub struct PretrainSizes {
     pub held_out: usize,
     /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
     pub expert_frac: f64,
-    /// World-model updates (20 000) of `batch` tuples (64).
+    /// World-model updates (5 000) of `batch` tuples (256): as many tuples seen as the earlier
+    /// 20 000 of 64, at about 2.3× the tuples per second (docs/DECISIONS.md 101).
     pub wm_steps: usize,
     pub batch: usize,
-    /// Bridge updates (2 000) of `bridge_batch` tuples (64).
+    /// Bridge updates (600) of `bridge_batch` tuples (64).
     pub bridge_steps: usize,
     pub bridge_batch: usize,
     /// libtorch intra-op threads while phase 1 runs (0: one per core). Phase 1 runs before any
@@ -46,9 +47,9 @@ impl Default for PretrainSizes {
             tuples: 40_000,
             held_out: 8_000,
             expert_frac: 0.5,
-            wm_steps: 20_000,
-            bridge_steps: 2_000,
-            batch: 64,
+            wm_steps: 5_000,
+            bridge_steps: 600,
+            batch: 256,
             bridge_batch: 64,
             threads: 0,
         }
@@ -383,6 +384,7 @@ mod tests {
                 tuples: 4000,
                 held_out: 600,
                 wm_steps: 1200,
+                batch: 64,
                 bridge_steps: 150,
                 ..PretrainSizes::default()
             },

@@ -240,6 +240,22 @@ fn learner_and_two_actors_train_over_zenoh() {
     assert!(status.success(), "learner exit {status:?}:\n{}", tail(&l.proc.output(), 30));
     assert!(dir.join("checkpoints/LATEST").exists());
     assert!(dir.join("returns.png").exists());
+    // the machine-readable end of the run: counts and the loop's wall time by stage
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).unwrap();
+    assert_eq!(summary["reason"], "signal");
+    assert!(summary["env_steps"].as_u64().unwrap() > 0 && summary["dqn_updates"].as_u64().unwrap() >= 20);
+    let stages = summary["stages"].as_object().unwrap();
+    for stage in ["experience", "reports", "pace", "update", "broadcast", "housekeeping", "idle", "progress", "finish"] {
+        assert!(stages[stage].as_f64().is_some_and(|s| s >= 0.0), "summary.json lacks stage {stage}: {summary}");
+    }
+    let charged: f64 = stages.values().map(|v| v.as_f64().unwrap()).sum();
+    let loop_s = summary["loop_seconds"].as_f64().unwrap();
+    assert!(stages["update"].as_f64().unwrap() > 0.0 && charged >= loop_s * 0.99, "stages {charged} s of a {loop_s} s loop");
+    assert!(
+        metric(&text, "mindbridge_learner_loop_seconds_total", "stage=\"update\"").is_some_and(|s| s > 0.0),
+        "the loop's stage seconds are not exported"
+    );
     let pid0 = actor_pid(&dir, 0);
     assert!(
         wait_for(Duration::from_secs(10), || (!pid_alive(pid0)).then_some(())).is_some(),
@@ -710,4 +726,40 @@ fn crate_graph_is_the_documented_one() {
     }
     assert!(problems.is_empty(), "the crate graph left docs/ARCHITECTURE.md:\n{}", problems.join("\n"));
     assert!(members.contains(&"harness".to_string()) && allowed.contains_key("learner"));
+}
+
+/// `mbbench --only peer --quick`: Stable-Baselines3's DQN and our phase 2 (the real learner and
+/// two actors) run one after the other, and the JSON lines carry the rows issue 20 names.
+#[test]
+fn mbbench_peer_rows_are_written() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("peer");
+    let json = dir.join("peer.jsonl");
+    let out = std::process::Command::new(bin("mbbench"))
+        .args(["--only", "peer", "--quick", "--json"])
+        .arg(&json)
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "mbbench failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&json)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let peer = rows.iter().find(|r| r["part"] == "peer").expect("a peer row");
+    assert_eq!(peer["system"], "sb3-dqn");
+    for belief in ["none", "sb"] {
+        let r = rows
+            .iter()
+            .find(|r| r["part"] == "system" && r["belief"] == belief)
+            .unwrap_or_else(|| panic!("no system row for {belief}: {rows:?}"));
+        assert_eq!(r["system"], "mindbridge");
+        assert!(r["env_steps"].as_u64().unwrap() >= 4_000, "{r}");
+    }
+    for r in rows.iter().filter(|r| r["part"] == "peer" || r["part"] == "system") {
+        let (steps, updates) = (r["env_steps_per_s"].as_f64().unwrap(), r["updates_per_s"].as_f64().unwrap());
+        assert!(steps > 0.0 && updates > 0.0 && updates < steps, "{r}");
+    }
+    assert_eq!(rows.iter().filter(|r| r["part"] == "ratio").count(), 2);
 }

@@ -115,9 +115,9 @@ struct Args {
     /// Peer: env steps of each run (SB3's DQN and our phase 2 per belief).
     #[arg(long, default_value_t = 40_000)]
     peer_steps: u64,
-    /// Peer: the task preset of our phase-2 runs (and of the stand-in models).
+    /// The task preset every part runs on (SPEC §2: pf9-v1, pf9-v2, pf11-v2, pf13-v2).
     #[arg(long, default_value = "pf9-v1")]
-    peer_task: String,
+    task: String,
     /// Peer: a `models pretrain` output for our phase-2 runs (default: untrained stand-ins, made here).
     #[arg(long, value_name = "DIR")]
     peer_pretrained: Option<PathBuf>,
@@ -178,8 +178,10 @@ fn main() -> anyhow::Result<()> {
         bail!("--seconds must be positive, got {secs}");
     }
     tch::set_num_threads(1);
+    let task = gridworld::task::PersonFollowingConfig::preset(&args.task).map_err(|e| anyhow!("--task: {e}"))?;
+    TASK.set(task).expect("set once");
     let mut rep = Report::open(args.json.as_deref())?;
-    machine_facts(&mut rep, secs, args.quick)?;
+    machine_facts(&mut rep, secs, args.quick, &args.task)?;
     let part = |name: &str| args.only.is_empty() || args.only.iter().any(|p| p == name);
     if part("transport") {
         transport(&mut rep, secs, args.insecure_transport, args.empty_replay)?;
@@ -209,18 +211,18 @@ fn main() -> anyhow::Result<()> {
 /// ([`harness::peer`]), one after the other in this run; `--quick` runs 4 000 env steps each.
 fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
     let steps = if args.quick { 4_000 } else { args.peer_steps };
-    let cfg = RunConfig::default();
+    let cfg = config(Protocol::Frozen);
     let bin_dir = std::env::current_exe().context("locating the mbbench executable")?;
     let bin_dir = bin_dir.parent().context("the mbbench executable's folder")?;
     let scratch = tempfile::tempdir().context("making a scratch folder for the phase-2 runs")?;
-    let pretrained = harness::peer::pretrained(bin_dir, args.peer_pretrained.as_deref(), &args.peer_task, scratch.path())?;
+    let pretrained = harness::peer::pretrained(bin_dir, args.peer_pretrained.as_deref(), &args.task, scratch.path())?;
     let freq = harness::peer::train_freq(&cfg)?;
     eprintln!("peer: Stable-Baselines3 DQN, {steps} env steps ...");
     let mut rows = vec![harness::peer::sb3(&cfg, steps, 1)?];
     let phase2 = harness::peer::Phase2 {
         bin_dir,
         pretrained: &pretrained,
-        task: &args.peer_task,
+        task: &args.task,
         actors: 2,
         steps,
         scratch: scratch.path(),
@@ -244,7 +246,7 @@ fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
         cfg.learner.samples_per_insert,
         cfg.learner.min_replay,
         cfg.dqn.target_period,
-        args.peer_task,
+        args.task,
         cfg.learner.eval_every,
     );
     say!(rep, "| system | belief | env steps | DQN updates | seconds | env steps/s | updates/s | × SB3 env steps/s | loop updates/s |");
@@ -350,7 +352,7 @@ fn load_average() -> Vec<f64> {
     text.split_whitespace().take(3).filter_map(|x| x.parse().ok()).collect()
 }
 
-fn machine_facts(rep: &mut Report, secs: f64, quick: bool) -> anyhow::Result<()> {
+fn machine_facts(rep: &mut Report, secs: f64, quick: bool, task: &str) -> anyhow::Result<()> {
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -373,21 +375,25 @@ fn machine_facts(rep: &mut Report, secs: f64, quick: bool) -> anyhow::Result<()>
     say!(
         rep,
         "{date}; nproc {cores}; {cpu}; load average {} at the start; {secs} s per measurement{}; \
-        libtorch 1 thread, CPU; git {git}\n",
+        libtorch 1 thread, CPU; task {task}; git {git}\n",
         load.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" "),
         if quick { " (--quick)" } else { "" }
     );
     rep.record(json!({
         "part": "machine", "date": date, "nproc": cores, "cpu": cpu, "load_avg": load,
-        "seconds": secs, "quick": quick, "torch_threads": 1, "device": "cpu", "git": git,
+        "seconds": secs, "quick": quick, "torch_threads": 1, "device": "cpu", "git": git, "task": task,
     }))
 }
 
 /// The run config every part starts from: the defaults (PersonFollowing-9x9, 5 × 5 views, 8-step
 /// plans, belief `sb`) under `protocol`.
 fn config(protocol: Protocol) -> RunConfig {
-    RunConfig { protocol, ..RunConfig::default() }
+    let task = TASK.get().cloned().unwrap_or_default();
+    RunConfig { protocol, task, ..RunConfig::default() }
 }
+
+/// The task of `--task`, set once at the start.
+static TASK: std::sync::OnceLock<gridworld::task::PersonFollowingConfig> = std::sync::OnceLock::new();
 
 /// The weights messages of `trainers`' three models at version 1, the DQN's marked as trained
 /// once (`step` 1), so that an actor acts ε-greedily on them instead of exploring uniformly

@@ -177,17 +177,23 @@ impl AmortizedBridge {
 /// The Doob tilt of SPEC §4: T̄_t(y|x) ∝ K_t(x, y)·ψ̂_{t+1}(y)^gate, and b̂ pushed through it.
 /// Returns the tilted kernels (n × [B, N, K, K]) and marginals b̂_0..b̂_n (n+1 × [B, N, K]).
 pub fn tilt(rollout: &Rollout, pot: &Potentials) -> (Vec<Tensor>, Vec<Tensor>) {
-    let gate = pot.gate.unsqueeze(-1).unsqueeze(-1); // [B, N, 1, 1]
-    let mut kernels = Vec::with_capacity(rollout.kernels.len());
+    let n = rollout.kernels.len() as i64;
+    if n == 0 {
+        return (Vec::new(), vec![rollout.beliefs[0].shallow_clone()]);
+    }
+    // every step's tilted kernel in one batched expression (they do not depend on each other;
+    // only the marginals are sequential)
+    let gate = pot.gate.unsqueeze(1).unsqueeze(-1).unsqueeze(-1); // [B, 1, N, 1, 1]
+    let log_psi = pot.log_psi.narrow(1, 1, n).unsqueeze(-2); // ψ̂_{t+1}: [B, n, N, 1, K]
+    let kernels = Tensor::stack(&rollout.kernels, 1); // [B, n, N, K, K]
+    let tilted = ((kernels + 1e-30).log() + gate * log_psi).softmax(-1, rollout.kernels[0].kind()); // [B, n, N, K, K]
+    let tilted: Vec<Tensor> = tilted.unbind(1);
     let mut marginals = vec![rollout.beliefs[0].shallow_clone()];
-    for (t, kt) in rollout.kernels.iter().enumerate() {
-        let log_psi = pot.log_psi.select(1, t as i64 + 1).unsqueeze(-2); // [B, N, 1, K]
-        let tb = ((kt + 1e-30).log() + &gate * log_psi).softmax(-1, kt.kind()); // [B, N, K, K]
-        let next = marginals.last().unwrap().unsqueeze(-2).matmul(&tb).squeeze_dim(-2);
-        kernels.push(tb);
+    for tb in &tilted {
+        let next = marginals.last().unwrap().unsqueeze(-2).matmul(tb).squeeze_dim(-2); // [B, N, K]
         marginals.push(next);
     }
-    (kernels, marginals)
+    (tilted, marginals)
 }
 
 /// Mean over factors and batch of KL(p ‖ q) for per-factor categoricals [B, N, K].

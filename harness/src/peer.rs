@@ -75,9 +75,14 @@ pub fn sb3(cfg: &RunConfig, steps: u64, threads: usize) -> anyhow::Result<PeerRo
     for (k, v) in &args {
         cmd.arg(k).arg(v);
     }
-    let out = cmd.stderr(Stdio::inherit()).output().with_context(|| format!("running {}", script.display()))?;
+    let out =
+        cmd.stderr(Stdio::inherit()).output().with_context(|| format!("running {}", script.display()))?;
     if !out.status.success() {
-        bail!("{} failed ({}): is stable-baselines3 installed? run scripts/setup", script.display(), out.status);
+        bail!(
+            "{} failed ({}): is stable-baselines3 installed? run scripts/setup",
+            script.display(),
+            out.status
+        );
     }
     let line = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = serde_json::from_str(line.trim())
@@ -97,7 +102,12 @@ pub fn sb3(cfg: &RunConfig, steps: u64, threads: usize) -> anyhow::Result<PeerRo
 /// Where the phase-2 runs get their frozen models: a `models pretrain` output, or stand-ins made
 /// here (one update of each model: the speed of phase 2 does not depend on the weights' values,
 /// and the shift cache's keys are the observations, not the beliefs).
-pub fn pretrained(bin_dir: &Path, given: Option<&Path>, task: &str, scratch: &Path) -> anyhow::Result<PathBuf> {
+pub fn pretrained(
+    bin_dir: &Path,
+    given: Option<&Path>,
+    task: &str,
+    scratch: &Path,
+) -> anyhow::Result<PathBuf> {
     if let Some(dir) = given {
         return Ok(dir.to_path_buf());
     }
@@ -152,14 +162,16 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     }
     let log = std::fs::File::create(scratch.join(format!("phase2-{belief}.log")))?;
     let t0 = Instant::now();
-    let status = cmd
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .status()
-        .with_context(|| format!("running {} (build it: cargo build --release --bins)", learner.display()))?;
+    let status =
+        cmd.stdout(log.try_clone()?).stderr(log).status().with_context(|| {
+            format!("running {} (build it: cargo build --release --bins)", learner.display())
+        })?;
     let seconds = t0.elapsed().as_secs_f64();
     if !status.success() {
-        bail!("the learner failed ({status}); its log: {}", scratch.join(format!("phase2-{belief}.log")).display());
+        bail!(
+            "the learner failed ({status}); its log: {}",
+            scratch.join(format!("phase2-{belief}.log")).display()
+        );
     }
     let path = run_dir.join(SUMMARY_FILE);
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;

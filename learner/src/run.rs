@@ -565,7 +565,11 @@ pub struct StageClock {
 
 impl StageClock {
     pub fn new() -> StageClock {
-        StageClock { last: Instant::now(), seconds: [0.0; Stage::ALL.len()], exported: [0.0; Stage::ALL.len()] }
+        StageClock {
+            last: Instant::now(),
+            seconds: [0.0; Stage::ALL.len()],
+            exported: [0.0; Stage::ALL.len()],
+        }
     }
 
     pub fn lap(&mut self, stage: Stage) {

@@ -50,7 +50,11 @@ fn main() {
     });
     let rs: Vec<_> = xs
         .iter()
-        .map(|x| tch::no_grad(|| (reference_rollout(&wm.model, &wm.model.belief(&x.ego), &x.plan), wm.model.belief(&x.leader))))
+        .map(|x| {
+            tch::no_grad(|| {
+                (reference_rollout(&wm.model, &wm.model.belief(&x.ego), &x.plan), wm.model.belief(&x.leader))
+            })
+        })
         .collect();
     time("  reference rollout", &mut || {
         i += 1;
@@ -61,7 +65,8 @@ fn main() {
     time("  exact teacher (sinkhorn::solve)", &mut || {
         i += 1;
         let (r, bn) = &rs[i % 8];
-        let s = models::sinkhorn::solve(&r.kernels, &r.beliefs[0], bn, bcfg.exact_tol, bcfg.exact_max_iter).unwrap();
+        let s = models::sinkhorn::solve(&r.kernels, &r.beliefs[0], bn, bcfg.exact_tol, bcfg.exact_max_iter)
+            .unwrap();
         iters = s.iterations;
     });
     println!("  (sinkhorn iterations, last: {iters})");

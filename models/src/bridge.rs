@@ -244,7 +244,7 @@ impl BridgeTrainer {
         let path = path_kl(&marginals, &tilted, &rollout.kernels).mean(Kind::Float);
         // teacher: the exact bridge between b_0 and b_n on the same kernels, every
         // `teacher_every` updates (the first one included)
-        let teach = self.step % cfg.teacher_every.max(1) as u64 == 0;
+        let teach = self.step.is_multiple_of(cfg.teacher_every.max(1) as u64);
         let exact = tch::no_grad(|| {
             teach.then(|| {
                 sinkhorn::solve(&rollout.kernels, &rollout.beliefs[0], &bn, cfg.exact_tol, cfg.exact_max_iter)

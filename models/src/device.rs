@@ -62,7 +62,9 @@ mod tests {
         use crate::world_model::{WorldModelConfig, WorldModelTrainer};
         use tch::{Device, Kind, Tensor};
         if !tch::Cuda::is_available() {
-            eprintln!("cuda_matches_cpu_where_present: skipped, no CUDA device (tch::Cuda::is_available() is false)");
+            eprintln!(
+                "cuda_matches_cpu_where_present: skipped, no CUDA device (tch::Cuda::is_available() is false)"
+            );
             return;
         }
         let gpu = super::parse("cuda").unwrap();
@@ -94,7 +96,8 @@ mod tests {
         let br_cpu = BridgeTrainer::new(&BridgeConfig::default(), Device::Cpu).unwrap();
         let mut br_gpu = BridgeTrainer::new(&BridgeConfig::default(), gpu).unwrap();
         br_gpu.vs.copy(&br_cpu.vs).unwrap();
-        let data = crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 64, 3, 0.5);
+        let data =
+            crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 64, 3, 0.5);
         let idx: Vec<usize> = (0..16).collect();
         let (x_cpu, x_gpu) = (data.tensors(&idx, Device::Cpu), data.tensors(&idx, gpu));
         let a = perspective_shift(&wm_cpu.model, &br_cpu.bridge, &x_cpu.ego, &x_cpu.plan, &x_cpu.pose);

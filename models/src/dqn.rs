@@ -321,7 +321,8 @@ impl Dqn {
             let (q_s, q_next) = (q_all.narrow(0, 0, rows), q_all.narrow(0, rows, rows)); // [B, A] each
             // SPEC §5, double DQN: a′ = argmax Q_online(s′), valued by Q_target(s′, a′)
             let next_a = q_next.argmax(1, true); // [B, 1]
-            let next_q = self.target.forward(&both.narrow(0, rows, rows)).gather(1, &next_a, false).squeeze_dim(1); // [B]
+            let next_q =
+                self.target.forward(&both.narrow(0, rows, rows)).gather(1, &next_a, false).squeeze_dim(1); // [B]
             let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
             let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
             let bootstrap = match &batch.discount {
@@ -339,7 +340,7 @@ impl Dqn {
             let loss = match &batch.weights {
                 Some(w) => {
                     let w = w.to_device(self.device).to_kind(Kind::Float); // [B]
-                    d_qsa = d_qsa * &w;
+                    d_qsa *= &w;
                     (per_sample * w).mean(Kind::Float)
                 }
                 None => per_sample.mean(Kind::Float),
@@ -628,7 +629,11 @@ mod tests {
             let target = tch::no_grad(|| {
                 let next_a = self.online.forward(&b.next_obs).argmax(1, true);
                 let next_q = self.target.forward(&b.next_obs).gather(1, &next_a, false).squeeze_dim(1);
-                let disc = b.discount.as_ref().map(|d| d.shallow_clone()).unwrap_or_else(|| next_q.ones_like() * c.gamma);
+                let disc = b
+                    .discount
+                    .as_ref()
+                    .map(|d| d.shallow_clone())
+                    .unwrap_or_else(|| next_q.ones_like() * c.gamma);
                 &b.reward * c.reward_scale + (1.0 - &b.terminated) * next_q * disc
             });
             let q_sa = self.online.forward(&b.obs).gather(1, &b.action.unsqueeze(1), false).squeeze_dim(1);
@@ -681,19 +686,34 @@ mod tests {
                 let n = 16;
                 let b = DqnBatch {
                     obs: Tensor::randn([n, 12], (Kind::Float, Device::Cpu)),
-                    action: Tensor::from_slice(&(0..n).map(|_| rng.random_range(0..4i64)).collect::<Vec<_>>()),
+                    action: Tensor::from_slice(
+                        &(0..n).map(|_| rng.random_range(0..4i64)).collect::<Vec<_>>(),
+                    ),
                     reward: Tensor::randn([n], (Kind::Float, Device::Cpu)) * 3.0,
                     next_obs: Tensor::randn([n, 12], (Kind::Float, Device::Cpu)),
-                    terminated: Tensor::from_slice(&(0..n).map(|i| (i % 5 == 0) as i32 as f32).collect::<Vec<_>>()),
+                    terminated: Tensor::from_slice(
+                        &(0..n).map(|i| (i % 5 == 0) as i32 as f32).collect::<Vec<_>>(),
+                    ),
                     discount: weighted.then(|| Tensor::rand([n], (Kind::Float, Device::Cpu))),
                     weights: weighted.then(|| Tensor::rand([n], (Kind::Float, Device::Cpu)) + 0.5),
                 };
                 let (loss, td, norm) = reference.step(&b);
                 let s = dqn.train_step(&b);
                 clipped += (norm > clip) as usize;
-                assert!((s.loss - loss).abs() <= 1e-5 * (1.0 + loss.abs()), "update {u}: loss {} vs {loss}", s.loss);
-                assert!((s.grad_norm - norm).abs() <= 1e-4 * (1.0 + norm), "update {u}: grad norm {} vs {norm}", s.grad_norm);
-                assert!(s.td_abs.iter().zip(&td).all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + b.abs())), "update {u}: |td|");
+                assert!(
+                    (s.loss - loss).abs() <= 1e-5 * (1.0 + loss.abs()),
+                    "update {u}: loss {} vs {loss}",
+                    s.loss
+                );
+                assert!(
+                    (s.grad_norm - norm).abs() <= 1e-4 * (1.0 + norm),
+                    "update {u}: grad norm {} vs {norm}",
+                    s.grad_norm
+                );
+                assert!(
+                    s.td_abs.iter().zip(&td).all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + b.abs())),
+                    "update {u}: |td|"
+                );
                 let ours = dqn.online_vs().variables();
                 for (name, t) in reference.vs.variables() {
                     let diff = (&ours[&name] - &t).abs().max().double_value(&[]);

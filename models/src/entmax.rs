@@ -106,7 +106,7 @@ fn entmax15_inference(x: &Tensor, dim: i64) -> Option<Tensor> {
             if z.is_finite() {
                 let u = (((z - max) * 0.5) as f64 - tau_star).max(0.0);
                 *pi = (u * u) as f32;
-                total += (u * u) as f64;
+                total += u * u;
             }
         }
         if total > 0.0 {
@@ -446,7 +446,9 @@ mod tests {
     #[test]
     fn inference_rows_match_the_tensor_route() {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
-        for (shape, masked) in [(vec![64, 8, 8, 9], 0.0), (vec![7, 9], 0.3), (vec![3, 4, 5], 0.5), (vec![1, 1], 0.0)] {
+        for (shape, masked) in
+            [(vec![64, 8, 8, 9], 0.0), (vec![7, 9], 0.3), (vec![3, 4, 5], 0.5), (vec![1, 1], 0.0)]
+        {
             let x = scores(&mut rng, &shape, -1, masked, Kind::Float);
             let x = Tensor::from_slice(&x).to_kind(Kind::Float).view(shape.as_slice());
             if masked > 0.0 {

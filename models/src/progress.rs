@@ -92,7 +92,10 @@ mod tests {
         assert!((p.loss.unwrap() - 1.1).abs() < 1e-12, "EMA 0.95·1 + 0.05·3");
         let line = p.line(50, "tau 0.5");
         assert!(line.contains("world model 50/100 updates"), "{line}");
-        assert!(line.contains("ETA ") && line.contains("loss 1.1000") && line.ends_with("| tau 0.5"), "{line}");
+        assert!(
+            line.contains("ETA ") && line.contains("loss 1.1000") && line.ends_with("| tau 0.5"),
+            "{line}"
+        );
         assert_eq!(clock(125.0), "2:05");
         assert_eq!(clock(f64::NAN), "?");
     }

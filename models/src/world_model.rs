@@ -300,7 +300,8 @@ impl TransitionModel {
         let rep = m_ku.unsqueeze(0) + c_ku.unsqueeze(1); // [N, K, d + H]: factor j set to class x
         let q_scaled = &self.queries / (d as f64).sqrt(); // [N, d]
         let own = (q_scaled.unsqueeze(1) * rep.narrow(-1, 0, d)).sum_dim_intlist(-1, false, Kind::Float); // [N, K]
-        let diag = Tensor::cat(&[Tensor::eye(n, opts), Tensor::zeros([n, 1], opts)], -1).view([1, n, 1, n + 1]); // m = j
+        let diag =
+            Tensor::cat(&[Tensor::eye(n, opts), Tensor::zeros([n, 1], opts)], -1).view([1, n, 1, n + 1]); // m = j
         KernelConsts {
             own_diag: own.view([1, n, k, 1]) * &diag, // [1, N, K, N+1]
             not_diag: 1.0 - &diag,

@@ -242,16 +242,25 @@ fn learner_and_two_actors_train_over_zenoh() {
     assert!(dir.join("returns.png").exists());
     // the machine-readable end of the run: counts and the loop's wall time by stage
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))
+            .unwrap();
     assert_eq!(summary["reason"], "signal");
     assert!(summary["env_steps"].as_u64().unwrap() > 0 && summary["dqn_updates"].as_u64().unwrap() >= 20);
     let stages = summary["stages"].as_object().unwrap();
-    for stage in ["experience", "reports", "pace", "update", "broadcast", "housekeeping", "idle", "progress", "finish"] {
-        assert!(stages[stage].as_f64().is_some_and(|s| s >= 0.0), "summary.json lacks stage {stage}: {summary}");
+    for stage in
+        ["experience", "reports", "pace", "update", "broadcast", "housekeeping", "idle", "progress", "finish"]
+    {
+        assert!(
+            stages[stage].as_f64().is_some_and(|s| s >= 0.0),
+            "summary.json lacks stage {stage}: {summary}"
+        );
     }
     let charged: f64 = stages.values().map(|v| v.as_f64().unwrap()).sum();
     let loop_s = summary["loop_seconds"].as_f64().unwrap();
-    assert!(stages["update"].as_f64().unwrap() > 0.0 && charged >= loop_s * 0.99, "stages {charged} s of a {loop_s} s loop");
+    assert!(
+        stages["update"].as_f64().unwrap() > 0.0 && charged >= loop_s * 0.99,
+        "stages {charged} s of a {loop_s} s loop"
+    );
     assert!(
         metric(&text, "mindbridge_learner_loop_seconds_total", "stage=\"update\"").is_some_and(|s| s > 0.0),
         "the loop's stage seconds are not exported"
@@ -742,11 +751,8 @@ fn mbbench_peer_rows_are_written() {
         .output()
         .unwrap();
     assert!(out.status.success(), "mbbench failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&json)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let rows: Vec<serde_json::Value> =
+        std::fs::read_to_string(&json).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let peer = rows.iter().find(|r| r["part"] == "peer").expect("a peer row");
     assert_eq!(peer["system"], "sb3-dqn");
     for belief in ["none", "sb"] {

@@ -178,7 +178,8 @@ fn main() -> anyhow::Result<()> {
         bail!("--seconds must be positive, got {secs}");
     }
     tch::set_num_threads(1);
-    let task = gridworld::task::PersonFollowingConfig::preset(&args.task).map_err(|e| anyhow!("--task: {e}"))?;
+    let task =
+        gridworld::task::PersonFollowingConfig::preset(&args.task).map_err(|e| anyhow!("--task: {e}"))?;
     TASK.set(task).expect("set once");
     let mut rep = Report::open(args.json.as_deref())?;
     machine_facts(&mut rep, secs, args.quick, &args.task)?;
@@ -215,7 +216,8 @@ fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
     let bin_dir = std::env::current_exe().context("locating the mbbench executable")?;
     let bin_dir = bin_dir.parent().context("the mbbench executable's folder")?;
     let scratch = tempfile::tempdir().context("making a scratch folder for the phase-2 runs")?;
-    let pretrained = harness::peer::pretrained(bin_dir, args.peer_pretrained.as_deref(), &args.task, scratch.path())?;
+    let pretrained =
+        harness::peer::pretrained(bin_dir, args.peer_pretrained.as_deref(), &args.task, scratch.path())?;
     let freq = harness::peer::train_freq(&cfg)?;
     eprintln!("peer: Stable-Baselines3 DQN, {steps} env steps ...");
     let mut rows = vec![harness::peer::sb3(&cfg, steps, 1)?];
@@ -231,7 +233,11 @@ fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
         eprintln!("peer: our phase 2 ({belief}, 2 local actors), {steps} env steps ...");
         rows.push(harness::peer::mindbridge(&phase2, belief, free_port()?)?);
     }
-    let models = if args.peer_pretrained.is_some() { "the given pre-trained models" } else { "untrained stand-in models" };
+    let models = if args.peer_pretrained.is_some() {
+        "the given pre-trained models"
+    } else {
+        "untrained stand-in models"
+    };
     say!(rep, "## 5. The main job against its peer: env steps/s at equal replay ratio\n");
     say!(
         rep,
@@ -249,7 +255,10 @@ fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
         args.task,
         cfg.learner.eval_every,
     );
-    say!(rep, "| system | belief | env steps | DQN updates | seconds | env steps/s | updates/s | × SB3 env steps/s | loop updates/s |");
+    say!(
+        rep,
+        "| system | belief | env steps | DQN updates | seconds | env steps/s | updates/s | × SB3 env steps/s | loop updates/s |"
+    );
     say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
     let base = rows[0].env_steps_per_s();
     for r in &rows {
@@ -286,7 +295,8 @@ fn peer(rep: &mut Report, args: &Args) -> anyhow::Result<()> {
         rep.record(json!({"part": "ratio", "name": "system_over_sb3_env_steps", "belief": r.belief, "value": ratio, "goal": 5.0}))?;
     }
     say!(rep, "\nWhere our learner's wall time went (seconds, `summary.json`'s stages):\n");
-    let names: Vec<String> = rows.get(1).map(|r| r.stages.iter().map(|(k, _)| k.clone()).collect()).unwrap_or_default();
+    let names: Vec<String> =
+        rows.get(1).map(|r| r.stages.iter().map(|(k, _)| k.clone()).collect()).unwrap_or_default();
     say!(rep, "| belief | {} |", names.join(" | "));
     say!(rep, "|---|{}", "---:|".repeat(names.len()));
     for r in &rows[1..] {

@@ -18,18 +18,23 @@ struct Cli {
 enum Cmd {
     /// Collect rollouts, train the world model then the bridge, print held-out quality.
     Pretrain {
-        /// Training and held-out exploration tuples, world-model and bridge updates, and the
-        /// batch of each update: defaults as in `PretrainSizes` (the `[pretrain]` config section).
+        // defaults as in `PretrainSizes` (the run config's `[pretrain]` section)
+        /// Training exploration tuples.
         #[arg(long, default_value_t = PretrainSizes::default().tuples)]
         tuples: usize,
+        /// Held-out exploration tuples (the quality report).
         #[arg(long, default_value_t = PretrainSizes::default().held_out)]
         held_out: usize,
+        /// World-model updates (the learning-rate cosine spans them).
         #[arg(long, default_value_t = PretrainSizes::default().wm_steps)]
         wm_steps: usize,
+        /// Bridge updates.
         #[arg(long, default_value_t = PretrainSizes::default().bridge_steps)]
         bridge_steps: usize,
+        /// Tuples per world-model update.
         #[arg(long, default_value_t = PretrainSizes::default().batch)]
         batch: usize,
+        /// Tuples per bridge update.
         #[arg(long, default_value_t = PretrainSizes::default().bridge_batch)]
         bridge_batch: usize,
         #[arg(long, default_value_t = 0)]
@@ -119,8 +124,11 @@ fn main() -> Result<()> {
                 seed,
                 device,
                 progress_every_s: progress_every,
-                bridge: models::settings::with_overrides(&models::bridge::BridgeConfig::default(), &bridge_overrides)
-                    .map_err(|e| anyhow::anyhow!("--bridge: {e}"))?,
+                bridge: models::settings::with_overrides(
+                    &models::bridge::BridgeConfig::default(),
+                    &bridge_overrides,
+                )
+                .map_err(|e| anyhow::anyhow!("--bridge: {e}"))?,
                 world_model: models::world_model::WorldModelConfig {
                     lr_decay_steps: if constant_lr { 0 } else { wm_steps as u64 },
                     ..Default::default()
@@ -134,7 +142,6 @@ fn main() -> Result<()> {
                     models::settings::with_overrides(&base, overrides)
                         .map_err(|e| anyhow::anyhow!("--task: {e}"))?
                 },
-                ..PretrainConfig::default()
             };
             cfg.task.validate().map_err(|e| anyhow::anyhow!("--task: {e}"))?;
             let report = run(&cfg).context("pre-training")?;

@@ -57,16 +57,23 @@
 //!    host); and this process's RSS at the end of part 3 as a stand-in for the learner (the
 //!    frozen protocol's models, optimisers and a full default-capacity replay with beliefs).
 //!
+//! 5. **The main job against its peer** (`--only peer`, [`harness::peer`]): Stable-Baselines3's
+//!    DQN at our network, batch, γ and replay ratio, then our phase 2 (the real `learner` with 2
+//!    local actors) for the same env steps, per belief; env steps/s and updates/s, the ratio, and
+//!    where our learner's wall time went. Like every part it runs unless `--only` picks others.
+//!
 //! Usage: `mbbench [--seconds S] [--quick] [--only PART]... [--json PATH] [--insecure-transport]
-//! [--empty-replay]`; the `actor` binary
-//! must sit next to this one (`cargo build --release -p harness -p actor --bins`).
+//! [--empty-replay] [--task NAME] [--peer-steps N] [--peer-pretrained DIR] [--peer-beliefs LIST]`;
+//! the `actor`, `learner` and `models` binaries must sit next to this one (`cargo build --release
+//! --bins`).
 //!
 //! The tables go to stdout, progress to stderr. `--json PATH` also writes one JSON object per
 //! measurement per line to PATH (`--json -`: the JSON lines to stdout and the tables to stderr,
 //! so that each stream holds one format). Every object has `"part"`: `machine` (once, first:
-//! date, cores, CPU, load average, settings, git revision), `transport` and `codec` (part 1),
-//! `actor`, `learner`, `memory`, `ratio` (the goals of issue 9 item 8: `actor_sb_over_none` and
-//! `dqn_over_dqn_mlp`, with the value and the goal) and `end` (the load average at the end).
+//! date, cores, CPU, load average, settings, task, git revision), `transport` and `codec` (part 1),
+//! `actor`, `learner`, `memory`, `peer` and `system` (part 5), `ratio` (the goals: issue 9 item
+//! 8's `actor_sb_over_none` and `dqn_over_dqn_mlp`, issue 20's `system_over_sb3_env_steps` per
+//! belief, with the value and the goal) and `end` (the load average at the end).
 //! Units are in the key names (`_per_s`, `_ms`, `_us`, `_mib`); rates are floats as measured.
 
 use std::fs::File;

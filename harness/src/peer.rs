@@ -160,7 +160,8 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     for s in &sets {
         cmd.arg("--set").arg(s);
     }
-    let log = std::fs::File::create(scratch.join(format!("phase2-{belief}.log")))?;
+    let log_path = scratch.join(format!("phase2-{belief}.log"));
+    let log = std::fs::File::create(&log_path)?;
     let t0 = Instant::now();
     let status =
         cmd.stdout(log.try_clone()?).stderr(log).status().with_context(|| {
@@ -168,10 +169,7 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
         })?;
     let seconds = t0.elapsed().as_secs_f64();
     if !status.success() {
-        bail!(
-            "the learner failed ({status}); its log: {}",
-            scratch.join(format!("phase2-{belief}.log")).display()
-        );
+        bail!("the learner failed ({status}); its log: {}", log_path.display());
     }
     let path = run_dir.join(SUMMARY_FILE);
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;

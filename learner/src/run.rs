@@ -276,12 +276,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         let mut drained = 0u32;
         while let Ok(Some(sample)) = experience.try_recv() {
             drained += 1;
-            let key_actor = proto::actor_from_key(sample.key_expr().as_str());
-            if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
-                && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
-            {
-                tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
-            }
+            take_experience(&mut learner, &sample, &mut warned);
         }
         if drained > 0 {
             learner.metrics.queue_depth.observe(drained as f64);
@@ -347,17 +342,11 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         clock.lap(Stage::Housekeeping);
         if !it.worked {
             // nothing to do until experience arrives: wait for it, not a fixed nap
-            if let Ok(Some(sample)) = experience.recv_timeout(IDLE_WAIT) {
-                clock.lap(Stage::Idle);
-                let key_actor = proto::actor_from_key(sample.key_expr().as_str());
-                if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
-                    && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
-                {
-                    tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
-                }
+            let arrived = experience.recv_timeout(IDLE_WAIT);
+            clock.lap(Stage::Idle);
+            if let Ok(Some(sample)) = arrived {
+                take_experience(&mut learner, &sample, &mut warned);
                 clock.lap(Stage::Experience);
-            } else {
-                clock.lap(Stage::Idle);
             }
         }
         // 5. bookkeeping
@@ -405,17 +394,13 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             }
         }
     }
-    clock.lap(Stage::Finish);
     let loop_s = t0.elapsed().as_secs_f64();
     let done = learner.finish(&mut records, &run_dir, wall(t0))?;
     log_housekeeping(&done, "final greedy evaluation");
     clock.lap(Stage::Finish);
     clock.export(&learner.metrics.loop_seconds);
-    let summary = RunSummary {
-        phase1_seconds: phase1_s,
-        ..RunSummary::new(reason, &learner, records.episodes(), started, loop_s, &clock)
-    };
-    write_summary(&run_dir, &summary)?;
+    let seconds = Seconds { started, phase1: phase1_s, loop_s };
+    write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), seconds, &clock))?;
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
     let _ = session.close().wait();
     eprintln!(
@@ -621,15 +606,15 @@ pub struct RunSummary {
     pub stages: std::collections::BTreeMap<String, f64>,
 }
 
+/// The run's clocks for [`RunSummary`].
+struct Seconds {
+    started: Instant,
+    phase1: f64,
+    loop_s: f64,
+}
+
 impl RunSummary {
-    fn new(
-        reason: &str,
-        learner: &Learner,
-        episodes: usize,
-        started: Instant,
-        loop_seconds: f64,
-        clock: &StageClock,
-    ) -> RunSummary {
+    fn new(reason: &str, learner: &Learner, episodes: usize, s: Seconds, clock: &StageClock) -> RunSummary {
         let c = &learner.counters;
         RunSummary {
             reason: reason.to_string(),
@@ -640,10 +625,10 @@ impl RunSummary {
             wm_updates: c.wm_updates,
             bridge_updates: c.bridge_updates,
             version: c.version,
-            run_seconds: started.elapsed().as_secs_f64(),
-            phase1_seconds: 0.0,
-            loop_seconds,
-            stages: Stage::ALL.iter().map(|&s| (s.as_str().to_string(), clock.seconds(s))).collect(),
+            run_seconds: s.started.elapsed().as_secs_f64(),
+            phase1_seconds: s.phase1,
+            loop_seconds: s.loop_s,
+            stages: Stage::ALL.iter().map(|&st| (st.as_str().to_string(), clock.seconds(st))).collect(),
         }
     }
 }
@@ -655,4 +640,19 @@ fn write_summary(run_dir: &std::path::Path, summary: &RunSummary) -> anyhow::Res
     let path = run_dir.join(SUMMARY_FILE);
     let text = serde_json::to_string_pretty(summary)?;
     models::fsio::write_atomic(&path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Accepts one experience message; a rejection is counted by [`Learner::accept`] and logged once
+/// per reason and peer.
+fn take_experience(
+    learner: &mut Learner,
+    sample: &zenoh::sample::Sample,
+    warned: &mut BTreeSet<(proto::RejectReason, u32)>,
+) {
+    let key_actor = proto::actor_from_key(sample.key_expr().as_str());
+    if let Err(why) = learner.accept(&sample.payload().to_bytes(), key_actor)
+        && warned.insert((why.reason(), key_actor.unwrap_or(u32::MAX)))
+    {
+        tracing::warn!(key = %sample.key_expr(), "rejected experience (logged once per reason and peer): {why}");
+    }
 }

@@ -294,17 +294,23 @@ impl Dqn {
     pub fn td_target(&self, batch: &DqnBatch) -> Tensor {
         tch::no_grad(|| {
             let next_obs = self.to_input(&batch.next_obs); // [B, D]
-            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
-            let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
-            let next_a = self.online.forward(&next_obs).argmax(1, true); // [B, 1]
-            let next_q = self.target.forward(&next_obs).gather(1, &next_a, false).squeeze_dim(1); // [B]
-            let bootstrap = not_done * next_q; // [B]
-            let bootstrap = match &batch.discount {
-                Some(d) => bootstrap * d.to_device(self.device).to_kind(Kind::Float),
-                None => bootstrap * self.config.gamma,
-            };
-            reward + bootstrap // [B]
+            self.target_from(batch, &next_obs, &self.online.forward(&next_obs))
         })
+    }
+
+    /// The double-DQN target of [`Dqn::td_target`] from Q_online(s′) [B, A], already computed:
+    /// a′ = argmax Q_online(s′), valued by Q_target(s′, a′) (SPEC §5). `next_obs`: [B, D].
+    fn target_from(&self, batch: &DqnBatch, next_obs: &Tensor, q_next: &Tensor) -> Tensor {
+        let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
+        let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
+        let next_a = q_next.argmax(1, true); // [B, 1]
+        let next_q = self.target.forward(next_obs).gather(1, &next_a, false).squeeze_dim(1); // [B]
+        let bootstrap = not_done * next_q; // [B]
+        let bootstrap = match &batch.discount {
+            Some(d) => bootstrap * d.to_device(self.device).to_kind(Kind::Float),
+            None => bootstrap * self.config.gamma,
+        };
+        reward + bootstrap // [B]
     }
 
     /// One double-DQN update on `batch`: weighted Huber loss on Q_online(s, a) against the
@@ -319,17 +325,7 @@ impl Dqn {
             let acts = self.online_flat.forward_keep(&both);
             let q_all = acts.last().expect("at least one layer"); // [2B, A]
             let (q_s, q_next) = (q_all.narrow(0, 0, rows), q_all.narrow(0, rows, rows)); // [B, A] each
-            // SPEC §5, double DQN: a′ = argmax Q_online(s′), valued by Q_target(s′, a′)
-            let next_a = q_next.argmax(1, true); // [B, 1]
-            let next_q =
-                self.target.forward(&both.narrow(0, rows, rows)).gather(1, &next_a, false).squeeze_dim(1); // [B]
-            let reward = batch.reward.to_device(self.device).to_kind(Kind::Float) * self.config.reward_scale; // [B]
-            let not_done = 1.0 - batch.terminated.to_device(self.device).to_kind(Kind::Float); // [B]
-            let bootstrap = match &batch.discount {
-                Some(d) => not_done * next_q * d.to_device(self.device).to_kind(Kind::Float),
-                None => not_done * next_q * self.config.gamma,
-            };
-            let target = reward + bootstrap; // [B]
+            let target = self.target_from(batch, &both.narrow(0, rows, rows), &q_next); // [B]
             let action = batch.action.to_device(self.device).to_kind(Kind::Int64).unsqueeze(1); // [B, 1]
             let q_sa = q_s.gather(1, &action, false).squeeze_dim(1); // [B]
             let delta = self.config.huber_delta;

@@ -41,17 +41,12 @@ impl FlatParams {
             .collect();
         let numel: i64 = names.iter().map(|n| vars[n].numel() as i64).sum();
         let flat = Tensor::zeros([numel], (Kind::Float, vs.device())); // [P]
-        let mut off = 0i64;
-        let mut views = Vec::with_capacity(names.len());
+        let views = carve(&flat, names.iter().map(|n| &vars[n]));
         tch::no_grad(|| {
-            for name in &names {
+            for (name, view) in names.iter().zip(&views) {
                 let mut var = vars[name].shallow_clone();
-                let n = var.numel() as i64;
-                let view = flat.narrow(0, off, n).view(var.size().as_slice());
                 view.shallow_clone().copy_(&var);
-                var.set_data(&view);
-                views.push(view);
-                off += n;
+                var.set_data(view);
             }
         });
         FlatParams { flat, layers: Self::pair(views) }
@@ -60,18 +55,7 @@ impl FlatParams {
     /// A zero buffer shaped like `self`, with views per layer (the gradient).
     pub fn zeros_like(&self) -> FlatParams {
         let flat = self.flat.zeros_like();
-        let mut off = 0i64;
-        let views = self
-            .layers
-            .iter()
-            .flat_map(|l| [&l.weight, &l.bias])
-            .map(|t| {
-                let n = t.numel() as i64;
-                let v = flat.narrow(0, off, n).view(t.size().as_slice());
-                off += n;
-                v
-            })
-            .collect();
+        let views = carve(&flat, self.layers.iter().flat_map(|l| [&l.weight, &l.bias]));
         FlatParams { flat, layers: Self::pair(views) }
     }
 
@@ -115,6 +99,18 @@ impl FlatParams {
             }
         }
     }
+}
+
+/// Consecutive views of `flat` shaped like `like`, in order.
+fn carve<'a>(flat: &Tensor, like: impl Iterator<Item = &'a Tensor>) -> Vec<Tensor> {
+    let mut off = 0i64;
+    like.map(|t| {
+        let n = t.numel() as i64;
+        let v = flat.narrow(0, off, n).view(t.size().as_slice());
+        off += n;
+        v
+    })
+    .collect()
 }
 
 /// Adam (Kingma & Ba; libtorch's `torch::optim::Adam` without weight decay or AMSGrad) on one

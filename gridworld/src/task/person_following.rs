@@ -588,23 +588,15 @@ impl PersonFollowing {
     /// The free cells connected to `from` through free cells, in breadth-first order, into
     /// `component`.
     fn connected_cells(&mut self, from: (i32, i32)) {
-        let n = self.cfg.size as i32;
-        self.cell_seen.fill(false);
-        self.component.clear();
-        self.component.push(from);
-        self.cell_seen[(from.1 * n + from.0) as usize] = true;
-        let mut head = 0;
-        while head < self.component.len() {
-            let c = self.component[head];
-            head += 1;
-            for (dx, dy) in [(1, 0), (0, 1), (-1, 0), (0, -1)] {
-                let (x, y) = (c.0 + dx, c.1 + dy);
-                if passable(&self.world.grid, x, y) && !self.cell_seen[(y * n + x) as usize] {
-                    self.cell_seen[(y * n + x) as usize] = true;
-                    self.component.push((x, y));
-                }
-            }
-        }
+        let (n, grid) = (self.cfg.size as i32, &self.world.grid);
+        breadth_first(
+            n,
+            from,
+            &mut self.cell_seen,
+            &mut self.component,
+            |x, y| passable(grid, x, y),
+            |_| false,
+        );
     }
 
     /// **(fix)** The first free cell from `from` in breadth-first order (over all cells, walls
@@ -612,30 +604,13 @@ impl PersonFollowing {
     /// with two rivers a river corner can seal a room, and a leader started there never moves.
     fn first_free_cell(&mut self, from: (i32, i32), taken: (i32, i32)) -> (i32, i32) {
         let n = self.cfg.size as i32;
-        let field = &self.goal_field;
+        let (field, grid) = (&self.goal_field, &self.world.grid);
         let reaches =
             |(x, y): (i32, i32)| (0..4).any(|d| field[((y * n + x) * 4 + d) as usize] != UNREACHABLE);
-        let free = |g: &Grid, c: (i32, i32)| g.get(c.0, c.1).is_none() && c != taken && reaches(c);
-        self.cell_seen.fill(false);
-        self.cell_queue.clear();
-        self.cell_queue.push(from);
-        self.cell_seen[(from.1 * n + from.0) as usize] = true;
-        let mut head = 0;
-        while head < self.cell_queue.len() {
-            let c = self.cell_queue[head];
-            head += 1;
-            if free(&self.world.grid, c) {
-                return c;
-            }
-            for (dx, dy) in [(1, 0), (0, 1), (-1, 0), (0, -1)] {
-                let (x, y) = (c.0 + dx, c.1 + dy);
-                if x > 0 && y > 0 && x < n - 1 && y < n - 1 && !self.cell_seen[(y * n + x) as usize] {
-                    self.cell_seen[(y * n + x) as usize] = true;
-                    self.cell_queue.push((x, y));
-                }
-            }
-        }
-        panic!("no free cell for the leader on a {n}x{n} map")
+        let free = |c: (i32, i32)| grid.get(c.0, c.1).is_none() && c != taken && reaches(c);
+        let inside = |x: i32, y: i32| x > 0 && y > 0 && x < n - 1 && y < n - 1;
+        breadth_first(n, from, &mut self.cell_seen, &mut self.cell_queue, inside, free)
+            .unwrap_or_else(|| panic!("no free cell for the leader on a {n}x{n} map"))
     }
 
     /// Starts the episode with these start poses on the built map (goal placed, field loaded).
@@ -1052,4 +1027,37 @@ fn towards(env: &mut PersonFollowing, target: (i32, i32)) -> u8 {
         }
     }
     best.1
+}
+
+/// Breadth-first search over the 4-neighbours on an `n`×`n` map from `from`, entering the cells
+/// `enters(x, y)` admits: every cell reached goes into `order` (in visit order) and is marked in
+/// `seen`; the first dequeued cell for which `stop` holds is returned (and the search ends).
+fn breadth_first(
+    n: i32,
+    from: (i32, i32),
+    seen: &mut [bool],
+    order: &mut Vec<(i32, i32)>,
+    enters: impl Fn(i32, i32) -> bool,
+    stop: impl Fn((i32, i32)) -> bool,
+) -> Option<(i32, i32)> {
+    seen.fill(false);
+    order.clear();
+    order.push(from);
+    seen[(from.1 * n + from.0) as usize] = true;
+    let mut head = 0;
+    while head < order.len() {
+        let c = order[head];
+        head += 1;
+        if stop(c) {
+            return Some(c);
+        }
+        for (dx, dy) in [(1, 0), (0, 1), (-1, 0), (0, -1)] {
+            let (x, y) = (c.0 + dx, c.1 + dy);
+            if enters(x, y) && !seen[(y * n + x) as usize] {
+                seen[(y * n + x) as usize] = true;
+                order.push((x, y));
+            }
+        }
+    }
+    None
 }

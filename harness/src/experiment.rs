@@ -15,7 +15,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use learner::plot::{Band, BandPanel, BandPoint, Reference, band_figure};
+use charts::{Band, BandPanel, BandPoint, Format, Reference, band_figure};
 use learner::records::{EvalRow, read_eval};
 use models::belief::Condition;
 use serde::{Serialize, Serializer};
@@ -321,12 +321,12 @@ impl Summary {
                     );
                     Point {
                         seeds: runs.len(),
-                        env_steps: stats::median(&column(|e| e.env_steps as f64)),
-                        dqn_updates: stats::median(&column(|e| e.dqn_updates as f64)),
-                        median: stats::median(&returns),
+                        env_steps: charts::median(&column(|e| e.env_steps as f64)),
+                        dqn_updates: charts::median(&column(|e| e.dqn_updates as f64)),
+                        median: charts::median(&returns),
                         ci_low,
                         ci_high,
-                        escort_rate: stats::median(&column(|e| e.escort_rate)),
+                        escort_rate: charts::median(&column(|e| e.escort_rate)),
                     }
                 })
                 .collect();
@@ -403,7 +403,9 @@ impl Summary {
             },
             BandPanel { title: "Fig. 2(b): return vs DQN updates", x_label: "DQN updates", bands: &updates },
         ];
-        band_figure(path, "greedy return (median over seeds, 95 % CI)", &panels, &references, 1600, 560)
+        let y_label = "greedy return (median over seeds, 95 % CI)";
+        let bytes = band_figure(Format::of(path), y_label, &panels, &references, 1600, 560)?;
+        models::fsio::write_atomic(path, &bytes)
     }
 
     /// The final point of each condition as a markdown table.

@@ -1,5 +1,5 @@
-//! The statistics of an experiment across seeds (SPEC §7, Fig. 2(b)): the median and the 95 %
-//! percentile-bootstrap confidence interval of the median.
+//! The statistics of an experiment across seeds (SPEC §7, Fig. 2(b)): the 95 % percentile-bootstrap
+//! confidence interval of the median (the median and the quantile themselves are `charts::stats`'s).
 //!
 //! Why these: a handful of seeds (5) of an RL run is a small, often skewed sample, so the centre
 //! is the median rather than the mean, and its interval comes from resampling the seeds rather
@@ -7,6 +7,7 @@
 //! same eval.csv files always give the same summary.csv. With few seeds the bootstrap
 //! distribution of the median takes few distinct values: the interval is coarse, as it should be.
 
+use charts::{median, quantile};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -25,24 +26,9 @@ pub fn rng(stream: u64) -> ChaCha8Rng {
     rng
 }
 
-/// The median of `values` (the mean of the middle two for an even count); NaN when empty.
-pub fn median(values: &[f64]) -> f64 {
-    let mut sorted = values.to_vec();
-    sorted.sort_unstable_by(f64::total_cmp);
-    learner::eval::median(&sorted)
-}
-
-/// The `q`-quantile (0 ≤ q ≤ 1) of `sorted` (ascending, non-empty), linearly interpolated between
-/// order statistics (numpy's default, Hyndman–Fan type 7).
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    let h = (sorted.len() - 1) as f64 * q.clamp(0.0, 1.0);
-    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
-    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
-}
-
 /// The percentile-bootstrap interval at coverage `level` of the median of `values`: the median of
 /// `resamples` resamples of `values` with replacement, each as large as `values`, and the
-/// `(1 − level)/2` and `(1 + level)/2` quantiles of those medians. `(NaN, NaN)` when `values` is
+/// `(1 − level)/2` and `(1 + level)/2` quantiles of those medians (`charts::quantile`, type 7). `(NaN, NaN)` when `values` is
 /// empty.
 pub fn bootstrap_median_ci(values: &[f64], level: f64, resamples: usize, rng: &mut impl Rng) -> (f64, f64) {
     if values.is_empty() || resamples == 0 {
@@ -74,24 +60,6 @@ mod tests {
     /// mean 20), so samples of different sizes come from the same distribution.
     fn spread(n: usize) -> Vec<f64> {
         (0..n).map(|i| -20.0 * (1.0 - (i as f64 + 0.5) / n as f64).ln()).collect()
-    }
-
-    #[test]
-    fn median_of_odd_even_and_empty_samples() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
-        assert_eq!(median(&[7.0]), 7.0);
-        assert!(median(&[]).is_nan());
-    }
-
-    #[test]
-    fn quantiles_interpolate_between_order_statistics() {
-        let sorted = [0.0, 10.0, 20.0, 30.0, 40.0];
-        assert_eq!(quantile(&sorted, 0.0), 0.0);
-        assert_eq!(quantile(&sorted, 1.0), 40.0);
-        assert_eq!(quantile(&sorted, 0.5), 20.0);
-        assert_eq!(quantile(&sorted, 0.125), 5.0);
-        assert_eq!(quantile(&[3.0], 0.975), 3.0);
     }
 
     #[test]

@@ -47,21 +47,10 @@ pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> 
             returns[i] = obs.episode_return[i] as f64;
         }
     }
-    let mut sorted = returns.clone();
-    sorted.sort_by(|a, b| a.total_cmp(b));
     Ok(EvalResult {
         episodes: n,
         mean_return: returns.iter().sum::<f64>() / n as f64,
-        median_return: median(&sorted),
+        median_return: charts::median(&returns),
         escort_rate: escorted.iter().filter(|&&e| e).count() as f64 / n as f64,
     })
-}
-
-/// Median of sorted values (NaN when empty).
-pub fn median(sorted: &[f64]) -> f64 {
-    match sorted.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => sorted[n / 2],
-        n => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
-    }
 }

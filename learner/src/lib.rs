@@ -11,7 +11,6 @@ pub mod eval;
 pub mod launch;
 pub mod metrics;
 pub mod phase1;
-pub mod plot;
 pub mod records;
 pub mod replay;
 pub mod run;

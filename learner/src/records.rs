@@ -11,12 +11,12 @@ use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use charts::{Format, Series, line_chart};
 use proto::EpisodeSummary;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize, Serializer};
 
-use crate::eval::{EvalResult, median};
-use crate::plot::{Series, line_chart};
+use crate::eval::EvalResult;
 
 /// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
@@ -139,7 +139,7 @@ impl Curve {
             let mut finite: Vec<f64> = self.last100.iter().copied().filter(|v| v.is_finite()).collect();
             finite.sort_by(f64::total_cmp);
             self.raw.push((x, y));
-            self.median.push((x, median(&finite)));
+            self.median.push((x, charts::median_of_sorted(&finite)));
             self.mean.push((x, self.sum1000 / self.last1000.len() as f64));
             if self.raw.len() >= CURVE_POINTS {
                 for series in [&mut self.raw, &mut self.median, &mut self.mean] {
@@ -338,9 +338,8 @@ impl Records {
 
     /// Median of the last 100 reported returns.
     pub fn median_recent(&self) -> f64 {
-        let mut v: Vec<f64> = self.recent.iter().copied().collect();
-        v.sort_by(|a, b| a.total_cmp(b));
-        median(&v)
+        let v: Vec<f64> = self.recent.iter().copied().collect();
+        charts::median(&v)
     }
 
     /// Episodes recorded so far.
@@ -366,8 +365,11 @@ impl Records {
         ];
         for name in ["returns.png", "returns.svg"] {
             let path = self.dir.join(name);
-            line_chart(&path, &self.title, "environment steps", "return", &series, 900, 520)
-                .with_context(|| format!("drawing {}", path.display()))?;
+            let chart =
+                line_chart(Format::of(&path), &self.title, "environment steps", "return", &series, 900, 520)
+                    .with_context(|| format!("drawing {}", path.display()))?;
+            models::fsio::write_atomic(&path, &chart)
+                .with_context(|| format!("writing {}", path.display()))?;
         }
         Ok(())
     }
@@ -532,7 +534,7 @@ mod tests {
             c.push(x, y);
         }
         assert!(c.raw.len() < CURVE_POINTS && c.raw.len() > CURVE_POINTS / 4, "{} points", c.raw.len());
-        let (median, mean) = (crate::plot::running_median(&pts, 100), running_mean(&pts, 1000));
+        let (median, mean) = (charts::running_median(&pts, 100), running_mean(&pts, 1000));
         for ((r, m), a) in c.raw.iter().zip(&c.median).zip(&c.mean) {
             let i = r.0 as usize;
             assert_eq!(i % c.stride, 0);

@@ -106,18 +106,20 @@ fn soak_plot(samples: &std::path::Path, out: &std::path::Path, title: &str) -> a
         [227, 119, 194],
         [127, 127, 127],
     ];
-    let series: Vec<learner::plot::Series> = by
+    let series: Vec<charts::Series> = by
         .iter()
         .enumerate()
-        .map(|(i, (label, points))| learner::plot::Series {
+        .map(|(i, (label, points))| charts::Series {
             label,
             points,
             rgb: PALETTE[i % PALETTE.len()],
             dashed: false,
         })
         .collect();
-    learner::plot::line_chart(out, title, "minutes", "RSS (MiB)", &series, 1000, 600)
-        .with_context(|| format!("writing {}", out.display()))?;
+    let chart =
+        charts::line_chart(charts::Format::of(out), title, "minutes", "RSS (MiB)", &series, 1000, 600)
+            .with_context(|| format!("drawing {}", out.display()))?;
+    models::fsio::write_atomic(out, &chart).with_context(|| format!("writing {}", out.display()))?;
     eprintln!("wrote {}", out.display());
     Ok(())
 }

@@ -4,11 +4,11 @@
 use std::path::Path;
 
 use anyhow::Context;
+use charts::INK;
 use gridworld::grid::Pose;
 use gridworld::object::{Color as CellColor, Kind};
 use gridworld::render::{self, Frame, Marker, RenderOptions};
 use gridworld::task::plan::{FORWARD, LEFT, RIGHT, STAY};
-use learner::plot::INK;
 use models::belief::Condition;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -58,7 +58,7 @@ pub fn draw(scene: &Scene, path: &Path) -> anyhow::Result<(u32, u32)> {
     let mut frame = Frame::new(WIDTH, HEIGHT);
     {
         let root = BitMapBackend::with_buffer(&mut frame.pixels, (WIDTH, HEIGHT)).into_drawing_area();
-        Canvas { root: &root, font: learner::plot::text_family() }
+        Canvas { root: &root, font: charts::text_family() }
             .scene(scene)
             .map_err(|e| anyhow::anyhow!("drawing Fig. 2(a): {e}"))?;
         root.present().map_err(|e| anyhow::anyhow!("drawing Fig. 2(a): {e}"))?;

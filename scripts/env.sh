@@ -85,7 +85,7 @@ mb_setup_netns() {
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 curl openssl >/dev/null
 }
 
-# The learner's charts read their font at run time (learner/src/plot.rs); without it they have no text.
+# The learner's charts read their font at run time (charts/src/font.rs); without it they have no text.
 MB_FONT=/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf
 mb_setup_font() {
     [ -f "$MB_FONT" ] && return 0

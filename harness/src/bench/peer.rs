@@ -1,4 +1,4 @@
-//! `mbbench --only peer`: the main job against the tool a user would otherwise pick, in one run of
+//! Part 5, `mbbench --only peer`: the main job against the tool a user would otherwise pick, in one run of
 //! the machine. The peer is Stable-Baselines3's DQN on CPU (`python/bench_sb3_dqn.py`, pinned in
 //! `python/requirements.txt`) with our DQN's network (2×256), batch, γ, learning rate, target
 //! period and replay ratio (SB3's `train_freq` = batch / `samples_per_insert` env steps per
@@ -15,7 +15,117 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use learner::run::{RunSummary, SUMMARY_FILE};
-use node::RunConfig;
+use node::{Protocol, RunConfig};
+use serde_json::json;
+
+use super::report::{Report, say};
+use super::{Bench, free_port};
+
+/// What part 5 runs: its flags.
+#[derive(Clone, Debug)]
+pub struct PeerArgs {
+    /// `--peer-steps`: env steps of each run.
+    pub steps: u64,
+    /// `--peer-pretrained`: a `models pretrain` output (default: stand-ins made here).
+    pub pretrained: Option<PathBuf>,
+    /// `--peer-beliefs`: our belief conditions, in order.
+    pub beliefs: Vec<String>,
+}
+
+/// Part 5: our main job's phase 2 against Stable-Baselines3's DQN at the same replay ratio, one
+/// after the other in this run; `--quick` runs 4 000 env steps each.
+pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<()> {
+    let steps = if bench.quick { 4_000 } else { args.steps };
+    let cfg = bench.config(Protocol::Frozen);
+    let bin_dir = std::env::current_exe().context("locating the mbbench executable")?;
+    let bin_dir = bin_dir.parent().context("the mbbench executable's folder")?;
+    let scratch = tempfile::tempdir().context("making a scratch folder for the phase-2 runs")?;
+    let pretrained = pretrained(bin_dir, args.pretrained.as_deref(), &bench.task_name, scratch.path())?;
+    let freq = train_freq(&cfg)?;
+    eprintln!("peer: Stable-Baselines3 DQN, {steps} env steps ...");
+    let mut rows = vec![sb3(&cfg, steps, 1)?];
+    let phase2 = Phase2 {
+        bin_dir,
+        pretrained: &pretrained,
+        task: &bench.task_name,
+        actors: 2,
+        steps,
+        scratch: scratch.path(),
+    };
+    for belief in &args.beliefs {
+        eprintln!("peer: our phase 2 ({belief}, 2 local actors), {steps} env steps ...");
+        rows.push(mindbridge(&phase2, belief, free_port()?)?);
+    }
+    let models =
+        if args.pretrained.is_some() { "the given pre-trained models" } else { "untrained stand-in models" };
+    say!(rep, "## 5. The main job against its peer: env steps/s at equal replay ratio\n");
+    say!(
+        rep,
+        "{steps} env steps each, one after the other. SB3 2.9.2 DQN on CPU (1 torch thread): MiniGrid-Empty-8x8, flattened 7×7×3 image, \
+        MLP 2×256, batch {}, γ {}, lr {}, `train_freq` {freq} (= batch / `samples_per_insert` {}), learning from {} env steps, \
+        target copy every {} updates. Ours: the `learner` binary with 2 local `actor` processes, frozen protocol, task `{}`, {models}, \
+        the same batch, γ, lr, replay ratio and target period, 200-episode greedy evaluations every {} updates and the final checkpoint \
+        included. Rates are over the whole wall time, start-up included; \"loop\" is our learner's training loop alone.\n",
+        cfg.learner.batch_size,
+        cfg.dqn.gamma,
+        cfg.dqn.lr,
+        cfg.learner.samples_per_insert,
+        cfg.learner.min_replay,
+        cfg.dqn.target_period,
+        bench.task_name,
+        cfg.learner.eval_every,
+    );
+    say!(
+        rep,
+        "| system | belief | env steps | DQN updates | seconds | env steps/s | updates/s | × SB3 env steps/s | loop updates/s |"
+    );
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let base = rows[0].env_steps_per_s();
+    for r in &rows {
+        let belief = r.belief.clone().unwrap_or_else(|| "—".into());
+        let loop_rate = r.loop_seconds.map_or("—".into(), |l| format!("{:.0}", r.updates as f64 / l));
+        say!(
+            rep,
+            "| {} | {belief} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} | {loop_rate} |",
+            r.system,
+            r.env_steps,
+            r.updates,
+            r.seconds,
+            r.env_steps_per_s(),
+            r.updates_per_s(),
+            r.env_steps_per_s() / base
+        );
+        let mut v = json!({
+            "part": if r.system == "sb3-dqn" { "peer" } else { "system" },
+            "system": r.system,
+            "env_steps": r.env_steps, "updates": r.updates, "seconds": r.seconds,
+            "env_steps_per_s": r.env_steps_per_s(), "updates_per_s": r.updates_per_s(),
+        });
+        if let Some(b) = &r.belief {
+            v["belief"] = json!(b);
+            v["loop_seconds"] = json!(r.loop_seconds);
+            v["stages_s"] = json!(r.stages.iter().cloned().collect::<std::collections::BTreeMap<_, _>>());
+        }
+        rep.record(v)?;
+    }
+    say!(rep);
+    for r in &rows[1..] {
+        let ratio = r.env_steps_per_s() / base;
+        say!(rep, "`{}`: {:.2}× SB3's env steps/s (goal ≥ 5×).", r.belief.as_deref().unwrap_or("?"), ratio);
+        rep.record(json!({"part": "ratio", "name": "system_over_sb3_env_steps", "belief": r.belief, "value": ratio, "goal": 5.0}))?;
+    }
+    say!(rep, "\nWhere our learner's wall time went (seconds, `summary.json`'s stages):\n");
+    let names: Vec<String> =
+        rows.get(1).map(|r| r.stages.iter().map(|(k, _)| k.clone()).collect()).unwrap_or_default();
+    say!(rep, "| belief | {} |", names.join(" | "));
+    say!(rep, "|---|{}", "---:|".repeat(names.len()));
+    for r in &rows[1..] {
+        let cells: Vec<String> = r.stages.iter().map(|(_, v)| format!("{v:.2}")).collect();
+        say!(rep, "| {} | {} |", r.belief.as_deref().unwrap_or("?"), cells.join(" | "));
+    }
+    say!(rep);
+    Ok(())
+}
 
 /// One row of the peer table.
 #[derive(Clone, Debug)]

@@ -1,5 +1,6 @@
-//! The `mbbench` benchmark: what the distributed system costs, printed as markdown tables (docs/PERFORMANCE.md,
-//! "Distributed system"). One run measures, on this machine and with the reference in the same run:
+//! The `mbbench` benchmark: what the distributed system costs, printed as markdown tables
+//! (docs/PERFORMANCE.md, "Distributed system"). One run measures, on this machine and with the
+//! reference in the same run:
 //!
 //! 1. **Transport overhead.** Two Zenoh sessions in this process over TCP loopback, laid out as a
 //!    real run is (the subscriber a listening peer like the embedded learner, the publisher a client
@@ -62,10 +63,8 @@
 //!    local actors) for the same env steps, per belief; env steps/s and updates/s, the ratio, and
 //!    where our learner's wall time went. Like every part it runs unless `--only` picks others.
 //!
-//! Usage: `mbbench [--seconds S] [--quick] [--only PART]... [--json PATH] [--insecure-transport]
-//! [--empty-replay] [--task NAME] [--peer-steps N] [--peer-pretrained DIR] [--peer-beliefs LIST]`;
-//! the `actor`, `learner` and `models` binaries must sit next to this one (`cargo build --release
-//! --bins`).
+//! The flags are the `mbbench` binary's; parts 4 and 5 need the `actor`, `learner` and `models`
+//! binaries beside it (`cargo build --release --bins`).
 //!
 //! The tables go to stdout, progress to stderr. `--json PATH` also writes one JSON object per
 //! measurement per line to PATH (`--json -`: the JSON lines to stdout and the tables to stderr,

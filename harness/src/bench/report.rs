@@ -66,3 +66,24 @@ impl Report {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_lines_go_to_the_named_file_one_object_a_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rows.jsonl");
+        let mut rep = Report::open(Some(&path)).unwrap();
+        rep.record(serde_json::json!({"part": "machine", "nproc": 2})).unwrap();
+        rep.record(serde_json::json!({"part": "end", "load_avg": [0.5]})).unwrap();
+        rep.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text, "{\"nproc\":2,\"part\":\"machine\"}\n{\"load_avg\":[0.5],\"part\":\"end\"}\n");
+        // without --json, records go nowhere
+        let mut rep = Report::open(None).unwrap();
+        rep.record(serde_json::json!({"part": "end"})).unwrap();
+        assert!(Report::open(Some(&dir.path().join("missing/rows.jsonl"))).is_err());
+    }
+}

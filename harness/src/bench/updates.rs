@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use tch::{Device, Kind, Tensor};
 
-use super::process::thread_cpu_time;
+use super::process::{Mem, thread_cpu_time};
 use super::report::{Report, say};
 use super::{ACTOR_ID, Bench, loaded_actor, range, stand_in_weights};
 
@@ -386,7 +386,7 @@ fn frozen_updates(bench: &Bench) -> anyhow::Result<(Vec<UpdateRow>, Vec<f64>, Le
         iterate_row(&mut learner, secs)?,
     ];
     let rss = LearnerRss {
-        rss: node::metrics::rss_bytes(),
+        rss: Mem::of_self().map_or(0, |m| m.rss),
         capacity: cfg.learner.replay_capacity,
         filled: learner.replay.len(),
     };

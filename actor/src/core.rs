@@ -190,7 +190,7 @@ impl ActorCore {
                     episode: o.obs.episode[e],
                     episode_return: o.episode_return[e],
                     length: self.lengths[e],
-                    end: o.end[e].code(),
+                    end: o.obs.end[e],
                     behaviour: self.models.versions,
                 });
             }

@@ -4,7 +4,8 @@
 //! actions argmax Q under the learner's current models. `gridworld ceiling` searches exactly
 //! these episodes.
 
-use gridworld::task::{BatchEnv, BatchObs, EndReason, Split};
+use gridworld::task::{BatchEnv, BatchObs, Split};
+use obs::End;
 
 use crate::trainer::Trainers;
 
@@ -38,7 +39,7 @@ pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> 
             if !done[i] && obs.ended(i) {
                 done[i] = true;
                 returns[i] = obs.episode_return[i] as f64;
-                escorted[i] = obs.end[i] == EndReason::Escorted;
+                escorted[i] = obs.obs.end_of(i) == End::Escorted;
             }
         }
     }

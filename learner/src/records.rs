@@ -11,6 +11,7 @@ use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use obs::End;
 use proto::EpisodeSummary;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize, Serializer};
@@ -36,8 +37,9 @@ struct ReturnRow {
     #[serde(rename = "return")]
     episode_return: f32,
     length: u32,
-    /// Index into `proto::END_REASONS`.
-    end: u8,
+    /// Why it ended, by name ([`End::name`]; files from before the names hold its code).
+    #[serde(serialize_with = "end_name", deserialize_with = "end_from_text")]
+    end: End,
     dqn_version: u64,
 }
 
@@ -72,6 +74,17 @@ pub struct EvalRow {
 /// Writes a float with `N` decimals, as the files always had them.
 fn fixed<const N: usize, S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
     s.collect_str(&format_args!("{:.*}", N, v))
+}
+
+/// An end reason as its name.
+fn end_name<S: Serializer>(e: &End, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(e.name())
+}
+
+/// An end reason from its name or, in older files, its code.
+fn end_from_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<End, D::Error> {
+    let text = String::deserialize(d)?;
+    text.parse().map_err(serde::de::Error::custom)
 }
 
 /// Mean of `ys` over a trailing window of `window` points.
@@ -296,7 +309,7 @@ impl Records {
             episode: e.episode,
             episode_return: e.episode_return,
             length: e.length,
-            end: e.end,
+            end: End::from_code(e.end).context("an episode summary's end code (validated on arrival)")?,
             dqn_version: e.behaviour.dqn,
         })?;
         self.returns.flush()?;
@@ -399,12 +412,12 @@ mod tests {
             episode: 2,
             episode_return: -0.5,
             length: 3,
-            end: 4,
+            end: End::FollowerGoal,
             dqn_version: 6,
         })
         .unwrap();
         let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
-        assert_eq!(text, format!("{RETURNS_HEADER}\n1.23,5,0,1,2,-0.5,3,4,6\n"));
+        assert_eq!(text, format!("{RETURNS_HEADER}\n1.23,5,0,1,2,-0.5,3,follower_goal,6\n"));
         let mut w = csv::Writer::from_writer(vec![]);
         let r = EvalRow {
             wall_s: 2.0,
@@ -442,9 +455,9 @@ mod tests {
             lines,
             [
                 RETURNS_HEADER,
-                "0.50,100,0,1,0,1.5,10,2,4",
-                "1.00,200,1,1,1,-2.0,11,2,4",
-                "2.00,300,0,1,2,4.0,12,2,4"
+                "0.50,100,0,1,0,1.5,10,lost,4",
+                "1.00,200,1,1,1,-2.0,11,lost,4",
+                "2.00,300,0,1,2,4.0,12,lost,4"
             ]
         );
         let eval_text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
@@ -459,12 +472,34 @@ mod tests {
     }
 
     #[test]
+    fn returns_csv_names_every_end_reason_and_reads_it_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = Records::open(dir.path(), "t").unwrap();
+        for (k, end) in End::ENDINGS.into_iter().enumerate() {
+            r.episode(
+                k as f64,
+                10 * k as u64,
+                0,
+                &EpisodeSummary { end: end.code(), ..episode(k as u64, 1.0) },
+            )
+            .unwrap();
+        }
+        drop(r);
+        let text = std::fs::read_to_string(dir.path().join("returns.csv")).unwrap();
+        let ends: Vec<&str> = text.lines().skip(1).map(|l| l.split(',').nth(7).unwrap()).collect();
+        assert_eq!(ends, ["escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"]);
+        let mut rows = csv::Reader::from_path(dir.path().join("returns.csv")).unwrap();
+        let back: Vec<End> = rows.deserialize::<ReturnRow>().map(|row| row.unwrap().end).collect();
+        assert_eq!(back, End::ENDINGS);
+    }
+
+    #[test]
     fn resume_reads_columns_by_name_whatever_their_order() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(
             dir.path().join("returns.csv"),
             "return,env_steps,dqn_version,end,length,episode,env,actor,wall_s\n\
-             7.5,1000,3,0,20,5,1,0,12.00\n\
+             7.5,1000,3,6,20,5,1,0,12.00\n\
              -1,2000,3,1,9,6,1,0,13.00\n",
         )
         .unwrap();
@@ -483,7 +518,7 @@ mod tests {
         assert_eq!(
             text,
             format!(
-                "{RETURNS_HEADER}\n12.00,1000,0,1,5,7.5,20,0,3\n13.00,2000,0,1,6,-1.0,9,1,3\n14.00,3000,0,1,7,2.0,17,2,4\n"
+                "{RETURNS_HEADER}\n12.00,1000,0,1,5,7.5,20,max_steps,3\n13.00,2000,0,1,6,-1.0,9,escorted,3\n14.00,3000,0,1,7,2.0,17,lost,4\n"
             )
         );
         let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();

@@ -240,7 +240,7 @@ mod tests {
         if let Some((env, k)) = first_at {
             b.obs.flags[env * (t + 1) + k] = flags::IS_FIRST;
             b.obs.flags[env * (t + 1) + k - 1] = flags::TERMINATED;
-            b.obs.end[env * (t + 1) + k - 1] = obs::end::ESCORTED;
+            b.obs.end[env * (t + 1) + k - 1] = obs::End::Escorted.code();
         }
         b
     }

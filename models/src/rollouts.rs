@@ -61,7 +61,7 @@ impl Rollouts {
             write_observation(&mut data.next, i, &env, 0, false);
             data.action[i] = a;
             data.reward[i] = s.reward as f32;
-            data.terminated[i] = obs::end::is_terminal(s.end.code());
+            data.terminated[i] = s.end.is_terminal();
             first = s.terminated || s.truncated;
             if first {
                 env.reset();

@@ -40,38 +40,122 @@ pub mod flags {
     pub const ALL: u8 = 63;
 }
 
-/// Why an episode ended, one code per observation in [`Observations::end`] (and in the episode
-/// summaries actors report). SPEC §2 (amended): every ending but the time limit is terminal, so a
-/// consumer asks [`end::is_terminal`] and never reads `TRUNCATED` for it.
-pub mod end {
+/// Why an episode ended: the one table of end reasons (SPEC §2). Its code is the `u8` in
+/// [`Observations::end`], in an episode summary on the wire and in a run's records; its name is
+/// what CSV files, JSON and logs write. SPEC §2 (amended): every ending but the time limit is
+/// terminal, so a consumer asks [`End::is_terminal`] and never reads `TRUNCATED` for it.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum End {
     /// The episode goes on (every observation but an episode's last).
-    pub const RUNNING: u8 = 0;
+    #[default]
+    Running = 0,
     /// The leader reached the goal while the close follower saw it.
-    pub const ESCORTED: u8 = 1;
+    Escorted = 1,
     /// The follower was far for `lost_limit` steps in a row (reported `truncated`, as the
     /// predecessor labels it, but nothing continues after it: terminal).
-    pub const LOST: u8 = 2;
-    /// The leader reached the goal while the follower was far (`truncated`, terminal as `LOST`).
-    pub const UNESCORTED: u8 = 3;
+    Lost = 2,
+    /// The leader reached the goal while the follower was far (`truncated`, terminal as `Lost`).
+    Unescorted = 3,
     /// The follower itself stepped on the goal (MiniGrid rule).
-    pub const FOLLOWER_GOAL: u8 = 4;
+    FollowerGoal = 4,
     /// The follower stepped into lava (MiniGrid rule).
-    pub const FOLLOWER_LAVA: u8 = 5;
+    FollowerLava = 5,
     /// `max_steps` reached: the only ending that bootstraps.
-    pub const MAX_STEPS: u8 = 6;
-    /// The names of the codes, indexed by code.
-    pub const NAMES: [&str; 7] =
-        ["running", "escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"];
+    MaxSteps = 6,
+}
 
-    /// Whether arriving at an observation with this code ended the episode for good (no bootstrap
-    /// in a TD target): every ending except the time limit.
-    pub fn is_terminal(code: u8) -> bool {
-        code != RUNNING && code != MAX_STEPS
+impl End {
+    /// Every value, in code order (`ALL[c].code() == c`).
+    pub const ALL: [End; 7] = [
+        End::Running,
+        End::Escorted,
+        End::Lost,
+        End::Unescorted,
+        End::FollowerGoal,
+        End::FollowerLava,
+        End::MaxSteps,
+    ];
+
+    /// The ways an episode ends: every value but `Running`.
+    pub const ENDINGS: [End; 6] =
+        [End::Escorted, End::Lost, End::Unescorted, End::FollowerGoal, End::FollowerLava, End::MaxSteps];
+
+    /// Its code in a record or on the wire.
+    pub const fn code(self) -> u8 {
+        self as u8
     }
 
-    /// Whether `code` is one of the codes above.
-    pub fn is_valid(code: u8) -> bool {
-        (code as usize) < NAMES.len()
+    /// The value of `code`, if it is one.
+    pub fn from_code(code: u8) -> Option<End> {
+        End::ALL.get(code as usize).copied()
+    }
+
+    /// Its name in files, JSON and logs: `running`, `escorted`, `lost`, `unescorted`,
+    /// `follower_goal`, `follower_lava`, `max_steps`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            End::Running => "running",
+            End::Escorted => "escorted",
+            End::Lost => "lost",
+            End::Unescorted => "unescorted",
+            End::FollowerGoal => "follower_goal",
+            End::FollowerLava => "follower_lava",
+            End::MaxSteps => "max_steps",
+        }
+    }
+
+    /// What it means, for a person reading a log or a terminal.
+    pub const fn describe(self) -> &'static str {
+        match self {
+            End::Running => "running",
+            End::Escorted => "escorted the leader to the goal",
+            End::Lost => "lost the leader",
+            End::Unescorted => "the leader arrived alone",
+            End::FollowerGoal => "follower stepped on the goal",
+            End::FollowerLava => "follower stepped into lava",
+            End::MaxSteps => "step limit",
+        }
+    }
+
+    /// Whether arriving at an observation with this end finished the episode for good (no
+    /// bootstrap in a TD target): every ending except the time limit.
+    pub const fn is_terminal(self) -> bool {
+        !matches!(self, End::Running | End::MaxSteps)
+    }
+
+    /// Whether a code's end is terminal ([`End::is_terminal`]; an unknown code is not).
+    pub fn code_is_terminal(code: u8) -> bool {
+        End::from_code(code).is_some_and(End::is_terminal)
+    }
+}
+
+impl std::fmt::Display for End {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name or code that is no [`End`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnknownEnd(pub String);
+
+impl std::fmt::Display for UnknownEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names: Vec<&str> = End::ALL.iter().map(|e| e.name()).collect();
+        write!(f, "unknown end reason {:?}: want one of {} (or its code 0..=6)", self.0, names.join(", "))
+    }
+}
+
+impl std::error::Error for UnknownEnd {}
+
+impl std::str::FromStr for End {
+    type Err = UnknownEnd;
+
+    /// A name ([`End::name`]) or, as older `returns.csv` files wrote it, a code.
+    fn from_str(s: &str) -> Result<End, UnknownEnd> {
+        let by_name = End::ALL.into_iter().find(|e| e.name() == s);
+        by_name.or_else(|| s.parse().ok().and_then(End::from_code)).ok_or_else(|| UnknownEnd(s.to_owned()))
     }
 }
 
@@ -115,8 +199,8 @@ pub struct Observations {
     pub reward: Vec<f32>,
     /// `[n]` bits of [`flags`].
     pub flags: Vec<u8>,
-    /// `[n]` why arriving at the observation ended the episode ([`end`] codes; `RUNNING` while it
-    /// goes on).
+    /// `[n]` why arriving at the observation ended the episode ([`End`] codes; `Running` while
+    /// it goes on; [`Observations::end_of`] reads one).
     pub end: Vec<u8>,
     /// `[n]` the leader's estimated relative pose.
     pub leader: RelativePose,
@@ -323,6 +407,12 @@ impl Observations {
         self.flags[i] & bit != 0
     }
 
+    /// Why arriving at row `i` ended the episode. Panics on a code that is no [`End`]: records
+    /// are written by the env or checked by `proto::validate`, which rejects such codes.
+    pub fn end_of(&self, i: usize) -> End {
+        End::from_code(self.end[i]).unwrap_or_else(|| panic!("row {i}: end code {} is no End", self.end[i]))
+    }
+
     /// Object ids (channel 0) of a `[n, vs, vs, 3]` image column, `[n, vs, vs]`.
     pub fn object_ids(image: &[u8]) -> impl ExactSizeIterator<Item = u8> + '_ {
         image.chunks_exact(3).map(|c| c[0])
@@ -439,7 +529,7 @@ pub struct Tuples {
     /// `[n]` reward of arriving at s'.
     pub reward: Vec<f32>,
     /// `[n]` whether arriving at s' ended the episode for good (no bootstrap): every ending
-    /// but the time limit ([`end::is_terminal`] of s'’s end code).
+    /// but the time limit ([`End::is_terminal`] of s'’s end code).
     pub terminated: Vec<bool>,
 }
 
@@ -479,7 +569,7 @@ impl Tuples {
         self.action[dst..dst + n].copy_from_slice(actions);
         self.reward[dst..dst + n].copy_from_slice(&obs.reward[i + 1..i + 1 + n]);
         for (t, &e) in self.terminated[dst..dst + n].iter_mut().zip(&obs.end[i + 1..i + 1 + n]) {
-            *t = end::is_terminal(e);
+            *t = End::code_is_terminal(e);
         }
     }
 
@@ -525,9 +615,9 @@ impl Pairs {
         self.next.iter().map(|&j| rows.reward[j]).collect()
     }
 
-    /// `[n]` whether arriving at each s' ended the episode for good ([`end::is_terminal`]).
+    /// `[n]` whether arriving at each s' ended the episode for good ([`End::is_terminal`]).
     pub fn terminated(&self, rows: &Observations) -> Vec<bool> {
-        self.next.iter().map(|&j| end::is_terminal(rows.end[j])).collect()
+        self.next.iter().map(|&j| End::code_is_terminal(rows.end[j])).collect()
     }
 
     /// The tuples as their own record, rows gathered from `rows`.
@@ -590,8 +680,8 @@ mod tests {
     fn tuples_take_reward_and_termination_from_the_arrival() {
         let mut o = numbered(3, 3, 2);
         o.flags[2] = flags::TERMINATED;
-        o.end[1] = end::MAX_STEPS; // the time limit bootstraps
-        o.end[2] = end::LOST; // a task-rule ending does not, though the env calls it truncated
+        o.end[1] = End::MaxSteps.code(); // the time limit bootstraps
+        o.end[2] = End::Lost.code(); // a task-rule ending does not, though the env calls it truncated
         let mut t = Tuples::zeroed(2, 3, 2);
         t.set_run(0, &o, 0, &[3]);
         t.set_run(1, &o, 1, &[1]);
@@ -613,5 +703,24 @@ mod tests {
         assert_eq!(episode_id(0, 5), 5);
         assert_eq!(episode_id(3, 1) >> EPISODE_BITS, 3);
         assert_eq!(Observations::object_ids(&[4, 1, 0, 2, 5, 1]).collect::<Vec<_>>(), vec![4, 2]);
+    }
+
+    #[test]
+    fn end_codes_names_and_terminality_are_one_table() {
+        for (code, e) in End::ALL.into_iter().enumerate() {
+            assert_eq!(e.code() as usize, code);
+            assert_eq!(End::from_code(code as u8), Some(e));
+            assert_eq!(e.name().parse::<End>(), Ok(e));
+            assert_eq!(code.to_string().parse::<End>(), Ok(e), "older files wrote the code");
+            assert_eq!(e.to_string(), e.name());
+        }
+        assert_eq!(End::from_code(7), None);
+        assert!("7".parse::<End>().is_err() && "escort".parse::<End>().is_err());
+        let terminal: Vec<End> = End::ALL.into_iter().filter(|e| e.is_terminal()).collect();
+        assert_eq!(
+            terminal,
+            [End::Escorted, End::Lost, End::Unescorted, End::FollowerGoal, End::FollowerLava]
+        );
+        assert_eq!(End::ENDINGS.to_vec(), End::ALL[1..].to_vec());
     }
 }

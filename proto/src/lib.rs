@@ -32,8 +32,8 @@ pub use codec::{
 pub use keys::{CTL_ALL, CtlTarget, Keys, actor_from_key, ctl_target_from_key, model_from_key};
 pub use limits::Limits;
 pub use messages::{
-    ActorReport, BatchShape, Control, ControlCommand, END_REASONS, EpisodeSummary, ExperienceBatch,
-    ExperienceView, WeightVersions, WeightsMessage,
+    ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, ExperienceView,
+    WeightVersions, WeightsMessage,
 };
 pub use model::{ModelId, PerModel};
 pub use obs::{Observations, ObservationsView, RelativePose, flags};

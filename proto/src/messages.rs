@@ -231,10 +231,6 @@ pub struct WeightsMessage {
     pub safetensors: Vec<u8>,
 }
 
-/// Why an episode ended, as the `end` code of [`EpisodeSummary`] and of the observation record:
-/// `END_REASONS[end]` ([`obs::end`]; 0 `running` never ends an episode).
-pub const END_REASONS: [&str; 7] = obs::end::NAMES;
-
 /// One finished episode, as an actor saw it.
 #[derive(Clone, Copy, Debug, PartialEq, SchemaWrite, SchemaRead)]
 pub struct EpisodeSummary {
@@ -246,7 +242,7 @@ pub struct EpisodeSummary {
     pub episode_return: f32,
     /// Number of steps, >= 1.
     pub length: u32,
-    /// End reason code 1..=6 ([`obs::end`], names in [`END_REASONS`]).
+    /// Why it ended: an [`obs::End`] code other than `Running` (1..=6).
     pub end: u8,
     /// Weight versions in use when the episode ended.
     pub behaviour: WeightVersions,

@@ -6,8 +6,8 @@ use obs::flags;
 
 use crate::SCHEMA_VERSION;
 use crate::messages::{
-    ActorReport, BatchShape, Control, ControlCommand, END_REASONS, EpisodeSummary, ExperienceBatch,
-    WeightVersions, WeightsMessage,
+    ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, WeightVersions,
+    WeightsMessage,
 };
 use crate::model::ModelId;
 
@@ -69,11 +69,11 @@ pub fn experience(shape: BatchShape, seed: u64) -> ExperienceBatch {
                 match rng.below(10) {
                     0 => {
                         f |= flags::TERMINATED;
-                        o.end[i] = obs::end::ESCORTED;
+                        o.end[i] = obs::End::Escorted.code();
                     }
                     1 => {
                         f |= flags::TRUNCATED;
-                        o.end[i] = [obs::end::LOST, obs::end::MAX_STEPS][rng.below(2) as usize];
+                        o.end[i] = [obs::End::Lost, obs::End::MaxSteps][rng.below(2) as usize].code();
                     }
                     _ => {}
                 }
@@ -178,7 +178,7 @@ pub fn stats(finished: usize, seed: u64) -> ActorReport {
             episode: rng.next(),
             episode_return: 10.0 * rng.unit(),
             length: 1 + rng.below(500) as u32,
-            end: 1 + rng.below(END_REASONS.len() as u64 - 1) as u8,
+            end: obs::End::ENDINGS[rng.below(obs::End::ENDINGS.len() as u64) as usize].code(),
             behaviour: versions(&mut rng),
         })
         .collect();

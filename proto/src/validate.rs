@@ -8,7 +8,7 @@
 //! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
 //! the field.
 
-use obs::{Le, ObservationsView, PoseView, end, flags};
+use obs::{End, Le, ObservationsView, PoseView, flags};
 
 use crate::SCHEMA_VERSION;
 pub use crate::keys::run_id;
@@ -203,7 +203,7 @@ fn values_hold(o: &ObservationsView<'_>, limits: &Limits) -> bool {
         .end
         .iter()
         .zip(o.flags)
-        .fold(false, |bad, (&e, &f)| bad | ((e != end::RUNNING) != (f & ended != 0)));
+        .fold(false, |bad, (&e, &f)| bad | ((e != End::Running.code()) != (f & ended != 0)));
     let belief = o.belief.iter().fold(false, |bad, p| bad | !(0.0..=1.0).contains(&p));
     let max_r = limits.max_abs_reward;
     let reward = o.reward.iter().fold(false, |bad, r| bad | !r.is_finite() | (r.abs() > max_r));
@@ -217,7 +217,7 @@ fn values_hold(o: &ObservationsView<'_>, limits: &Limits) -> bool {
     let far = |v: Le<'_, i16>| v.iter().fold(false, |bad, x| bad | ((x as i32).abs() > reach));
     let broken = [
         any & !flags::ALL != 0,
-        !end::is_valid(last_end),
+        End::from_code(last_end).is_none(),
         mismatch,
         o.belief_dim == 0 && any & flags::BELIEFS != 0,
         belief,
@@ -238,16 +238,17 @@ fn values(o: &ObservationsView<'_>, limits: &Limits) -> Result<(), Reject> {
         return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", flags[i])));
     }
     let ended = flags::TERMINATED | flags::TRUNCATED;
-    if let Some(i) = ends.iter().position(|&e| !end::is_valid(e)) {
-        return Err(Reject::invalid("end", format!("[{i}] = {}, want < {}", ends[i], end::NAMES.len())));
+    if let Some(i) = ends.iter().position(|&e| End::from_code(e).is_none()) {
+        return Err(Reject::invalid("end", format!("[{i}] = {}, want < {}", ends[i], End::ALL.len())));
     }
-    if let Some(i) = ends.iter().zip(flags).position(|(&e, &f)| (e != end::RUNNING) != (f & ended != 0)) {
+    let code = End::Running.code();
+    if let Some(i) = ends.iter().zip(flags).position(|(&e, &f)| (e != code) != (f & ended != 0)) {
         return Err(Reject::invalid(
             "end",
             format!(
                 "[{i}] = {} ({}) but the flags say the episode {}",
                 ends[i],
-                end::NAMES[ends[i] as usize],
+                End::from_code(ends[i]).expect("checked above"),
                 if flags[i] & ended != 0 { "ended" } else { "goes on" }
             ),
         ));
@@ -446,8 +447,8 @@ fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> 
             format!("[{i}] = 0, episodes last at least one step"),
         ));
     }
-    let codes = crate::messages::END_REASONS.len();
-    if s.end == obs::end::RUNNING || s.end as usize >= codes {
+    if !End::from_code(s.end).is_some_and(|e| e != End::Running) {
+        let codes = End::ALL.len();
         return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want 1..{codes}", s.end)));
     }
     Ok(())

@@ -6,10 +6,10 @@
 //! consecutive outputs is therefore a real experience tuple unless `is_first` is set at t + 1.
 //! Stream i is seeded with (seed, i), so the same seed gives the same episodes on every machine.
 
-use obs::{Observations, episode_id, flags};
+use obs::{End, Observations, episode_id, flags};
 
 use super::config::PersonFollowingConfig;
-use super::person_following::{EndReason, PersonFollowing, TaskError};
+use super::person_following::{PersonFollowing, TaskError};
 use super::split::Split;
 
 /// Per-stream outputs of one batched step: the observation record the agent (and the experience)
@@ -22,8 +22,6 @@ pub struct BatchObs {
     pub obs: Observations,
     /// `[B, 3]` follower pose (x, y, dir).
     pub follower_pose: Vec<i32>,
-    /// `[B]` why the episode ended (`Running` while it goes on).
-    pub end: Vec<EndReason>,
     /// `[B]` plan distance to the leader.
     pub distance: Vec<u16>,
     /// `[B]` return of the episode so far (at its end: the episode's return).
@@ -37,7 +35,6 @@ impl BatchObs {
             num_envs,
             obs: Observations::zeroed(num_envs, cfg.view_size, cfg.horizon),
             follower_pose: vec![0; num_envs * 3],
-            end: vec![EndReason::Running; num_envs],
             distance: vec![0; num_envs],
             episode_return: vec![0.0; num_envs],
         }
@@ -53,7 +50,6 @@ impl BatchObs {
         let f = env.follower();
         self.follower_pose[i * 3..i * 3 + 3].copy_from_slice(&[f.x, f.y, f.dir as i32]);
         let s = env.last_step();
-        self.end[i] = s.end;
         self.distance[i] = s.distance;
         self.episode_return[i] = env.episode_return() as f32;
     }
@@ -81,7 +77,7 @@ pub fn write_observation(
         | (is_first as u8 * flags::IS_FIRST)
         | (e.visible as u8 * flags::VISIBLE)
         | (e.known as u8 * flags::KNOWN);
-    out.end[row] = if is_first { obs::end::RUNNING } else { s.end.code() };
+    out.end[row] = if is_first { End::Running } else { s.end }.code();
     out.leader.vx[row] = e.vx;
     out.leader.vy[row] = e.vy;
     out.leader.heading[row] = e.heading;

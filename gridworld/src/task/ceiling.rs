@@ -15,12 +15,14 @@
 //!   recursion over the full key (the step included: the follower's own goal reward and the
 //!   `max_steps` cut depend on it, and it makes the state graph acyclic).
 
+use obs::End;
+
 use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
 
 use super::batch::BatchEnv;
 use super::config::PersonFollowingConfig;
 use super::person_following::{
-    EndReason, JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_true_pose,
+    JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_true_pose,
 };
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use super::split::Split;
@@ -75,10 +77,10 @@ fn reach(env: &mut PersonFollowing, s: JointState, keep_step: bool, seen: &mut H
     for a in ACTIONS {
         env.set_joint(s);
         let end = env.step(a).expect("valid action").end;
-        if end == EndReason::Escorted {
+        if end == End::Escorted {
             return true;
         }
-        if end == EndReason::Running && reach(env, env.joint(), keep_step, seen) {
+        if end == End::Running && reach(env, env.joint(), keep_step, seen) {
             return true;
         }
     }
@@ -120,11 +122,11 @@ fn value(
     for a in ACTIONS {
         env.set_joint(s);
         let step = env.step(a).expect("valid action");
-        let (v, e) = if step.end == EndReason::Running {
+        let (v, e) = if step.end == End::Running {
             let (v, e) = value(env, env.joint(), memo);
             (step.reward + v, e)
         } else {
-            (step.reward, step.end == EndReason::Escorted)
+            (step.reward, step.end == End::Escorted)
         };
         out = (out.0.max(v), out.1 || e);
     }
@@ -145,8 +147,8 @@ pub fn play(env: &PersonFollowing, follower: fn(&mut PersonFollowing) -> u8) -> 
     loop {
         let a = follower(&mut e);
         let step = e.step(a).expect("scripted actions are valid");
-        if step.end != EndReason::Running {
-            return Outcome { escorted: step.end == EndReason::Escorted, ret: e.episode_return() };
+        if step.end != End::Running {
+            return Outcome { escorted: step.end == End::Escorted, ret: e.episode_return() };
         }
     }
 }

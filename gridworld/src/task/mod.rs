@@ -16,7 +16,7 @@ mod v2_tests;
 pub use batch::{BatchEnv, BatchObs, write_observation};
 pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig};
 pub use person_following::{
-    EndReason, JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep,
-    scripted_blind, scripted_follower, scripted_true_pose,
+    JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep, scripted_blind,
+    scripted_follower, scripted_true_pose,
 };
 pub use split::Split;

@@ -12,6 +12,7 @@
 //! winnability the scripted check cannot show runs the exact search, which allocates its visited
 //! set (a few percent of resets).
 
+use obs::End;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -62,40 +63,6 @@ pub struct Redraws {
     pub unwinnable: u64,
 }
 
-/// Why an episode ended (or `Running`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum EndReason {
-    Running,
-    /// Terminated: the leader reached the goal while the close follower saw it.
-    Escorted,
-    /// Truncated: `lost_limit` far steps in a row.
-    Lost,
-    /// Truncated: the leader reached the goal while the follower was far (or, with
-    /// `end_unseen_at_goal`, stood on it unseen for `lost_limit` steps in a row).
-    Unescorted,
-    /// Terminated: the follower itself stepped on the goal (MiniGrid rule).
-    FollowerGoal,
-    /// Terminated: the follower stepped into lava (MiniGrid rule; no lava in generated maps).
-    FollowerLava,
-    /// Truncated: `max_steps` reached.
-    MaxSteps,
-}
-
-impl EndReason {
-    /// Its code in the observation record ([`obs::end`]).
-    pub fn code(self) -> u8 {
-        match self {
-            EndReason::Running => obs::end::RUNNING,
-            EndReason::Escorted => obs::end::ESCORTED,
-            EndReason::Lost => obs::end::LOST,
-            EndReason::Unescorted => obs::end::UNESCORTED,
-            EndReason::FollowerGoal => obs::end::FOLLOWER_GOAL,
-            EndReason::FollowerLava => obs::end::FOLLOWER_LAVA,
-            EndReason::MaxSteps => obs::end::MAX_STEPS,
-        }
-    }
-}
-
 /// What the follower knows of the leader: its relative pose when visible, else the last seen
 /// one carried along by the follower's own odometry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -123,7 +90,7 @@ pub struct TaskStep {
     pub truncated: bool,
     /// Plan distance from the follower to the leader after both moved.
     pub distance: u16,
-    pub end: EndReason,
+    pub end: End,
 }
 
 /// Why a step was refused.
@@ -266,7 +233,7 @@ impl PersonFollowing {
                 terminated: false,
                 truncated: false,
                 distance: 0,
-                end: EndReason::Running,
+                end: End::Running,
             },
             goal_field: vec![UNREACHABLE; n * n * 4],
             layout_key: None,
@@ -349,12 +316,12 @@ impl PersonFollowing {
     fn escortable(&mut self) -> bool {
         let start = self.joint();
         let was = std::mem::replace(&mut self.dynamics_only, true);
-        let mut end = EndReason::Running;
-        while end == EndReason::Running {
+        let mut end = End::Running;
+        while end == End::Running {
             let a = scripted_true_pose(self);
             end = self.step(a).expect("scripted actions are valid").end;
         }
-        let ok = end == EndReason::Escorted || {
+        let ok = end == End::Escorted || {
             self.set_joint(start);
             super::ceiling::escortable(self)
         };
@@ -634,13 +601,8 @@ impl PersonFollowing {
         self.observe_ego();
         self.visible = self.sees_leader();
         let d = self.distance();
-        self.last = TaskStep {
-            reward: 0.0,
-            terminated: false,
-            truncated: false,
-            distance: d,
-            end: EndReason::Running,
-        };
+        self.last =
+            TaskStep { reward: 0.0, terminated: false, truncated: false, distance: d, end: End::Running };
         self.observe_leader();
     }
 
@@ -678,10 +640,10 @@ impl PersonFollowing {
         self.home_unseen = if leader_home && !seen { self.home_unseen + 1 } else { 0 };
         let mut terminated = mg.terminated;
         let mut truncated = mg.truncated;
-        let mut end = EndReason::Running;
+        let mut end = End::Running;
         if mg.terminated {
             let on_goal = self.world.grid.get(f.x, f.y).map(|o| o.kind) == Some(Kind::Goal);
-            end = if on_goal { EndReason::FollowerGoal } else { EndReason::FollowerLava };
+            end = if on_goal { End::FollowerGoal } else { End::FollowerLava };
         }
         if d <= self.cfg.near {
             self.lost = 0;
@@ -694,11 +656,11 @@ impl PersonFollowing {
             if leader_home && seen {
                 reward += r.escort_bonus;
                 terminated = true;
-                end = EndReason::Escorted;
+                end = End::Escorted;
             } else if self.cfg.end_unseen_at_goal && self.home_unseen >= self.cfg.lost_limit {
                 truncated = true;
                 if !terminated {
-                    end = EndReason::Unescorted;
+                    end = End::Unescorted;
                 }
             }
         } else {
@@ -709,17 +671,17 @@ impl PersonFollowing {
             if self.lost >= self.cfg.lost_limit {
                 truncated = true;
                 if !terminated {
-                    end = EndReason::Lost;
+                    end = End::Lost;
                 }
             } else if leader_home {
                 truncated = true;
                 if !terminated {
-                    end = EndReason::Unescorted;
+                    end = End::Unescorted;
                 }
             }
         }
-        if mg.truncated && end == EndReason::Running {
-            end = EndReason::MaxSteps;
+        if mg.truncated && end == End::Running {
+            end = End::MaxSteps;
         }
         self.visible = seen;
         if !self.dynamics_only {

@@ -13,7 +13,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
-use super::{BatchEnv, BatchObs, EndReason, PersonFollowing, PersonFollowingConfig, TaskError, TaskStep};
+use obs::End;
+
+use super::{BatchEnv, BatchObs, PersonFollowing, PersonFollowingConfig, TaskError, TaskStep};
 use crate::grid::{Grid, Pose};
 use crate::layout::Layout;
 use crate::object::{DOOR_OPEN, Kind, Object};
@@ -225,7 +227,7 @@ fn step(env: &mut PersonFollowing, a: u8) -> TaskStep {
 }
 
 fn running(s: &TaskStep) -> bool {
-    !s.terminated && !s.truncated && s.end == EndReason::Running
+    !s.terminated && !s.truncated && s.end == End::Running
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -321,7 +323,7 @@ fn reward_escort_bonus_terminates() {
     assert_eq!(s.distance, 3);
     assert_eq!(s.reward, 0.0 + 1.5 / (1.0 + 3.0) + 0.5 + 100.0);
     assert!(s.terminated && !s.truncated);
-    assert_eq!(s.end, EndReason::Escorted);
+    assert_eq!(s.end, End::Escorted);
     assert_eq!(env.episode_return(), s.reward);
 }
 
@@ -335,7 +337,7 @@ fn follower_on_goal_terminates_with_minigrid_reward() {
     assert_eq!(s.distance, 14);
     assert_eq!(s.reward, (1.0 - 0.9 * (1.0 / 200.0)) - 0.05 * 14.0);
     assert!(s.terminated && !s.truncated);
-    assert_eq!(s.end, EndReason::FollowerGoal);
+    assert_eq!(s.end, End::FollowerGoal);
 
     // Three steps (max_steps 10): the MiniGrid reward uses step_count = 3.
     let cfg = PersonFollowingConfig { max_steps: 10, ..never_lost() };
@@ -349,7 +351,7 @@ fn follower_on_goal_terminates_with_minigrid_reward() {
     assert_eq!(s.distance as usize, d);
     assert_eq!(s.reward, (1.0 - 0.9 * (3.0 / 10.0)) - 0.05 * d as f64);
     assert!(s.terminated);
-    assert_eq!(s.end, EndReason::FollowerGoal);
+    assert_eq!(s.end, End::FollowerGoal);
 }
 
 #[test]
@@ -362,7 +364,7 @@ fn follower_on_goal_keeps_its_end_reason_when_lost_in_the_same_step() {
     let s = step(&mut env, FORWARD);
     assert_eq!(env.lost_counter(), 3);
     assert!(s.terminated && s.truncated);
-    assert_eq!(s.end, EndReason::FollowerGoal);
+    assert_eq!(s.end, End::FollowerGoal);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -439,7 +441,7 @@ fn leader_moves_every_step_while_seen_and_close_and_waits_at_most_two_otherwise(
             assert!(running(&s), "step {}: {s:?}", k + 1);
         } else {
             assert!(s.truncated && !s.terminated);
-            assert_eq!(s.end, EndReason::Unescorted);
+            assert_eq!(s.end, End::Unescorted);
         }
     }
 }
@@ -521,7 +523,7 @@ fn lost_after_exactly_three_far_steps_and_a_close_step_resets_the_counter() {
     assert_eq!(env.leader(), pose(4, 1, 2), "the leader moved on its third wait");
     assert_eq!((s.distance, env.lost_counter()), (5, 3));
     assert!(s.truncated && !s.terminated);
-    assert_eq!(s.end, EndReason::Lost);
+    assert_eq!(s.end, End::Lost);
     assert_eq!(s.reward, 0.0 - 0.05 * 5.0);
 }
 
@@ -534,7 +536,7 @@ fn leader_reaching_the_goal_while_far_is_unescorted() {
     assert_eq!(s.distance, 4);
     assert_eq!(env.lost_counter(), 1);
     assert!(s.truncated && !s.terminated);
-    assert_eq!(s.end, EndReason::Unescorted);
+    assert_eq!(s.end, End::Unescorted);
     assert_eq!(s.reward, 0.0 - 0.05 * 4.0);
 }
 
@@ -547,7 +549,7 @@ fn max_steps_truncates() {
     let s = step(&mut env, STAY);
     assert_eq!(s.distance, 3, "close, so no other ending applies");
     assert!(s.truncated && !s.terminated);
-    assert_eq!(s.end, EndReason::MaxSteps);
+    assert_eq!(s.end, End::MaxSteps);
     assert_eq!(env.step_count(), 2);
 
     // An escort on the last step is a termination and keeps its reason.
@@ -555,7 +557,7 @@ fn max_steps_truncates() {
     let mut env = task(cfg, OPEN, pose(4, 7, 0), pose(6, 7, 0));
     let s = step(&mut env, STAY);
     assert!(s.terminated && s.truncated);
-    assert_eq!(s.end, EndReason::Escorted);
+    assert_eq!(s.end, End::Escorted);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1081,7 +1083,6 @@ fn obs_diff(a: &BatchObs, b: &BatchObs) -> Vec<&'static str> {
         ("reward", bits(&x.reward) == bits(&y.reward)),
         ("episode", x.episode == y.episode),
         ("follower_pose", a.follower_pose == b.follower_pose),
-        ("end", a.end == b.end),
         ("distance", a.distance == b.distance),
         ("episode_return", bits(&a.episode_return) == bits(&b.episode_return)),
     ];
@@ -1148,7 +1149,7 @@ fn batch_auto_resets_on_the_next_step() {
                 assert!(out.obs.flag(i, flags::IS_FIRST), "stream {i}");
                 assert_eq!(out.obs.reward[i], 0.0);
                 assert!(!out.ended(i));
-                assert_eq!(out.end[i], EndReason::Running);
+                assert_eq!(out.obs.end_of(i), End::Running);
                 assert_eq!(out.obs.episode[i], prev.obs.episode[i] + 1);
                 assert_eq!(out.episode_return[i], 0.0);
                 assert_eq!(&out.follower_pose[i * 3..i * 3 + 3], &[1, 1, 0]);

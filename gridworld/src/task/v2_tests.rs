@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::ceiling::{self, evaluation_episodes};
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
-use super::{EndReason, Generator, PRESETS, PersonFollowing, PersonFollowingConfig, Split};
+use obs::End;
+
+use super::{Generator, PRESETS, PersonFollowing, PersonFollowingConfig, Split};
 use crate::grid::{Grid, Pose};
 use crate::layout::Layout;
 use crate::view::world_to_view;
@@ -159,7 +161,7 @@ fn a_leader_on_the_goal_unseen_for_lost_limit_steps_ends_the_episode() {
             assert_eq!(s.distance, 3);
             assert!((s.reward - 1.5 / 4.0).abs() < 1e-12, "near bonus only");
             let over = ends && k >= cfg.lost_limit;
-            assert_eq!(s.end, if over { EndReason::Unescorted } else { EndReason::Running }, "step {k}");
+            assert_eq!(s.end, if over { End::Unescorted } else { End::Running }, "step {k}");
             assert_eq!(s.truncated, over);
             if over {
                 break;
@@ -242,7 +244,7 @@ fn the_search_state_key_determines_every_reward_ending_and_next_state() {
                 assert_eq!(p, s, "{name}: step from {before:?} with action {a}");
                 assert_eq!(probe.joint(), env.joint(), "{name}: next state");
                 steps += 1;
-                if s.end != EndReason::Running {
+                if s.end != End::Running {
                     ends.insert(s.end);
                     break;
                 }

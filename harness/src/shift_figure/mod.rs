@@ -94,7 +94,7 @@ pub fn follow(task: PersonFollowingConfig, seed: u64, steps: u32) -> anyhow::Res
         if s.terminated || s.truncated {
             bail!(
                 "the episode of seed {seed} ended at step {t} ({}): pick --step below {t} or another --seed",
-                obs::end::NAMES[s.end.code() as usize]
+                s.end
             );
         }
     }

@@ -107,7 +107,7 @@ fn value_tables() {
         ("flags", |b| b.obs.flags[3] |= 64),
         ("flags", |b| b.obs.flags[3] |= obs::flags::BELIEFS), // without belief_dim
         ("end", |b| b.obs.end[1] = 7),
-        ("end", |b| b.obs.end[1] = if b.obs.end[1] == 0 { obs::end::LOST } else { 0 }),
+        ("end", |b| b.obs.end[1] = if b.obs.end[1] == 0 { obs::End::Lost.code() } else { 0 }),
         ("reward", |b| b.obs.reward[4] = f32::INFINITY),
         ("reward", |b| b.obs.reward[4] = 1e5),
         ("leader_pose", |b| b.obs.leader_pose[0] = -1),
@@ -166,7 +166,7 @@ fn stream_bookkeeping() {
     // IS_FIRST at t = 0 needs nothing before it; a proper restart passes.
     b.obs.flags[0] = flags::IS_FIRST;
     b.obs.flags[1] = flags::TERMINATED;
-    b.obs.end[1] = obs::end::ESCORTED;
+    b.obs.end[1] = obs::End::Escorted.code();
     b.obs.episode[2..t1].fill(1);
     assert!(experience(&b, &limits()).is_ok());
     // An end not followed by IS_FIRST.
@@ -175,7 +175,7 @@ fn stream_bookkeeping() {
     // IS_FIRST and an end on one observation; VISIBLE without KNOWN.
     let mut b = ExperienceBatch::zeroed("r", 0, b.shape());
     b.obs.flags[t1] = flags::IS_FIRST | flags::TRUNCATED;
-    b.obs.end[t1] = obs::end::MAX_STEPS;
+    b.obs.end[t1] = obs::End::MaxSteps.code();
     assert_eq!(field_of(&b), "flags");
     b.obs.end[t1] = 0;
     b.obs.flags[t1] = flags::VISIBLE;

@@ -4,7 +4,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use gridworld::render::{RenderOptions, render_person_following, save_gif, save_png_strip};
-use gridworld::task::{EndReason, NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower};
+use gridworld::task::{NUM_ACTIONS, PersonFollowing, PersonFollowingConfig, scripted_follower};
+use obs::End;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -39,16 +40,7 @@ pub fn render_episode(
         _ => bail!("{}: the output must end in .gif or .png", out.display()),
     }
     .with_context(|| format!("writing {}", out.display()))?;
-    let end = match last.end {
-        EndReason::Escorted => "escorted the leader to the goal",
-        EndReason::Lost => "lost the leader",
-        EndReason::Unescorted => "the leader arrived alone",
-        EndReason::FollowerGoal => "follower stepped on the goal",
-        EndReason::FollowerLava => "follower stepped into lava",
-        EndReason::MaxSteps => "step limit",
-        EndReason::Running => "running",
-    };
-    Ok(format!("{} steps, return {:.2}, {end}", env.step_count(), env.episode_return()))
+    Ok(format!("{} steps, return {:.2}, {}", env.step_count(), env.episode_return(), last.end.describe()))
 }
 
 /// Mean return, escorted fraction and mean length of `episodes` episodes of one follower.
@@ -79,8 +71,8 @@ pub fn evaluate(
             if s.terminated || s.truncated {
                 ret += env.episode_return();
                 steps += env.step_count() as u64;
-                escorted += (s.end == EndReason::Escorted) as usize;
-                lost += (s.end == EndReason::Lost) as usize;
+                escorted += (s.end == End::Escorted) as usize;
+                lost += (s.end == End::Lost) as usize;
                 env.reset();
                 break;
             }

@@ -7,10 +7,10 @@ use gridworld::task::{BatchEnv, BatchObs};
 use std::cell::RefCell;
 use std::num::NonZeroUsize;
 
+use config::{Protocol, RunConfig};
 use models::belief::BeliefProvider;
 use models::cache::{BeliefCache, CacheStats};
 use models::policy::{Policy, Timing};
-use node::{Protocol, RunConfig};
 use proto::{BatchShape, EpisodeSummary, ExperienceBatch, WeightVersions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -63,7 +63,7 @@ impl ActorCore {
         let mut obs = BatchObs::new(&cfg.task, b);
         env.observe(&mut obs);
         let models = ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)?;
-        let provider = cfg.belief.provider();
+        let provider = models::belief::provider(cfg.condition);
         let epsilon = cfg.dqn.actor_epsilon(id as usize, num_actors.max(1));
         let rng = ChaCha8Rng::seed_from_u64((cfg.seed + id as u64) ^ 0xac70_0000);
         let batch = empty_batch(cfg, id, 0);
@@ -95,7 +95,7 @@ impl ActorCore {
     /// seal the batch if its last observation has them now, step, record. Returns a batch every
     /// `send_every` steps.
     pub fn step(&mut self) -> anyhow::Result<StepOutput> {
-        if self.cfg.protocol == Protocol::Frozen && !self.models.beliefs_ready(self.cfg.belief) {
+        if self.cfg.protocol == Protocol::Frozen && !self.models.beliefs_ready(self.cfg.condition) {
             return Ok(StepOutput { batch: None, timing: None, stepped: false });
         }
         let timing = self.choose_actions()?;
@@ -133,7 +133,7 @@ impl ActorCore {
     /// stored in the batch either way.
     fn choose_actions(&mut self) -> anyhow::Result<Option<Timing>> {
         let frozen = self.cfg.protocol == Protocol::Frozen;
-        let explore = !self.models.ready(self.cfg.belief) || self.models.dqn_updates == 0;
+        let explore = !self.models.ready(self.cfg.condition) || self.models.dqn_updates == 0;
         if explore && !frozen {
             for a in self.actions.iter_mut() {
                 *a = self.rng.random_range(0..4u8);

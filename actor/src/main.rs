@@ -13,7 +13,7 @@ use node::net::Join;
 struct Args {
     /// The run's config (the learner writes RUN_DIR/config.toml), overrides, belief condition.
     #[command(flatten)]
-    run: node::cli::ConfigArgs,
+    run: config::cli::ConfigArgs,
     /// This actor's id (its environments are seeded seed + id).
     #[arg(long, default_value_t = 0)]
     id: u32,
@@ -71,7 +71,7 @@ fn main() -> anyhow::Result<()> {
         credentials.as_deref(),
         &cfg.run_id,
         node::security::Role::Actor(args.id),
-        &join,
+        join.is_file(),
     )
     .with_context(|| format!("actor {}", args.id))?;
     let opts = ActorOptions {

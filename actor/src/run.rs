@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use node::RunConfig;
+use config::RunConfig;
 use node::metrics::{MetricSet, latency_buckets, return_buckets};
 use node::net::Join;
 use node::shutdown::Stop;
@@ -233,7 +233,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         actor_id: opts.id,
         pid: std::process::id(),
         num_envs: cfg.actor.num_envs as u16,
-        belief: cfg.belief.as_str().to_string(),
+        condition: cfg.condition,
         seed: cfg.seed + opts.id as u64,
     };
     let _ = stats_pub.put(proto::encode(&hello)).wait();
@@ -250,7 +250,7 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     let mut next_tick = Instant::now();
     while !stop.is_set() && (opts.max_steps == 0 || steps < opts.max_steps) {
         // weights: ask while some model has none; apply whatever arrived
-        if !core.models.ready(cfg.belief) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
+        if !core.models.ready(cfg.condition) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
             query_latest(&session, &keys, &slots, &limits, &cfg.run_id);
             last_query = Some(Instant::now());
         }

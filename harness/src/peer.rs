@@ -14,8 +14,8 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use config::RunConfig;
 use learner::run::{RunSummary, SUMMARY_FILE};
-use node::RunConfig;
 
 /// One row of the peer table.
 #[derive(Clone, Debug)]
@@ -148,7 +148,7 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     let learner = bin_dir.join("learner");
     let sets = [
         format!("run_id=\"bench-{belief}\""),
-        format!("belief=\"{belief}\""),
+        format!("condition=\"{belief}\""),
         format!("task=\"{task}\""),
         format!("learner.pretrained={:?}", pretrained.display().to_string()),
         format!("learner.max_env_steps={steps}"),
@@ -176,7 +176,7 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     let s: RunSummary = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     Ok(PeerRow {
         system: "mindbridge",
-        belief: Some(s.belief.clone()),
+        belief: Some(s.condition.to_string()),
         env_steps: s.env_steps,
         updates: s.dqn_updates,
         seconds,

@@ -9,9 +9,9 @@
 use std::path::Path;
 
 use actor::ActorCore;
+use config::RunConfig;
 use learner::core::Learner;
 use learner::records::Records;
-use node::RunConfig;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
@@ -42,7 +42,7 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
     let device = tch::Device::Cpu;
     let mut learner = Learner::new(cfg, device)?;
     learner.prepare_models(run_dir)?;
-    let mut records = Records::open(run_dir, &format!("{} - belief {} (serial)", cfg.run_id, cfg.belief))?;
+    let mut records = Records::open(run_dir, &format!("{} - belief {} (serial)", cfg.run_id, cfg.condition))?;
     let mut actors: Vec<ActorCore> = (0..num_actors.max(1) as u32)
         .map(|i| ActorCore::new(cfg, i, num_actors.max(1), device))
         .collect::<anyhow::Result<_>>()?;

@@ -1,7 +1,8 @@
 //! Atomic checkpoints and resume.
 //!
-//! Layout: `RUN/checkpoints/v00000042/{world_model,bridge,dqn}.safetensors` plus `state.json` (the
-//! counters, seed, config and git revision), and `RUN/checkpoints/LATEST` naming the newest one.
+//! Layout: `RUN/checkpoints/v<version, 8 digits>-i<iteration, 10 digits>/` (`v00000042-i0000005000/`)
+//! holding `{world_model,bridge,dqn}.safetensors` plus `state.json` (the counters, seed, config and
+//! git revision), and `RUN/checkpoints/LATEST` naming the newest one.
 //! A checkpoint is written into a temporary folder and renamed into place; LATEST is replaced
 //! atomically after that, so a crash at any moment leaves the previous checkpoint intact. The replay
 //! is not saved (it refills in seconds); optimiser moments are not saved either (documented in
@@ -13,7 +14,41 @@ use anyhow::Context;
 use models::fsio;
 use serde::{Deserialize, Serialize};
 
-use crate::core::{Counters, Learner};
+use std::collections::BTreeMap;
+
+use config::RunConfig;
+
+use crate::trainer::Trainers;
+
+/// Counters that survive a restart (the checkpoint sidecar).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Weights version last broadcast (all models share it).
+    pub version: u64,
+    /// Learner iterations done.
+    pub iterations: u64,
+    pub wm_updates: u64,
+    pub bridge_updates: u64,
+    pub dqn_updates: u64,
+    /// Tuples accepted (one per environment step).
+    pub env_steps: u64,
+    pub batches: u64,
+    pub batches_lost: u64,
+    /// Episodes actors reported finished.
+    pub episodes: u64,
+    /// Rejected batches by reason label ([`proto::RejectReason::label`]).
+    pub rejected: BTreeMap<String, u64>,
+    /// Samples drawn by the DQN (the rate limiter's state).
+    pub drawn: u64,
+    /// Tuples inserted (the rate limiter's clock).
+    pub inserted: u64,
+    /// Sequence number of the last batch accepted from each actor: saved with the rest, so that
+    /// after a resume the batches the lost learner received since its checkpoint, and those in
+    /// flight when it died, count as a gap (`batches_lost`), and sent − received = lost holds
+    /// exactly across crashes (actors keep their sequence in a ledger, `actor::ledger`).
+    #[serde(default)]
+    pub last_seq: BTreeMap<u32, u64>,
+}
 
 /// The sidecar.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -26,25 +61,33 @@ pub struct State {
     pub wall_seconds: f64,
 }
 
-/// Writes a checkpoint of `learner` under `run_dir`; keeps the newest `keep`.
-pub fn save(learner: &Learner, run_dir: &Path, wall_seconds: f64, keep: usize) -> anyhow::Result<PathBuf> {
+/// Writes a checkpoint of the models in `trainers` and `counters` under `run_dir`; keeps the newest
+/// `keep`.
+pub fn save(
+    trainers: &Trainers,
+    counters: &Counters,
+    cfg: &RunConfig,
+    run_dir: &Path,
+    wall_seconds: f64,
+    keep: usize,
+) -> anyhow::Result<PathBuf> {
     let root = run_dir.join("checkpoints");
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let name = format!("v{:08}-i{:010}", learner.counters.version, learner.counters.iterations);
+    let name = format!("v{:08}-i{:010}", counters.version, counters.iterations);
     let dir = root.join(&name);
     let tmp = root.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp)?;
     for model in proto::ModelId::ALL {
-        let (bytes, _) = learner.trainers.export(model, learner.counters.version)?;
+        let (bytes, _) = trainers.export(model, counters.version)?;
         fsio::write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
     }
     let state = State {
-        counters: learner.counters.clone(),
-        seed: learner.cfg.seed,
-        run_id: learner.cfg.run_id.clone(),
-        git_revision: node::config::git_revision(),
-        config_toml: learner.cfg.to_toml(),
+        counters: counters.clone(),
+        seed: cfg.seed,
+        run_id: cfg.run_id.clone(),
+        git_revision: node::GIT_REVISION.to_string(),
+        config_toml: cfg.to_toml(),
         wall_seconds,
     };
     fsio::write_atomic(&tmp.join("state.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
@@ -76,31 +119,26 @@ pub fn latest(run_dir: &Path) -> Option<PathBuf> {
     dir.join("state.json").exists().then_some(dir)
 }
 
-/// Loads the checkpoint in `dir` into `learner`; returns the wall seconds already spent.
-pub fn restore(learner: &mut Learner, dir: &Path) -> anyhow::Result<f64> {
+/// Loads the models of the checkpoint in `dir`, which must belong to run `run_id`, into
+/// `trainers`; returns its sidecar (the counters and the wall seconds already spent).
+pub fn restore(trainers: &mut Trainers, run_id: &str, dir: &Path) -> anyhow::Result<State> {
     let text = std::fs::read_to_string(dir.join("state.json"))
         .with_context(|| format!("reading {}", dir.join("state.json").display()))?;
     let state: State = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}", dir.join("state.json").display()))?;
-    if state.run_id != learner.cfg.run_id {
-        anyhow::bail!(
-            "checkpoint {} belongs to run {:?}, not {:?}",
-            dir.display(),
-            state.run_id,
-            learner.cfg.run_id
-        );
+    if state.run_id != run_id {
+        anyhow::bail!("checkpoint {} belongs to run {:?}, not {:?}", dir.display(), state.run_id, run_id);
     }
     for model in proto::ModelId::ALL {
         let path = dir.join(format!("{model}.safetensors"));
-        learner.trainers.load(model, &path).with_context(|| format!("loading {}", path.display()))?;
+        trainers.load(model, &path).with_context(|| format!("loading {}", path.display()))?;
     }
-    learner.restore(state.counters, state.wall_seconds);
-    Ok(state.wall_seconds)
+    Ok(state)
 }
 
 /// Loads every checkpoint under `run_dir` into one learner (as a resume would), printing version
 /// and counters of each; an error names every one that did not load.
-pub fn check_all(cfg: &node::RunConfig, run_dir: &Path) -> anyhow::Result<()> {
+pub fn check_all(cfg: &config::RunConfig, run_dir: &Path) -> anyhow::Result<()> {
     let root = run_dir.join("checkpoints");
     let mut names: Vec<String> = std::fs::read_dir(&root)
         .with_context(|| format!("reading {}", root.display()))?
@@ -112,12 +150,11 @@ pub fn check_all(cfg: &node::RunConfig, run_dir: &Path) -> anyhow::Result<()> {
     if names.is_empty() {
         anyhow::bail!("no checkpoints in {}", root.display());
     }
-    let mut learner = Learner::new(cfg, tch::Device::Cpu)?;
+    let mut trainers = Trainers::new(cfg, tch::Device::Cpu)?;
     let mut failed = Vec::new();
     for name in &names {
-        match restore(&mut learner, &root.join(name)) {
-            Ok(wall) => {
-                let c = &learner.counters;
+        match restore(&mut trainers, &cfg.run_id, &root.join(name)) {
+            Ok(State { counters: c, wall_seconds: wall, .. }) => {
                 println!(
                     "ok   {name}: version {} env steps {} batches {} lost {} dqn updates {} wall {wall:.0} s",
                     c.version, c.env_steps, c.batches, c.batches_lost, c.dqn_updates
@@ -138,65 +175,4 @@ pub fn check_all(cfg: &node::RunConfig, run_dir: &Path) -> anyhow::Result<()> {
     }
     println!("all {} checkpoints load; LATEST = {}", names.len(), latest.trim());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn small() -> node::RunConfig {
-        node::RunConfig::load(
-            None,
-            &["world_model.hidden=32".into(), "bridge.hidden=16".into(), "dqn.hidden=[16]".into()],
-        )
-        .unwrap()
-    }
-
-    #[test]
-    fn save_then_restore_gives_the_same_weights_and_counters() {
-        let cfg = small();
-        let dir = std::env::temp_dir().join(format!("mb-ckpt-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let mut a = Learner::new(&cfg, tch::Device::Cpu).unwrap();
-        a.counters.version = 7;
-        a.counters.env_steps = 1234;
-        a.counters.rejected.insert("malformed".into(), 2);
-        for k in 0..5 {
-            a.counters.iterations = k;
-            save(&a, &dir, 1.5, 3).unwrap();
-        }
-        // only the newest 3 are kept, and LATEST names the newest
-        let kept = std::fs::read_dir(dir.join("checkpoints"))
-            .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('v'));
-        assert_eq!(kept.count(), 3);
-        let latest = latest(&dir).unwrap();
-        assert!(latest.ends_with("v00000007-i0000000004"), "{}", latest.display());
-
-        tch::manual_seed(99); // a different initialisation
-        let mut b = Learner::new(&cfg, tch::Device::Cpu).unwrap();
-        assert_eq!(restore(&mut b, &latest).unwrap(), 1.5);
-        assert_eq!(b.counters, a.counters);
-        for model in proto::ModelId::ALL {
-            let (x, _) = a.trainers.export(model, 7).unwrap();
-            let (y, _) = b.trainers.export(model, 7).unwrap();
-            let (px, py) = (
-                safetensors::SafeTensors::deserialize(&x).unwrap(),
-                safetensors::SafeTensors::deserialize(&y).unwrap(),
-            );
-            for (name, t) in px.tensors() {
-                assert_eq!(
-                    t.data(),
-                    py.tensor(&name).unwrap().data(),
-                    "{model}/{name} differs after restore"
-                );
-            }
-        }
-        // another run's checkpoint is refused
-        let mut other = small();
-        other.run_id = "other".into();
-        let mut c = Learner::new(&other, tch::Device::Cpu).unwrap();
-        assert!(restore(&mut c, &latest).unwrap_err().to_string().contains("belongs to run"));
-        let _ = std::fs::remove_dir_all(&dir);
-    }
 }

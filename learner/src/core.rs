@@ -5,53 +5,21 @@
 //! (episode counting, greedy evaluations, checkpoints and their retention, curve refreshes), so
 //! that the two drivers cannot drift apart.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use node::{Protocol, RunConfig};
+use config::{Protocol, RunConfig};
 use proto::{EpisodeSummary, ExperienceBatch, ExperienceView, ModelId, PerModel, Reject, WeightsMessage};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use tch::Device;
 
-use crate::checkpoint;
+use crate::checkpoint::{self, Counters};
 use crate::eval::{EvalResult, evaluate};
 use crate::metrics::LearnerMetrics;
 use crate::records::Records;
 use crate::replay::{RateLimiter, Replay};
 use crate::trainer::Trainers;
-
-/// Counters that survive a restart (the checkpoint sidecar).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Counters {
-    /// Weights version last broadcast (all models share it).
-    pub version: u64,
-    /// Learner iterations done.
-    pub iterations: u64,
-    pub wm_updates: u64,
-    pub bridge_updates: u64,
-    pub dqn_updates: u64,
-    /// Tuples accepted (one per environment step).
-    pub env_steps: u64,
-    pub batches: u64,
-    pub batches_lost: u64,
-    /// Episodes actors reported finished.
-    pub episodes: u64,
-    /// Rejected batches by reason label ([`proto::RejectReason::label`]).
-    pub rejected: BTreeMap<String, u64>,
-    /// Samples drawn by the DQN (the rate limiter's state).
-    pub drawn: u64,
-    /// Tuples inserted (the rate limiter's clock).
-    pub inserted: u64,
-    /// Sequence number of the last batch accepted from each actor: saved with the rest, so that
-    /// after a resume the batches the lost learner received since its checkpoint, and those in
-    /// flight when it died, count as a gap (`batches_lost`), and sent − received = lost holds
-    /// exactly across crashes (actors keep their sequence in a ledger, `actor::ledger`).
-    #[serde(default)]
-    pub last_seq: BTreeMap<u32, u64>,
-}
 
 /// The learner.
 pub struct Learner {
@@ -382,7 +350,14 @@ impl Learner {
     /// A checkpoint under `run_dir`, keeping the newest `learner.checkpoints_kept`.
     pub fn checkpoint(&mut self, run_dir: &Path, wall_s: f64) -> anyhow::Result<PathBuf> {
         self.schedule.checkpoint_s = wall_s;
-        checkpoint::save(self, run_dir, wall_s, self.cfg.learner.checkpoints_kept)
+        checkpoint::save(
+            &self.trainers,
+            &self.counters,
+            &self.cfg,
+            run_dir,
+            wall_s,
+            self.cfg.learner.checkpoints_kept,
+        )
     }
 
     /// Does whatever the schedule says is due at wall time `wall_s` (seconds of the whole run,
@@ -433,6 +408,14 @@ impl Learner {
             && self.counters.iterations >= self.schedule.eval_iteration + gap
     }
 
+    /// Resumes from the checkpoint in `dir` (its weights and counters); returns the wall seconds
+    /// the run had already spent.
+    pub fn resume(&mut self, dir: &std::path::Path) -> anyhow::Result<f64> {
+        let state = checkpoint::restore(&mut self.trainers, &self.cfg.run_id, dir)?;
+        self.restore(state.counters, state.wall_seconds);
+        Ok(state.wall_seconds)
+    }
+
     /// Restores counters from a checkpoint sidecar written at wall time `wall_s`.
     pub fn restore(&mut self, counters: Counters, wall_s: f64) {
         self.limiter.drawn = counters.drawn;
@@ -459,5 +442,66 @@ impl Learner {
             }
         }
         self.counters = counters;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_models() -> config::RunConfig {
+        config::RunConfig::load(
+            None,
+            &["world_model.hidden=32".into(), "bridge.hidden=16".into(), "dqn.hidden=[16]".into()],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn save_then_restore_gives_the_same_weights_and_counters() {
+        let cfg = small_models();
+        let dir = std::env::temp_dir().join(format!("mb-ckpt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut a = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        a.counters.version = 7;
+        a.counters.env_steps = 1234;
+        a.counters.rejected.insert("malformed".into(), 2);
+        for k in 0..5 {
+            a.counters.iterations = k;
+            checkpoint::save(&a.trainers, &a.counters, &a.cfg, &dir, 1.5, 3).unwrap();
+        }
+        // only the newest 3 are kept, and LATEST names the newest
+        let kept = std::fs::read_dir(dir.join("checkpoints"))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('v'));
+        assert_eq!(kept.count(), 3);
+        let latest = checkpoint::latest(&dir).unwrap();
+        assert!(latest.ends_with("v00000007-i0000000004"), "{}", latest.display());
+
+        tch::manual_seed(99); // a different initialisation
+        let mut b = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        assert_eq!(b.resume(&latest).unwrap(), 1.5);
+        assert_eq!(b.counters, a.counters);
+        for model in proto::ModelId::ALL {
+            let (x, _) = a.trainers.export(model, 7).unwrap();
+            let (y, _) = b.trainers.export(model, 7).unwrap();
+            let (px, py) = (
+                safetensors::SafeTensors::deserialize(&x).unwrap(),
+                safetensors::SafeTensors::deserialize(&y).unwrap(),
+            );
+            for (name, t) in px.tensors() {
+                assert_eq!(
+                    t.data(),
+                    py.tensor(&name).unwrap().data(),
+                    "{model}/{name} differs after restore"
+                );
+            }
+        }
+        // another run's checkpoint is refused
+        let mut other = small_models();
+        other.run_id = "other".into();
+        let mut c = Learner::new(&other, tch::Device::Cpu).unwrap();
+        assert!(c.resume(&latest).unwrap_err().to_string().contains("belongs to run"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

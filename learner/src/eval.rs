@@ -20,7 +20,7 @@ pub struct EvalResult {
 
 /// Runs `episodes` greedy episodes with the policy of `trainers` (`models::policy`, as actors
 /// act, without exploration; through the evaluation's cache of perspective shifts).
-pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
+pub fn evaluate(trainers: &Trainers, cfg: &config::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
     let n = episodes.max(1);
     let mut env = BatchEnv::with_split(cfg.task, n, cfg.learner.eval_seed, Split::Eval)?;
     let mut obs = BatchObs::new(&cfg.task, n);

@@ -5,15 +5,15 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
+use config::RunConfig;
 use learner::run::{LearnerOptions, run};
-use node::RunConfig;
 use node::net::Join;
 
 #[derive(Parser, Debug)]
 #[command(about = "mindbridge learner: trains world model, bridge and DQN from actors' experience")]
 struct Args {
     #[command(flatten)]
-    run: node::cli::ConfigArgs,
+    run: config::cli::ConfigArgs,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -100,7 +100,7 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
         credentials.as_deref(),
         &cfg.run_id,
         node::security::Role::Learner,
-        &join,
+        join.is_file(),
     )?;
     let session = node::net::open(&join, &security)?;
     let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;

@@ -12,8 +12,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use config::RunConfig;
 use models::pretrain::{PretrainConfig, run};
-use node::RunConfig;
 use tch::Device;
 
 /// The two files a pre-trained folder holds.

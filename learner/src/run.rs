@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use node::RunConfig;
+use config::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
 use proto::{ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel};
@@ -76,7 +76,7 @@ fn security(
                 opts.credentials.as_deref(),
                 &cfg.run_id,
                 security::Role::Learner,
-                join,
+                join.is_file(),
             )?;
             let flags = match &opts.credentials {
                 Some(file) => vec!["--credentials".into(), file.display().to_string()],
@@ -94,7 +94,7 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     let path = run_dir.join("config.toml");
     let text = format!(
         "# mindbridge run config, git revision {}\n# every key is documented in node/src/config.rs\n{}",
-        node::config::git_revision(),
+        node::GIT_REVISION.to_string(),
         cfg.to_toml()
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
@@ -123,7 +123,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let phase1_s = started.elapsed().as_secs_f64();
     let mut wall_before = 0.0;
     if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
-        wall_before = checkpoint::restore(&mut learner, &dir)?;
+        wall_before = learner.resume(&dir)?;
         tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
             env_steps = learner.counters.env_steps, "resumed");
     } else {
@@ -133,7 +133,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
         }
     }
-    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.belief))?;
+    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.condition))?;
 
     let stop = Stop::new();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
@@ -293,8 +293,8 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                         learner.record_episode(&mut records, wall(t0), actor_id, e)?;
                     }
                 }
-                Ok(ActorReport::Hello { actor_id, pid, belief, .. }) => {
-                    tracing::info!(actor = actor_id, pid, belief = %belief, "actor joined");
+                Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
+                    tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");
                     // a new actor starts held: tell it the limiter's state now, not at the next
                     // 2-s repeat (which cost every run ~2 s of idle start-up)
                     pace_now = true;
@@ -589,7 +589,7 @@ impl Default for StageClock {
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct RunSummary {
     pub reason: String,
-    pub belief: String,
+    pub condition: proto::Condition,
     pub env_steps: u64,
     pub episodes: usize,
     pub dqn_updates: u64,
@@ -618,7 +618,7 @@ impl RunSummary {
         let c = &learner.counters;
         RunSummary {
             reason: reason.to_string(),
-            belief: learner.cfg.belief.to_string(),
+            condition: learner.cfg.condition,
             env_steps: c.env_steps,
             episodes,
             dqn_updates: c.dqn_updates,

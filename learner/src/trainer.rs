@@ -15,6 +15,7 @@ use models::belief::{BeliefProvider, Models};
 use std::cell::RefCell;
 use std::num::NonZeroUsize;
 
+use config::{Protocol, RunConfig};
 use models::bridge::{BridgeStats, BridgeTrainer};
 use models::cache::BeliefCache;
 use models::dqn::{Dqn, DqnBatch, DqnStats};
@@ -22,7 +23,6 @@ use models::policy::{Policy, stored_dqn_input};
 use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
 use models::world_model::{WorldModelStats, WorldModelTrainer};
-use node::{Protocol, RunConfig};
 use obs::{Observations, Pairs};
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
@@ -48,7 +48,7 @@ impl Trainers {
             wm: WorldModelTrainer::new(&cfg.world_model, device)?,
             bridge: BridgeTrainer::new(&cfg.bridge, device)?,
             dqn: Dqn::new(cfg.dqn.clone(), device)?,
-            provider: cfg.belief.provider(),
+            provider: models::belief::provider(cfg.condition),
             eval_cache: NonZeroUsize::new(cfg.learner.eval_cache).map(|c| RefCell::new(BeliefCache::new(c))),
             cfg: cfg.clone(),
             device,

@@ -9,80 +9,20 @@
 //! The exact bridge is no provider: it needs the unknown b_n. It teaches the amortized bridge and
 //! is its latency anchor.
 
-use proto::ModelId;
-use serde::{Deserialize, Serialize};
+pub use proto::Condition;
 use tch::{Kind, Tensor};
 
 use crate::bridge::{AmortizedBridge, perspective_shift, reference_rollout};
 use crate::tensors::ObsTensors;
 use crate::world_model::WorldModel;
 
-/// The belief condition of a run (SPEC §4): which estimate b̂ of the leader's belief the policy
-/// gets. In configs and on the command line: `sb`, `perfect`, `none`, `reference`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Condition {
-    /// The amortized Schrödinger bridge Φ_SB (ours).
-    Sb,
-    /// q(s | leader view): privileged, the upper baseline.
-    Perfect,
-    /// Uniform: no perspective-taking.
-    #[serde(rename = "none")]
-    NoBelief,
-    /// The reference rollout b_n: the local model without the bridge.
-    Reference,
-}
-
-impl Condition {
-    /// Every condition.
-    pub const ALL: [Condition; 4] =
-        [Condition::Sb, Condition::Perfect, Condition::NoBelief, Condition::Reference];
-
-    /// The condition's name (`sb`, `perfect`, `none`, `reference`).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Condition::Sb => "sb",
-            Condition::Perfect => "perfect",
-            Condition::NoBelief => "none",
-            Condition::Reference => "reference",
-        }
-    }
-
-    /// Whether acting under this condition needs `model`'s weights: the world model (b_0 is in
-    /// every policy input) and the DQN always, the bridge only for `sb`.
-    pub fn needs(self, model: ModelId) -> bool {
-        match model {
-            ModelId::WorldModel | ModelId::Dqn => true,
-            ModelId::Bridge => self == Condition::Sb,
-        }
-    }
-
-    /// The condition's belief provider.
-    pub fn provider(self) -> Box<dyn BeliefProvider> {
-        match self {
-            Condition::Sb => Box::new(Sb),
-            Condition::Perfect => Box::new(Perfect),
-            Condition::NoBelief => Box::new(NoBelief),
-            Condition::Reference => Box::new(Reference),
-        }
-    }
-}
-
-impl std::fmt::Display for Condition {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// A condition name that is none of the four.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error("unknown belief condition {0:?}: use sb, perfect, none or reference")]
-pub struct UnknownCondition(pub String);
-
-impl std::str::FromStr for Condition {
-    type Err = UnknownCondition;
-    fn from_str(s: &str) -> Result<Condition, UnknownCondition> {
-        Condition::ALL.into_iter().find(|c| c.as_str() == s).ok_or_else(|| UnknownCondition(s.to_string()))
+/// The condition's belief provider.
+pub fn provider(condition: Condition) -> Box<dyn BeliefProvider> {
+    match condition {
+        Condition::Sb => Box::new(Sb),
+        Condition::Perfect => Box::new(Perfect),
+        Condition::NoBelief => Box::new(NoBelief),
+        Condition::Reference => Box::new(Reference),
     }
 }
 
@@ -212,7 +152,7 @@ mod tests {
     fn conditions_by_name() {
         for c in Condition::ALL {
             assert_eq!(c.as_str().parse::<Condition>(), Ok(c));
-            assert_eq!(c.provider().condition(), c);
+            assert_eq!(provider(c).condition(), c);
             let toml = toml::to_string(&[("c", c)].into_iter().collect::<std::collections::BTreeMap<_, _>>())
                 .unwrap();
             assert_eq!(toml.trim(), format!("c = \"{c}\""));
@@ -225,8 +165,15 @@ mod tests {
                 assert!(msg.contains(c.as_str()), "the message should list {c}: {msg}");
             }
         }
-        assert!(Condition::Sb.needs(ModelId::Bridge) && !Condition::Reference.needs(ModelId::Bridge));
-        assert!(Condition::ALL.iter().all(|c| c.needs(ModelId::WorldModel) && c.needs(ModelId::Dqn)));
+        assert!(
+            Condition::Sb.needs(proto::ModelId::Bridge)
+                && !Condition::Reference.needs(proto::ModelId::Bridge)
+        );
+        assert!(
+            Condition::ALL
+                .iter()
+                .all(|c| c.needs(proto::ModelId::WorldModel) && c.needs(proto::ModelId::Dqn))
+        );
     }
 
     #[test]
@@ -238,7 +185,7 @@ mod tests {
         let d = data(6, 11);
         let x = &d;
         let models = Models { world_model: &wm.model, bridge: Some(&br.bridge) };
-        let est = |c: Condition| c.provider().estimate(&models, x).unwrap();
+        let est = |c: Condition| provider(c).estimate(&models, x).unwrap();
 
         let none = est(Condition::NoBelief);
         assert_beliefs(&none, 6, "none");
@@ -267,7 +214,7 @@ mod tests {
         assert_eq!(Sb.estimate(&no_bridge, x).unwrap_err(), ProviderError::NeedsBridge);
         // only `perfect` reads the leader view
         for c in [Condition::Sb, Condition::NoBelief, Condition::Reference] {
-            let got = c.provider().estimate(&models, &no_leader).unwrap();
+            let got = provider(c).estimate(&models, &no_leader).unwrap();
             assert!(got.equal(&est(c)), "{c} changed without the leader view");
         }
         assert!(!Perfect.estimate(&models, &no_leader).unwrap().equal(&perfect));

@@ -16,66 +16,7 @@ use crate::entmax::entmax;
 use crate::sinkhorn::{self, gauge_fixed, path_kl};
 use crate::tensors::{ObsTensors, POSE_DIM};
 use crate::world_model::WorldModel;
-
-/// Every bridge hyperparameter, with its default.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BridgeConfig {
-    /// State factors N and classes K (must match the world model: 8, 8).
-    pub n: i64,
-    pub k: i64,
-    /// Horizon n of the planned action sequence (8, the local planner's H).
-    pub horizon: i64,
-    /// Follower actions (4).
-    pub num_actions: i64,
-    /// GRU width per direction (64) and attention width (64).
-    pub hidden: i64,
-    pub attn_dim: i64,
-    /// α of the attention over time (1.5).
-    pub alpha: f64,
-    /// λ, the weight of the path KL (0.05).
-    pub path_weight: f64,
-    /// Weight of the distillation to the exact bridge's gauge-fixed log-potentials (0.05).
-    pub distill_weight: f64,
-    /// Exact-bridge tolerance and iteration cap for the distillation targets (1e-4, 100).
-    pub exact_tol: f64,
-    pub exact_max_iter: usize,
-    /// Solve the exact bridge (the distillation teacher) on every this many updates (4; 1: every
-    /// update). The updates in between train on the endpoint and path KLs alone.
-    pub teacher_every: usize,
-    /// Adam learning rate (1e-3).
-    pub lr: f64,
-}
-
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        BridgeConfig {
-            n: 8,
-            k: 8,
-            horizon: 8,
-            num_actions: 4,
-            hidden: 64,
-            attn_dim: 64,
-            alpha: 1.5,
-            path_weight: 0.05,
-            distill_weight: 0.05,
-            exact_tol: 1e-4,
-            exact_max_iter: 100,
-            teacher_every: 4,
-            lr: 1e-3,
-        }
-    }
-}
-
-impl BridgeConfig {
-    /// The architecture string hashed into weight files.
-    pub fn arch(&self) -> String {
-        format!(
-            "bridge v1 N={} K={} H={} A={} hidden={} attn={} alpha={} pose={}",
-            self.n, self.k, self.horizon, self.num_actions, self.hidden, self.attn_dim, self.alpha, POSE_DIM
-        )
-    }
-}
+pub use config::BridgeConfig;
 
 /// What the bridge reads and tilts: the reference rollout of one batch.
 pub struct Rollout {

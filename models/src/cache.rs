@@ -158,7 +158,7 @@ fn key(obs: &Observations, i: usize) -> Box<[u8]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::belief::{Condition, Models};
+    use crate::belief::{Condition, Models, provider};
     use crate::bridge::{BridgeConfig, BridgeTrainer};
     use crate::world_model::{WorldModelConfig, WorldModelTrainer};
     use gridworld::task::{BatchEnv, BatchObs, PersonFollowingConfig};
@@ -189,7 +189,7 @@ mod tests {
         let both = first.concat(&first); // rows 6..12 repeat rows 0..6
         let x = ObsTensors::new(&both, Device::Cpu);
         for c in [Condition::Sb, Condition::Reference] {
-            let provider = c.provider();
+            let provider = provider(c);
             let direct = provider.estimate(&models, &x).unwrap();
             let mut cache = BeliefCache::new(NonZeroUsize::new(64).unwrap());
             cache.sync(1, 1);
@@ -215,7 +215,7 @@ mod tests {
             assert!(cache.is_empty() && cache.stats.clears == 1, "{c}");
         }
         // providers that are cheap or read the leader's view go straight through
-        let perfect = Condition::Perfect.provider();
+        let perfect = provider(Condition::Perfect);
         let mut cache = BeliefCache::new(NonZeroUsize::new(64).unwrap());
         let got = cache.estimate(&*perfect, &models, &both, &x).unwrap();
         assert!(got.equal(&perfect.estimate(&models, &x).unwrap()) && cache.is_empty());
@@ -231,7 +231,7 @@ mod tests {
         let obs = observations(16, 2);
         let x = ObsTensors::new(&obs, Device::Cpu);
         let mut cache = BeliefCache::new(NonZeroUsize::new(4).unwrap());
-        let got = cache.estimate(&*Condition::Reference.provider(), &models, &obs, &x).unwrap();
+        let got = cache.estimate(&*provider(Condition::Reference), &models, &obs, &x).unwrap();
         assert_eq!(got.size(), vec![16, 8, 8]);
         assert_eq!(cache.len(), 4);
     }

@@ -15,88 +15,11 @@
 //! The features, the action choice and the exploration schedule live in [`crate::policy`].
 
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 
 use crate::flat_mlp::{FlatAdam, FlatParams};
+pub use config::DqnConfig;
 use tch::{Device, Kind, Reduction, Tensor};
-
-/// Every DQN hyperparameter, with its default (SPEC §5).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Feature size D of the input: [`crate::policy::feature_dim`] of the belief and `pose_features`
-    /// ([`DqnConfig::input_dim_for`]), 128 for the default N = K = 8 belief (136 with the ablation). The run
-    /// config derives it from the world model and `pose_features` unless a file or an override sets it.
-    pub input_dim: usize,
-    /// Ablation (SPEC §5, amended 2026-12-19): append the leader's observable pose features
-    /// ([`crate::tensors::pose_features`], 8 columns) to [b_0 | b̂]. Off: the paper's input, the beliefs only.
-    pub pose_features: bool,
-    /// Number of actions A the Q-network scores (the follower's action set).
-    pub n_actions: usize,
-    /// Hidden layer widths of the MLP, each followed by ReLU (SPEC §5: 2×256).
-    pub hidden: Vec<usize>,
-    /// Discount γ per environment step (0.9, as the predecessor); n-step batches pass γ^n themselves.
-    pub gamma: f64,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Huber loss threshold δ: quadratic inside |TD| ≤ δ, linear outside.
-    pub huber_delta: f64,
-    /// Hard target update period, in updates: Q_target ← Q_online after every this many `train_step`s (0 acts as 1).
-    /// Used when `target_tau` is 0.
-    pub target_period: u64,
-    /// Polyak averaging of the target after every update, Q_target ← τ·Q_online + (1 − τ)·Q_target
-    /// (0 = off: hard updates every `target_period`).
-    pub target_tau: f64,
-    /// The networks learn Q in units of `reward_scale` × reward: TD errors of the +100 escort bonus
-    /// then fall inside the Huber loss's quadratic zone. Greedy actions do not depend on it; the
-    /// reported `mean_q` is converted back to reward units.
-    pub reward_scale: f64,
-    /// Global L2 norm the gradients are clipped to before each Adam step.
-    pub grad_clip_norm: f64,
-    /// Ape-X base exploration rate ε (actor 0 uses ε itself).
-    pub explore_eps: f64,
-    /// Ape-X exponent spread α: the last actor uses ε^{1+α}.
-    pub explore_alpha: f64,
-}
-
-impl Default for DqnConfig {
-    fn default() -> Self {
-        Self {
-            input_dim: crate::policy::feature_dim(8, 8, false),
-            pose_features: false,
-            n_actions: 4,
-            hidden: vec![256, 256],
-            gamma: 0.9,
-            lr: 1e-3,
-            huber_delta: 1.0,
-            target_period: 500,
-            target_tau: 0.0,
-            reward_scale: 1.0,
-            grad_clip_norm: 10.0,
-            explore_eps: 0.4,
-            explore_alpha: 7.0,
-        }
-    }
-}
-
-impl DqnConfig {
-    /// The ε of actor `i` out of `num_actors` under this config's Ape-X schedule.
-    pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
-        crate::policy::apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
-    }
-
-    /// The input width D this config needs for an (N, K) belief ([`crate::policy::feature_dim`] under
-    /// `pose_features`): what `input_dim` must be.
-    pub fn input_dim_for(&self, n: usize, k: usize) -> usize {
-        crate::policy::feature_dim(n, k, self.pose_features)
-    }
-
-    /// The architecture string hashed into weight files.
-    pub fn arch(&self) -> String {
-        format!("dqn v1 D={} A={} hidden={:?}", self.input_dim, self.n_actions, self.hidden)
-    }
-}
 
 /// The Q-network: an MLP with ReLU between layers, scoring every action at once.
 #[derive(Debug)]

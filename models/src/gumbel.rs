@@ -1,6 +1,7 @@
 //! Gumbel-softmax relaxation of categorical samples (Jang et al. 2017; Maddison et al. 2017) and
 //! the temperature schedule the world model anneals with (SPEC §3).
 
+pub use config::TemperatureSchedule;
 use tch::{Kind, Tensor};
 
 /// A relaxed sample of `softmax(logits)` along `dim`: `softmax((logits + g) / tau)` with Gumbel
@@ -24,31 +25,6 @@ pub fn straight_through(probs: &Tensor, dim: i64) -> Tensor {
 pub fn one_hot_argmax(x: &Tensor, dim: i64) -> Tensor {
     let idx = x.argmax(dim, true);
     x.zeros_like().scatter_value(dim, &idx, 1.0).detach()
-}
-
-/// Exponential temperature annealing: `max(end, start · exp(−rate · step))`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TemperatureSchedule {
-    /// Temperature at step 0 (1.0).
-    pub start: f64,
-    /// Floor (0.5).
-    pub end: f64,
-    /// Decay per training step (3e-4: the floor is reached after about 2,300 updates).
-    pub rate: f64,
-}
-
-impl Default for TemperatureSchedule {
-    fn default() -> Self {
-        TemperatureSchedule { start: 1.0, end: 0.5, rate: 3e-4 }
-    }
-}
-
-impl TemperatureSchedule {
-    /// The temperature at training step `step`.
-    pub fn at(&self, step: u64) -> f64 {
-        (self.start * (-self.rate * step as f64).exp()).max(self.end)
-    }
 }
 
 /// Mean KL of per-factor categoricals `p` (probabilities) to the uniform distribution over the last

@@ -18,13 +18,13 @@ pub mod diagnostics;
 pub mod dqn;
 pub mod entmax;
 pub mod flat_mlp;
-pub mod fsio;
+/// Atomic file replacement lives in its own crate (the node writes credentials with it too).
+pub use ::fsio;
 pub mod gumbel;
 pub mod policy;
 pub mod pretrain;
 pub mod progress;
 pub mod rollouts;
-pub mod settings;
 pub mod sinkhorn;
 pub mod tensors;
 pub mod weights;

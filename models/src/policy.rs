@@ -23,7 +23,8 @@ use tch::{Device, Kind, Tensor};
 use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::cache::BeliefCache;
 use crate::dqn::Dqn;
-use crate::tensors::{self, ObsTensors, POSE_DIM, pose_row};
+use crate::tensors::{self, ObsTensors, pose_row};
+pub use config::{apex_epsilon, belief_dim, feature_dim, pose_dim};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
 /// and the time the perspective shift (the provider's estimate) took. With a `cache` (valid for
@@ -191,32 +192,6 @@ impl Policy<'_> {
     }
 }
 
-/// Width of the [`beliefs`] part of a row for an (N, K) belief: 2·N·K.
-pub fn belief_dim(n: usize, k: usize) -> usize {
-    2 * n * k
-}
-
-/// Columns the pose ablation appends after the beliefs: [`POSE_DIM`] with `pose_features`, else 0.
-pub fn pose_dim(pose_features: bool) -> usize {
-    if pose_features { POSE_DIM as usize } else { 0 }
-}
-
-/// Width D of the [`dqn_input`] row for an (N, K) belief (SPEC §5): 2·N·K, the paper's
-/// [b_0 | b̂]; 2·N·K + 8 with the `pose_features` ablation. The one rule every input width
-/// follows ([`crate::dqn::DqnConfig::input_dim_for`], the run config's check).
-pub fn feature_dim(n: usize, k: usize, pose_features: bool) -> usize {
-    belief_dim(n, k) + pose_dim(pose_features)
-}
-
-/// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
-/// (SPEC §5; defaults ε = 0.4, α = 7 in [`DqnConfig`]).
-pub fn apex_epsilon(i: usize, num_actors: usize, eps: f64, alpha: f64) -> f64 {
-    if num_actors <= 1 {
-        return eps;
-    }
-    eps.powf(1.0 + alpha * i as f64 / (num_actors - 1) as f64)
-}
-
 /// ε-greedy: each greedy action is replaced, with probability ε, by one drawn uniformly from 0..A
 /// (which may be the greedy one again).
 pub fn epsilon_greedy<R: Rng + ?Sized>(
@@ -306,7 +281,7 @@ mod tests {
         let f = dqn_input(&b, &obs, true);
         assert_eq!(f.size(), vec![2, feature_dim(3, 2, true) as i64]);
         assert!(f.narrow(1, 0, 12).equal(&b), "the beliefs first");
-        assert!(f.narrow(1, 12, POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
+        assert!(f.narrow(1, 12, config::POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
         let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
         #[rustfmt::skip]
         assert_eq!(rows[0][12..], [
@@ -359,7 +334,7 @@ mod tests {
         let r =
             crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 40, 3, 0.5);
         let obs = r.data.s.gather(&(0..40).collect::<Vec<_>>());
-        let provider = crate::belief::Condition::Reference.provider();
+        let provider = crate::belief::provider(crate::belief::Condition::Reference);
         for pose in [false, true] {
             let cfg = DqnConfig { pose_features: pose, ..DqnConfig::default() };
             let cfg = DqnConfig { input_dim: cfg.input_dim_for(8, 8), ..cfg };

@@ -18,53 +18,7 @@ use crate::diagnostics::{self, ChainReport};
 use crate::progress::Progress;
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
-
-/// How much data and training: `models pretrain`'s flags, and the `[pretrain]` section of a run
-/// config (phase 1 of the frozen protocol in the learner).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PretrainSizes {
-    /// Training and held-out exploration tuples (40 000 and 8 000).
-    pub tuples: usize,
-    pub held_out: usize,
-    /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
-    pub expert_frac: f64,
-    /// World-model updates (5 000) of `batch` tuples (256): as many tuples seen as the earlier
-    /// 20 000 of 64, at about 2.3× the tuples per second (docs/DECISIONS.md 101).
-    pub wm_steps: usize,
-    pub batch: usize,
-    /// Bridge updates (600) of `bridge_batch` tuples (64).
-    pub bridge_steps: usize,
-    pub bridge_batch: usize,
-    /// libtorch intra-op threads while phase 1 runs (0: one per core). Phase 1 runs before any
-    /// local actor starts, so it may use every core; the learner restores its own count after.
-    pub threads: usize,
-}
-
-impl Default for PretrainSizes {
-    fn default() -> Self {
-        PretrainSizes {
-            tuples: 40_000,
-            held_out: 8_000,
-            expert_frac: 0.5,
-            wm_steps: 5_000,
-            bridge_steps: 600,
-            batch: 256,
-            bridge_batch: 64,
-            threads: 0,
-        }
-    }
-}
-
-impl PretrainSizes {
-    /// `threads`, with 0 resolved to the number of cores.
-    pub fn resolved_threads(&self) -> usize {
-        match self.threads {
-            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-            n => n,
-        }
-    }
-}
+pub use config::PretrainSizes;
 
 /// What to run.
 #[derive(Clone, Debug)]

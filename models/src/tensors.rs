@@ -6,8 +6,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::world_model::ObsBatch;
 
-/// Width of the relative-pose features (see [`pose_features`]).
-pub const POSE_DIM: i64 = 8;
+pub use config::POSE_DIM;
 
 /// A batch of observations as tensors on one device.
 pub struct ObsTensors {

@@ -28,6 +28,13 @@ pub enum Join {
     File(String),
 }
 
+impl Join {
+    /// Whether the session is configured from a Zenoh config file (which may set its own login).
+    pub fn is_file(&self) -> bool {
+        matches!(self, Join::File(_))
+    }
+}
+
 /// The Zenoh config for `join`, secured by `security`.
 pub fn zenoh_config(join: &Join, security: &Security) -> anyhow::Result<Config> {
     let json = |v: &[String]| serde_json_list(v);

@@ -10,7 +10,8 @@
 //! * [`keys`]: the Zenoh key expressions under `mindbridge/<run>/`.
 //! * [`sample`]: valid example messages for tests and benchmarks.
 
-//! * [`model`]: [`ModelId`], the identity of each model whose weights travel.
+//! * [`model`]: [`ModelId`], the identity of each model whose weights travel, and [`Condition`],
+//!   the belief condition a run acts under.
 //! * [`limits`]: [`Limits`], the bounds a receiver applies.
 //!
 //! Module dependencies run one way: `reject`, `limits`, `model` → `keys` → `messages` →
@@ -35,12 +36,13 @@ pub use messages::{
     ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, ExperienceView,
     WeightVersions, WeightsMessage,
 };
-pub use model::{ModelId, PerModel};
+pub use model::{Condition, ModelId, PerModel, UnknownCondition};
 pub use obs::{Observations, ObservationsView, RelativePose, flags};
 pub use reject::{Reject, RejectReason};
 
 /// Version of the wire schema. Bump it on any change to a message's fields, their order or types;
 /// receivers reject every other version ([`Reject::WrongSchema`]). 2: `WeightsMessage::model` is a
 /// [`ModelId`] variant index instead of a string. 3: observations carry an `end` code column and
-/// optional per-row beliefs (`belief_dim`, `belief`).
-pub const SCHEMA_VERSION: u16 = 3;
+/// optional per-row beliefs (`belief_dim`, `belief`). 4: an actor's `Hello` carries its
+/// [`Condition`] typed (a variant index) instead of a free label.
+pub const SCHEMA_VERSION: u16 = 4;

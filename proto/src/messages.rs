@@ -263,8 +263,8 @@ pub enum ActorReport {
         pid: u32,
         /// Number of environment streams it steps, 1..=limits.max_envs.
         num_envs: u16,
-        /// Name of the belief provider it acts with (a short label).
-        belief: String,
+        /// The belief condition it acts under.
+        condition: crate::Condition,
         /// Its environment seed (base seed + index).
         seed: u64,
     },

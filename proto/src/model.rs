@@ -1,5 +1,7 @@
-//! The identities of the system: which model a weights message carries. A type, not a string, so
-//! that a per-model table is indexed by it and a new model is a compile error everywhere it matters.
+//! The identities of the system: which model a weights message carries, and which belief
+//! condition a run acts under. Types, not strings, so that a per-model table is indexed by one, a
+//! new case is a compile error everywhere it matters, and a config, a flag, a message and a folder
+//! name all spell a condition the same way.
 
 use wincode::{SchemaRead, SchemaWrite};
 
@@ -42,6 +44,82 @@ impl ModelId {
 impl std::fmt::Display for ModelId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+/// The belief condition of a run (SPEC §4): which estimate b̂ of the leader's belief the policy
+/// gets. One name everywhere: `sb`, `perfect`, `none`, `reference` in configs (serde), on the
+/// command line (clap), in folder names and logs (Display/FromStr); on the wire its `u32` variant
+/// index (bincode enum layout), so an actor's hello carries it typed.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    SchemaWrite,
+    SchemaRead,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Condition {
+    /// The amortized Schrödinger bridge Φ_SB (ours).
+    Sb,
+    /// q(s | leader view): privileged, the upper baseline.
+    Perfect,
+    /// Uniform: no perspective-taking.
+    #[serde(rename = "none")]
+    #[value(name = "none")]
+    NoBelief,
+    /// The reference rollout b_n: the local model without the bridge.
+    Reference,
+}
+
+impl Condition {
+    /// Every condition, in the paper's order (the figures' order too).
+    pub const ALL: [Condition; 4] =
+        [Condition::Sb, Condition::Perfect, Condition::NoBelief, Condition::Reference];
+
+    /// The condition's name (`sb`, `perfect`, `none`, `reference`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Condition::Sb => "sb",
+            Condition::Perfect => "perfect",
+            Condition::NoBelief => "none",
+            Condition::Reference => "reference",
+        }
+    }
+
+    /// Whether acting under this condition needs `model`'s weights: the world model (b_0 is in
+    /// every policy input) and the DQN always, the bridge only for `sb`.
+    pub fn needs(self, model: ModelId) -> bool {
+        match model {
+            ModelId::WorldModel | ModelId::Dqn => true,
+            ModelId::Bridge => self == Condition::Sb,
+        }
+    }
+}
+
+impl std::fmt::Display for Condition {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A condition name that is none of the four.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("unknown belief condition {0:?}: use sb, perfect, none or reference")]
+pub struct UnknownCondition(pub String);
+
+impl std::str::FromStr for Condition {
+    type Err = UnknownCondition;
+    fn from_str(s: &str) -> Result<Condition, UnknownCondition> {
+        Condition::ALL.into_iter().find(|c| c.as_str() == s).ok_or_else(|| UnknownCondition(s.to_string()))
     }
 }
 

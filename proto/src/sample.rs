@@ -164,7 +164,7 @@ pub fn hello(seed: u64) -> ActorReport {
         actor_id: ACTOR,
         pid: 1000 + rng.below(60_000) as u32,
         num_envs: 16,
-        belief: "sb".to_owned(),
+        condition: crate::Condition::Sb,
         seed: rng.next(),
     }
 }

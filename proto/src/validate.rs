@@ -411,10 +411,8 @@ pub fn report(r: &ActorReport, limits: &Limits) -> Result<(), Reject> {
     schema(r.schema())?;
     run_id(r.run_id())?;
     match r {
-        ActorReport::Hello { num_envs, belief, .. } => {
-            in_range("num_envs", *num_envs, 1, limits.max_envs)?;
-            label("belief", belief, limits)
-        }
+        // Its condition is typed: a variant index that is none is a decode error already.
+        ActorReport::Hello { num_envs, .. } => in_range("num_envs", *num_envs, 1, limits.max_envs),
         ActorReport::Stats { steps_per_second, finished, .. } => {
             finite("steps_per_second", Le::of(std::slice::from_ref(steps_per_second)))?;
             if *steps_per_second < 0.0 {

@@ -87,6 +87,7 @@ use std::time::{Duration, Instant};
 use actor::ActorCore;
 use anyhow::{Context, anyhow, bail};
 use clap::Parser;
+use config::{Protocol, RunConfig};
 use learner::core::Learner;
 use learner::replay::Replay;
 use learner::trainer::{FlushSubnormals, Trainers};
@@ -94,7 +95,6 @@ use models::belief::Condition;
 use models::dqn::{Dqn, DqnBatch};
 use node::net::Join;
 use node::security::{Credentials, Security};
-use node::{Protocol, RunConfig};
 use proto::{ExperienceBatch, Keys, ModelId, WeightsMessage};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -387,7 +387,7 @@ fn machine_facts(rep: &mut Report, secs: f64, quick: bool, task: &str) -> anyhow
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|| "unknown date".into());
     let load = load_average();
-    let git = node::config::git_revision();
+    let git = node::GIT_REVISION.to_string();
     say!(rep, "# mbbench\n");
     say!(
         rep,
@@ -433,7 +433,7 @@ fn loaded_actor(cfg: &RunConfig, weights: &[WeightsMessage]) -> anyhow::Result<A
     for msg in weights {
         core.models.apply(msg).with_context(|| format!("loading {} weights into the actor", msg.model))?;
     }
-    if !core.models.ready(cfg.belief) || core.models.dqn_updates == 0 {
+    if !core.models.ready(cfg.condition) || core.models.dqn_updates == 0 {
         bail!("the actor's models are not ready after loading all three weights messages");
     }
     Ok(core)
@@ -946,7 +946,7 @@ fn actor_inference(rep: &mut Report, secs: f64, warm_env_steps: u64) -> anyhow::
     for protocol in [Protocol::Frozen, Protocol::Joint] {
         for belief in [Condition::Sb, Condition::NoBelief] {
             let mut cfg = config(protocol);
-            cfg.belief = belief;
+            cfg.condition = belief;
             cfg.actor.send_every = 16;
             let weights = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?;
             for b in ACTOR_B {
@@ -1239,7 +1239,7 @@ fn learner_updates(rep: &mut Report, secs: f64) -> anyhow::Result<LearnerRss> {
     say!(
         rep,
         "## 3. Learner: updates/s (batch {bs}, default model sizes, belief `{}`, untrained models)\n",
-        cfg.belief
+        cfg.condition
     );
     say!(
         rep,

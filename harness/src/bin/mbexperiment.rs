@@ -138,7 +138,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Shift { pretrained, seed, step, belief, out, config, set } => {
-            let cfg = node::RunConfig::load(config.as_deref(), &set).context("reading the run config")?;
+            let cfg = config::RunConfig::load(config.as_deref(), &set).context("reading the run config")?;
             let device = tch::Device::Cpu;
             let models = shift_figure::load_pretrained(&cfg, &pretrained, device)?;
             let scene = shift_figure::scene(&models.models(), cfg.task, seed, step, belief, device)?;

@@ -14,7 +14,7 @@ use clap::Parser;
 #[command(about = "mindbridge serial mode: learner and actors in one deterministic process")]
 struct Args {
     #[command(flatten)]
-    run: node::cli::ConfigArgs,
+    run: config::cli::ConfigArgs,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,

@@ -32,7 +32,11 @@ use tch::{Device, Kind as TensorKind, Tensor};
 /// The world model and bridge of a `models pretrain` folder, loaded as the learner's phase 1 does
 /// (`learner::phase1::FILES`), into an actor's inference copies built from `cfg` (the config that
 /// made them). Nothing is written.
-pub fn load_pretrained(cfg: &node::RunConfig, dir: &Path, device: Device) -> anyhow::Result<actor::ModelSet> {
+pub fn load_pretrained(
+    cfg: &config::RunConfig,
+    dir: &Path,
+    device: Device,
+) -> anyhow::Result<actor::ModelSet> {
     let mut set = actor::ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)
         .context("building the world model and the bridge")?;
     let [wm_file, bridge_file] = learner::phase1::FILES;
@@ -267,7 +271,7 @@ mod tests {
 
     /// A tiny, freshly initialised world model and bridge (no files needed).
     fn tiny() -> actor::ModelSet {
-        let cfg = node::RunConfig {
+        let cfg = config::RunConfig {
             world_model: WorldModelConfig {
                 hidden: 32,
                 attn_dim: 16,

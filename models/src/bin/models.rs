@@ -124,7 +124,7 @@ fn main() -> Result<()> {
                 seed,
                 device,
                 progress_every_s: progress_every,
-                bridge: models::settings::with_overrides(
+                bridge: config::overrides::with_overrides(
                     &models::bridge::BridgeConfig::default(),
                     &bridge_overrides,
                 )
@@ -139,7 +139,7 @@ fn main() -> Result<()> {
                     // A leading `--task NAME` names a preset; the KEY=VALUE overrides apply to it.
                     let (base, overrides) = PersonFollowingConfig::from_specs(&task_overrides)
                         .map_err(|e| anyhow::anyhow!("--task: {e}"))?;
-                    models::settings::with_overrides(&base, overrides)
+                    config::overrides::with_overrides(&base, overrides)
                         .map_err(|e| anyhow::anyhow!("--task: {e}"))?
                 },
             };

@@ -60,7 +60,7 @@ fn layout_is_bincode_legacy() {
     let c = Control { schema: SCHEMA_VERSION, run_id: "ab".into(), command: ControlCommand::Resume };
     #[rustfmt::skip]
     let want = [
-        0x03, 0x00,                                     // schema: u16 3
+        0x04, 0x00,                                     // schema: u16 4
         0x02, 0, 0, 0, 0, 0, 0, 0, b'a', b'b',          // run_id: u64 length 2, bytes
         0x02, 0x00, 0x00, 0x00,                         // command: u32 variant 2 (Resume)
     ];
@@ -85,7 +85,7 @@ fn layout_is_bincode_legacy() {
         }],
     };
     let mut want = vec![1, 0, 0, 0]; // variant 1 (Stats)
-    want.extend([3, 0]); // schema
+    want.extend([4, 0]); // schema
     want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
     want.extend([4, 3, 2, 1]); // actor_id
     for v in [5u64, 6, 7, 8, 9, 10] {
@@ -102,6 +102,22 @@ fn layout_is_bincode_legacy() {
     }
     assert_eq!(encode(&r), want);
     assert_eq!(decode_report(&want, &limits()), Ok(r));
+
+    let h = ActorReport::Hello {
+        schema: SCHEMA_VERSION,
+        run_id: "r".into(),
+        actor_id: 2,
+        pid: 3,
+        num_envs: 4,
+        condition: crate::Condition::NoBelief,
+        seed: 5,
+    };
+    let mut want = vec![0, 0, 0, 0, 4, 0]; // variant 0 (Hello), schema
+    want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
+    want.extend([2, 0, 0, 0, 3, 0, 0, 0, 4, 0]); // actor_id, pid, num_envs
+    want.extend([2, 0, 0, 0]); // condition: u32 variant 2 (none)
+    want.extend(5u64.to_le_bytes()); // seed
+    assert_eq!(encode(&h), want);
 }
 
 /// Fixed-size elements let wincode check that the whole vector is present before it allocates;
@@ -190,6 +206,18 @@ fn a_bad_variant_tag_or_bad_utf8_is_malformed() {
 
     let mut bytes = encode(&sample::hello(0));
     bytes[..4].copy_from_slice(&2u32.to_le_bytes());
+    assert!(matches!(decode_report(&bytes, &limits()), Err(Reject::Malformed(_))));
+
+    // A hello's condition is typed: its u32 variant index sits before the u64 seed.
+    let mut bytes = encode(&sample::hello(0));
+    let n = bytes.len();
+    assert_eq!(bytes[n - 12..n - 8], 0u32.to_le_bytes(), "the sample acts under sb");
+    bytes[n - 12..n - 8].copy_from_slice(&3u32.to_le_bytes());
+    assert!(matches!(
+        decode_report(&bytes, &limits()),
+        Ok(ActorReport::Hello { condition: crate::Condition::Reference, .. })
+    ));
+    bytes[n - 12..n - 8].copy_from_slice(&4u32.to_le_bytes());
     assert!(matches!(decode_report(&bytes, &limits()), Err(Reject::Malformed(_))));
 
     let mut bytes = encode(&sample::control(ControlCommand::Stop));

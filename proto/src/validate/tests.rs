@@ -234,11 +234,6 @@ fn report_rules() {
         *num_envs = 0;
     }
     assert_eq!(field(&h), "num_envs");
-    let mut h = sample::hello(0);
-    if let ActorReport::Hello { belief, .. } = &mut h {
-        belief.clear();
-    }
-    assert_eq!(field(&h), "belief");
 
     let cases: [Case<ActorReport>; 7] = [
         ("run_id", |r| *r = with_run(r, "x/y")),

@@ -1,14 +1,14 @@
 //! The command-line flags every binary that loads a run config takes: `--config`, `--set`,
-//! `--belief`, `--pretrained` and `--joint`, in one `clap` group so the learner, the actor and
+//! `--condition`, `--pretrained` and `--joint`, in one `clap` group so the learner, the actor and
 //! `mbserial` read them alike.
 
 use std::path::PathBuf;
 
-use models::belief::Condition;
+use proto::Condition;
 
-use crate::config::{ConfigError, RunConfig};
+use crate::run::{ConfigError, RunConfig};
 
-/// `--config FILE --set KEY=VALUE… --belief CONDITION`.
+/// `--config FILE --set KEY=VALUE… --condition CONDITION`.
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct ConfigArgs {
     /// Run config (TOML); every key not in it keeps its default (`learner --print-config`).
@@ -17,9 +17,9 @@ pub struct ConfigArgs {
     /// Override a config key, e.g. --set learner.max_seconds=60 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Belief condition: sb, perfect, none or reference (same as --set belief=...).
-    #[arg(long)]
-    pub belief: Option<Condition>,
+    /// Belief condition (same as --set condition=...; `--belief` is its older name).
+    #[arg(long, visible_alias = "belief")]
+    pub condition: Option<Condition>,
     /// Frozen protocol: load the world model and bridge from this `models pretrain` output instead
     /// of running phase 1 (same as --set learner.pretrained=DIR).
     #[arg(long, value_name = "DIR")]
@@ -34,8 +34,8 @@ impl ConfigArgs {
     /// The config these flags name, with `extra` overrides applied after `--set`'s.
     pub fn load(&self, extra: &[String]) -> Result<RunConfig, ConfigError> {
         let mut set = self.set.clone();
-        if let Some(b) = self.belief {
-            set.push(format!("belief={b}"));
+        if let Some(c) = self.condition {
+            set.push(format!("condition={c}"));
         }
         if let Some(dir) = &self.pretrained {
             // a TOML string; absolute, so that the actors and a resumed run find it too

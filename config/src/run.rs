@@ -1,6 +1,7 @@
 //! The run configuration: one TOML file whose every key has a documented default
 //! (`RunConfig::default()`, printed by `learner --print-config`), overridable on the command line
-//! with `--set section.key=value`, and written into the run directory with the git revision.
+//! with `--set section.key=value`, and written into the run directory (with the build's git
+//! revision, `node::GIT_REVISION`).
 //!
 //! Overrides are applied to the TOML tree before it is deserialised, so a typo in a key or a value
 //! of the wrong type is reported with its path instead of being ignored.
@@ -8,12 +9,10 @@
 use std::path::Path;
 
 use gridworld::task::PersonFollowingConfig;
-use models::belief::Condition;
-use models::bridge::BridgeConfig;
-use models::dqn::DqnConfig;
-use models::pretrain::PretrainSizes;
-use models::world_model::WorldModelConfig;
+use proto::Condition;
 use serde::{Deserialize, Serialize};
+
+use crate::models::{BridgeConfig, DqnConfig, PretrainSizes, WorldModelConfig};
 
 /// Everything a run needs, shared by the learner and its actors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -25,7 +24,9 @@ pub struct RunConfig {
     /// sampling derive theirs from it.
     pub seed: u64,
     /// Belief condition of SPEC §4: `sb`, `perfect`, `none` or `reference`.
-    pub belief: Condition,
+    /// (Run configs written before the rename call it `belief`; they still load.)
+    #[serde(alias = "belief")]
+    pub condition: Condition,
     /// Training protocol (SPEC §7): `frozen` (the paper's: phase 1 pre-trains the world model and
     /// the bridge offline, they are frozen and broadcast once, phase 2 trains the DQN on the
     /// beliefs the actors ship) or `joint` (all three trained online together, an ablation).
@@ -49,7 +50,7 @@ impl Default for RunConfig {
         RunConfig {
             run_id: "pf".into(),
             seed: 1,
-            belief: Condition::Sb,
+            condition: Condition::Sb,
             protocol: Protocol::Frozen,
             pretrain: PretrainSizes::default(),
             task: PersonFollowingConfig::default(),
@@ -250,7 +251,7 @@ pub enum ConfigError {
     #[error("config file {path} is not valid TOML: {source}")]
     Parse { path: String, source: toml::de::Error },
     #[error(transparent)]
-    Override(#[from] models::settings::OverrideError),
+    Override(#[from] crate::overrides::OverrideError),
     #[error("invalid configuration: {0}")]
     Invalid(String),
 }
@@ -282,7 +283,7 @@ impl RunConfig {
                 tree["task"] = toml::Value::try_from(preset).expect("the task config serialises");
                 continue;
             }
-            models::settings::apply_override(&mut tree, o)?;
+            crate::overrides::apply_override(&mut tree, o)?;
             input_dim_set |= o.split_once('=').is_some_and(|(key, _)| key.trim() == "dqn.input_dim");
         }
         let mut cfg: RunConfig =
@@ -366,9 +367,7 @@ impl RunConfig {
     /// (the actors ship them), 0 under the joint one.
     pub fn belief_dim(&self) -> usize {
         match self.protocol {
-            Protocol::Frozen => {
-                models::policy::belief_dim(self.world_model.n as usize, self.world_model.k as usize)
-            }
+            Protocol::Frozen => crate::belief_dim(self.world_model.n as usize, self.world_model.k as usize),
             Protocol::Joint => 0,
         }
     }
@@ -391,18 +390,6 @@ fn merge(dst: &mut toml::Value, src: toml::Value) {
     }
 }
 
-/// The git revision of the source tree, or "unknown" outside a checkout.
-pub fn git_revision() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "--short=12", "HEAD"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -420,14 +407,14 @@ mod tests {
 
     #[test]
     fn overrides_apply_and_typos_are_errors() {
-        let cfg = RunConfig::load(None, &["learner.batch_size=32".into(), "belief=none".into()]).unwrap();
+        let cfg = RunConfig::load(None, &["learner.batch_size=32".into(), "condition=none".into()]).unwrap();
         assert_eq!(cfg.learner.batch_size, 32);
-        assert_eq!(cfg.belief, Condition::NoBelief);
+        assert_eq!(cfg.condition, Condition::NoBelief);
         let e = RunConfig::load(None, &["learner.batch_sise=32".into()]).unwrap_err().to_string();
         assert!(e.contains("no such key"), "{e}");
         let e = RunConfig::load(None, &["learner.batch_size=\"x\"".into()]).unwrap_err().to_string();
         assert!(e.contains("invalid"), "{e}");
-        let e = RunConfig::load(None, &["belief=sbb".into()]).unwrap_err().to_string();
+        let e = RunConfig::load(None, &["condition=sbb".into()]).unwrap_err().to_string();
         assert!(e.contains("sbb") && e.contains("reference"), "{e}");
         assert!(matches!(RunConfig::load(None, &["nokey".into()]), Err(ConfigError::Override(_))));
     }

@@ -1,5 +1,5 @@
 //! Atomic file replacement: the one way the workspace writes a file that a reader, or a crash, must
-//! never see half-written (weights, checkpoints, charts, endpoint files).
+//! never see half-written (weights, checkpoints, charts, endpoint files, credentials).
 //!
 //! The bytes go to a hidden temporary file in the target's own folder (a rename is atomic only within
 //! one file system), which is fsynced and renamed over the target; then the folder is fsynced so that
@@ -14,6 +14,17 @@ use std::path::Path;
 ///
 /// Errors keep the `io::ErrorKind` of the failing step and say which step and file it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    // What `File::create` gives (0666 less the umask).
+    write_atomic_mode(path, bytes, 0o666)
+}
+
+/// As [`write_atomic`], for secrets: the file is created with mode 0600 and never exists, not even
+/// as its temporary, with a wider one.
+pub fn write_private(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    write_atomic_mode(path, bytes, 0o600)
+}
+
+fn write_atomic_mode(path: &Path, bytes: &[u8], mode: u32) -> io::Result<()> {
     let name = path.file_name().ok_or_else(|| {
         io::Error::new(io::ErrorKind::InvalidInput, format!("{} names no file to write", path.display()))
     })?;
@@ -23,9 +34,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let prefix = format!(".{}.", name.to_string_lossy());
     let mut builder = tempfile::Builder::new();
     builder.prefix(&prefix).suffix(".tmp");
-    // Temporary files are private (0600); the file it becomes gets what `File::create` gives.
+    // Temporary files are private (0600) unless told otherwise; the file keeps the temporary's mode.
     #[cfg(unix)]
-    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(mode));
+    #[cfg(not(unix))]
+    let _ = mode;
     // Dropping `tmp` (on any early return) deletes the temporary file.
     let mut tmp = builder.tempfile_in(dir).map_err(|e| context("creating a temporary file beside", e))?;
     tmp.write_all(bytes).map_err(|e| context("writing a temporary file for", e))?;
@@ -99,5 +112,18 @@ mod tests {
         assert!(write_atomic(&dir.path().join("sub"), b"x").is_err());
         assert_eq!(names(dir.path()), ["sub"]);
         assert!(write_atomic(Path::new("/"), b"x").unwrap_err().to_string().contains("names no file"));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_private_file_is_created_0600_and_replaced_whole() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("secret.toml");
+        write_private(&path, b"one").unwrap();
+        write_private(&path, b"two").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"two");
+        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        assert_eq!(names(dir.path()), ["secret.toml"], "no temporary left behind");
     }
 }

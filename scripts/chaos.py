@@ -11,15 +11,16 @@ Sampled every second: the learner's counters and every actor's weights version a
   * never more than N actor processes of the run, exactly N after each recovery, none after the stop;
   * env steps and DQN updates rose in every minute (summed over learner incarnations);
   * no actor's weights version ever went down;
-  * every kept checkpoint loads (`learner --check-checkpoints`), and every restarted learner resumed;
+  * every kept checkpoint loads (`learner --check-checkpoints`), and every restarted learner resumed
+    (its `resumed` line in RUN/status.jsonl);
   * lost experience is counted exactly: batches sent by the actors (their sequence ledgers) −
     batches received by the learner (the final checkpoint) = the learner's sequence-gap count.
 Writes OUT/chaos.md (the tables), OUT/faults.csv, OUT/samples.csv; exits 1 if a check failed.
+Reads only what the processes write for tools (scripts/mbproc.py), never a log line.
 """
 import argparse
 import json
 import random
-import re
 import statistics
 import signal
 import subprocess
@@ -30,7 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mbproc  # noqa: E402
 
-DQN = 'model="dqn"'
+DQN = {"model": "dqn"}
 
 
 def main():
@@ -96,18 +97,18 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
         m = mbproc.scrape(learner.addr) if learner.addr else None
         row = {"t": round(now, 1), "learner_pid": learner.proc.pid,
                "env_steps": mbproc.value(m, "mindbridge_env_steps_total"),
-               "dqn_updates": mbproc.value(m, "mindbridge_updates_total", DQN),
+               "dqn_updates": mbproc.value(m, "mindbridge_updates_total", **DQN),
                "batches": mbproc.value(m, "mindbridge_batches_received_total"),
                "lost": mbproc.value(m, "mindbridge_batches_lost_total"),
                "alive": mbproc.value(m, "mindbridge_actors_alive"),
-               "version": mbproc.value(m, "mindbridge_weights_version", DQN),
+               "version": mbproc.value(m, "mindbridge_weights_version", **DQN),
                "actor_procs": len(mbproc.actor_pids(run_dir))}
         if row["actor_procs"] > n:
             problems.append(f"t={now:.0f}s: {row['actor_procs']} actor processes for a {n}-actor run")
         for i in range(n):
             pid, ep = mbproc.actor_pid_file(run_dir, i), mbproc.actor_endpoint(run_dir, i)
             am = mbproc.scrape(ep, timeout=1) if ep and pid and mbproc.alive(pid) else None
-            v = mbproc.value(am, "mindbridge_weights_version", DQN)
+            v = mbproc.value(am, "mindbridge_weights_version", **DQN)
             row[f"a{i}_pid"], row[f"a{i}_version"] = pid, v
             row[f"a{i}_sent"] = mbproc.value(am, "mindbridge_batches_sent_total")
             if v is not None:
@@ -161,9 +162,8 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
                 if not gone:
                     problems.append(f"#{f['n']}: actors outlived the killed learner: {mbproc.actor_pids(run_dir)}")
                 learner.start()
-                log = re.sub(r"\x1b\[[0-9;]*m", "", (out / "learner.log").read_text())
                 restarts_seen += 1
-                if log.count("resumed checkpoint=") < restarts_seen:
+                if len(mbproc.events(run_dir, "resumed")) < restarts_seen:
                     problems.append(f"#{f['n']}: the restarted learner did not resume from a checkpoint")
             else:
                 i = int(target.split("-")[1])
@@ -212,9 +212,8 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
 
     mbproc.write_csv(out / "samples.csv", samples)
     mbproc.write_csv(out / "faults.csv", faults)
-    cfg = (run_dir / "config.toml").read_text()
-    envs, every = mbproc.config_int(cfg, "num_envs"), mbproc.config_int(cfg, "send_every")
-    tuples = envs * every if envs and every else None
+    actor_cfg = mbproc.config(run_dir)["actor"]
+    tuples = actor_cfg["num_envs"] * actor_cfg["send_every"]
     md = report(a, faults, per_minute, sent, received, lost, exact, c, check.stdout, problems, tuples)
     (out / "chaos.md").write_text(md)
     print(md)

@@ -7,7 +7,8 @@ Called by scripts/scaling, which builds the release binaries and the pre-trained
 Each setting: a fresh run of the main job's protocol (frozen, --pretrained), warm-up until every
 actor is alive and the DQN trains plus --warmup seconds, then a --seconds window over which the
 rates, the CPU used by the learner and by the actors (/proc utime + stime), and the share of time
-the rate limiter held the actors are measured. Writes OUT/scaling.md and OUT/scaling.csv.
+the rate limiter held the actors are measured. Writes OUT/scaling.md and OUT/scaling.csv. Reads
+only what the processes write for tools (scripts/mbproc.py), never a log line.
 """
 import argparse
 import os
@@ -20,17 +21,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mbproc  # noqa: E402
 
-DQN = 'model="dqn"'
-TICKS = os.sysconf("SC_CLK_TCK")
+DQN = {"model": "dqn"}
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def cpu_seconds(pid):
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / TICKS
-    except (OSError, IndexError, ValueError):
-        return None
 
 
 def measure(a, label, actors, hosts, scrape, learner_pid, actor_pids):
@@ -39,14 +31,14 @@ def measure(a, label, actors, hosts, scrape, learner_pid, actor_pids):
     while True:
         m = scrape()
         if (mbproc.value(m, "mindbridge_actors_alive") == actors
-                and (mbproc.value(m, "mindbridge_updates_total", DQN) or 0) > 0):
+                and (mbproc.value(m, "mindbridge_updates_total", **DQN) or 0) > 0):
             break
         if time.monotonic() - t0 > 240:
             raise RuntimeError(f"{label}: {actors} actors never all alive and training")
         time.sleep(1)
     time.sleep(a.warmup)
     pids = [learner_pid, *actor_pids()]
-    m0, c0, w0 = scrape(), {p: cpu_seconds(p) for p in pids}, time.monotonic()
+    m0, c0, w0 = scrape(), {p: mbproc.cpu_seconds(p) for p in pids}, time.monotonic()
     held = samples = 0
     while time.monotonic() - w0 < a.seconds:
         time.sleep(1)
@@ -54,18 +46,18 @@ def measure(a, label, actors, hosts, scrape, learner_pid, actor_pids):
         held += mbproc.value(m, "mindbridge_actors_held") or 0
         samples += 1
     m1, w1 = scrape(), time.monotonic()
-    c1 = {p: cpu_seconds(p) for p in pids}
+    c1 = {p: mbproc.cpu_seconds(p) for p in pids}
     dt = w1 - w0
 
-    def rate(name, labels=""):
-        return (mbproc.value(m1, name, labels) - mbproc.value(m0, name, labels)) / dt
+    def rate(name, **labels):
+        return (mbproc.value(m1, name, **labels) - mbproc.value(m0, name, **labels)) / dt
 
     def cpu(ps):
         return sum((c1[p] - c0[p]) for p in ps if c0.get(p) is not None and c1.get(p) is not None) / dt * 100
 
     row = {"setting": label, "actors": actors, "hosts": hosts,
            "env_steps_per_s": round(rate("mindbridge_env_steps_total"), 1),
-           "dqn_updates_per_s": round(rate("mindbridge_updates_total", DQN), 1),
+           "dqn_updates_per_s": round(rate("mindbridge_updates_total", **DQN), 1),
            "learner_cpu_pct": round(cpu([learner_pid]), 1),
            "actors_cpu_pct": round(cpu(pids[1:]), 1),
            "held_pct": round(100 * held / max(samples, 1), 1),

@@ -8,7 +8,8 @@ the last (median in the last minute) under --max-growth (5 %); no process died o
 the learner's experience queue never held more than its capacity (learner.queue) and the replay
 never more than learner.replay_capacity; training went on every minute.
 Writes OUT/soak.md, OUT/rss.csv (t, process, pid, RSS), OUT/learner.csv, and OUT/rss.png (through
-`mbexperiment soak-plot`); exits 1 if a check failed.
+`mbexperiment soak-plot`); exits 1 if a check failed. Reads only what the processes write for
+tools (scripts/mbproc.py), never a log line.
 """
 import argparse
 import statistics
@@ -20,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mbproc  # noqa: E402
 
-DQN = 'model="dqn"'
+DQN = {"model": "dqn"}
 
 
 def main():
@@ -83,12 +84,12 @@ def soak(a, learner, run_dir, out):
         learner_rows.append({
             "t_s": round(t, 1),
             "env_steps": mbproc.value(m, "mindbridge_env_steps_total"),
-            "dqn_updates": mbproc.value(m, "mindbridge_updates_total", DQN),
+            "dqn_updates": mbproc.value(m, "mindbridge_updates_total", **DQN),
             "replay_size": mbproc.value(m, "mindbridge_replay_size"),
             "queue_depth_max": queue_max(m),
             "lost": mbproc.value(m, "mindbridge_batches_lost_total"),
             "alive": mbproc.value(m, "mindbridge_actors_alive"),
-            "eval_cache_rows": mbproc.value(m, "mindbridge_eval_cache_rows", 'kind="rows"'),
+            "eval_cache_rows": mbproc.value(m, "mindbridge_eval_cache_rows", kind="rows"),
             "learner_episodes": mbproc.value(m, "mindbridge_episodes_total"),
         })
         if t >= next_print:
@@ -102,9 +103,8 @@ def soak(a, learner, run_dir, out):
         problems.append(f"the learner's clean stop exited with {status}")
     if mbproc.actor_pids(run_dir):
         problems.append(f"actors left after the stop: {mbproc.actor_pids(run_dir)}")
-    cfg = (run_dir / "config.toml").read_text()
-    capacity = mbproc.config_int(cfg, "queue")
-    replay_capacity = mbproc.config_int(cfg, "replay_capacity")
+    learner_cfg = mbproc.config(run_dir)["learner"]
+    capacity, replay_capacity = learner_cfg["queue"], learner_cfg["replay_capacity"]
     mbproc.write_csv(out / "rss.csv", rss_rows)
     mbproc.write_csv(out / "learner.csv", learner_rows)
 
@@ -127,9 +127,9 @@ def soak(a, learner, run_dir, out):
             problems.append(f"{name}: no samples in minute {a.baseline_minute} or {minutes}")
     qmax = max((r["queue_depth_max"] or 0 for r in learner_rows), default=0)
     rmax = max((r["replay_size"] or 0 for r in learner_rows), default=0)
-    if capacity is not None and qmax > capacity:
+    if qmax > capacity:
         problems.append(f"the experience queue held {qmax:.0f} messages, more than its capacity {capacity}")
-    if replay_capacity is not None and rmax > replay_capacity:
+    if rmax > replay_capacity:
         problems.append(f"the replay held {rmax:.0f} tuples, more than its capacity {replay_capacity}")
     per_min = []
     for m in range(minutes):
@@ -186,13 +186,9 @@ def queue_max(m):
     count = mbproc.value(m, "mindbridge_experience_queue_depth_count")
     if not count:
         return 0
-    best = None
-    for (name, labels), v in m.items():
-        if name == "mindbridge_experience_queue_depth_bucket" and v >= count:
-            le = labels.split('le="')[1].rstrip('"')
-            if le != "+Inf" and (best is None or float(le) < best):
-                best = float(le)
-    return best
+    bounds = [float(labels["le"]) for labels, v in mbproc.samples(m, "mindbridge_experience_queue_depth_bucket")
+              if v >= count and labels["le"] != "+Inf"]
+    return min(bounds, default=None)
 
 
 if __name__ == "__main__":

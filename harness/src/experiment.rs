@@ -1,5 +1,5 @@
 //! An experiment's summary (SPEC §7, Fig. 2(b)): the runs `EXPERIMENT/runs/<condition>-s<seed>/`
-//! that `scripts/experiment` trains, turned into `summary.csv`, `fig2b.png` and `fig2b.svg`, and a
+//! that `scripts/experiment` trains ([`crate::pipeline`]), turned into `summary.csv`, `fig2b.png` and `fig2b.svg`, and a
 //! markdown table of each condition's final point (`mbexperiment summarize EXPERIMENT`).
 //!
 //! Runs of one condition are aligned by evaluation index: the k-th row of every seed's `eval.csv`
@@ -190,6 +190,27 @@ pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
         summary.draw(path).with_context(|| format!("drawing {}", path.display()))?;
     }
     Ok((summary, written))
+}
+
+/// The folder of one run under `runs/`: `<condition>-s<seed>`, e.g. `sb-s3` ([`parse_run_name`]
+/// reads it back).
+pub fn run_name(condition: Condition, seed: u64) -> String {
+    format!("{condition}-s{seed}")
+}
+
+/// [`summarize`], then what `mbexperiment summarize` prints: the warnings and the written files on
+/// stderr, the final points as a markdown table on stdout.
+pub fn summarize_and_report(dir: &Path) -> anyhow::Result<()> {
+    let (summary, written) =
+        summarize(dir).with_context(|| format!("summarizing the experiment {}", dir.display()))?;
+    for warning in &summary.warnings {
+        eprintln!("warning: {warning}");
+    }
+    print!("{}", summary.markdown());
+    for path in [&written.csv, &written.png, &written.svg] {
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 /// `<condition>-s<seed>`, e.g. `sb-s3`, as (condition, seed).
@@ -539,6 +560,9 @@ mod tests {
         assert_eq!(parse_run_name("sb-s1"), Some((Condition::Sb, 1)));
         assert_eq!(parse_run_name("none-s12"), Some((Condition::NoBelief, 12)));
         assert_eq!(parse_run_name("reference-s3"), Some((Condition::Reference, 3)));
+        for c in Condition::ALL {
+            assert_eq!(parse_run_name(&run_name(c, 7)), Some((c, 7)));
+        }
         for bad in ["foo-s1", "sb-1", "sb-sx", "sb-s", "sb-s+1", "sb", "-s1"] {
             assert_eq!(parse_run_name(bad), None, "{bad}");
         }

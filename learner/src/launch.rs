@@ -31,6 +31,7 @@ struct Slot {
 /// The local actors.
 pub struct Launcher {
     exe: PathBuf,
+    run_dir: PathBuf,
     args: Vec<String>,
     num: usize,
     logs: PathBuf,
@@ -140,6 +141,7 @@ impl Launcher {
         args.extend_from_slice(extra);
         let mut l = Launcher {
             exe,
+            run_dir: run_dir.to_path_buf(),
             args,
             num,
             logs,
@@ -204,6 +206,10 @@ impl Launcher {
         let child = command.spawn().with_context(|| format!("starting {}", self.exe.display()))?;
         tracing::info!(actor = id, pid = child.id(), "actor process started");
         let _ = std::fs::write(self.endpoints.join(format!("actor-{id}.pid")), child.id().to_string());
+        node::status::append(
+            &self.run_dir,
+            node::status::Event::ActorStarted { actor: id, actor_pid: child.id() },
+        );
         Ok(child)
     }
 

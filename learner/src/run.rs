@@ -126,6 +126,9 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         wall_before = checkpoint::restore(&mut learner, &dir)?;
         tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
             env_steps = learner.counters.env_steps, "resumed");
+        let checkpoint = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        let env_steps = learner.counters.env_steps;
+        node::status::append(&run_dir, node::status::Event::Resumed { checkpoint, env_steps });
     } else {
         // a new run: the local actors' sequences start again with its counters
         let ledgers = run_dir.join(crate::launch::LEDGERS);
@@ -144,6 +147,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let endpoints = run_dir.join("endpoints");
     std::fs::create_dir_all(&endpoints)?;
     std::fs::write(endpoints.join("learner"), metrics_addr.to_string())?;
+    node::status::append(&run_dir, node::status::Event::Started { metrics: metrics_addr.to_string() });
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let (security, actor_security) = security(&cfg, &opts, &keys)?;
@@ -372,6 +376,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             );
             learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
             clock.export(&learner.metrics.loop_seconds);
+            let (env_steps, dqn_updates, episodes, version) =
+                (c.env_steps, c.dqn_updates, records.episodes(), c.version);
+            node::status::append(
+                &run_dir,
+                node::status::Event::Progress { env_steps, dqn_updates, episodes, version },
+            );
             steps_at_progress = c.env_steps;
             last_progress = Instant::now();
         }
@@ -401,6 +411,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     clock.export(&learner.metrics.loop_seconds);
     let seconds = Seconds { started, phase1: phase1_s, loop_s };
     write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), seconds, &clock))?;
+    node::status::append(&run_dir, node::status::Event::Stopped { reason: reason.to_string() });
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
     let _ = session.close().wait();
     eprintln!(

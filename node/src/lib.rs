@@ -9,5 +9,6 @@ pub mod metrics;
 pub mod net;
 pub mod security;
 pub mod shutdown;
+pub mod status;
 
 pub use config::{Protocol, RunConfig};

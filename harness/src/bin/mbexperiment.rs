@@ -1,8 +1,12 @@
 //! `mbexperiment`: what an experiment of many runs needs beyond one run (see `harness::experiment`).
-//! `scripts/experiment` trains the runs and then calls `summarize`.
+//! `scripts/experiment NAME …` builds the release binaries and calls `run NAME …`
+//! (`harness::pipeline`), which trains the runs and then summarizes them; `scripts/summarize-run`
+//! calls `summarize-run` (`harness::run_tables`).
 //!
 //! ```sh
+//! mbexperiment run try --smoke --conditions sb,none
 //! mbexperiment summarize experiments/fig2b
+//! mbexperiment summarize-run runs/NAME
 //! mbexperiment shift --pretrained experiments/fig2b/pretrained --seed 1 --step 4 --out fig2a.png
 //! mbexperiment soak-plot --samples soak/default/rss.csv --out soak/default/rss.png
 //! ```
@@ -16,6 +20,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use harness::pipeline::{Paths, Plan, Size};
 use harness::shift_figure;
 use models::belief::Condition;
 
@@ -30,11 +35,47 @@ struct Args {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// SPEC §7's protocol end to end (what scripts/experiment NAME runs): phase 1 once, the task's
+    /// ceiling, one learner run per seed and condition (seed-major, resumable), then `summarize`,
+    /// in experiments/NAME under the current directory. The learner, models and gridworld binaries
+    /// are taken from beside this one.
+    Run {
+        /// 1–40 characters of A–Z a–z 0–9 _ -; names the folder and the runs' run_id.
+        name: String,
+        /// 2 seeds, a small pre-training and a 6000-step / 60 s budget per run, to try the pipeline.
+        #[arg(long, conflicts_with = "smoke")]
+        quick: bool,
+        /// What CI runs: 1 seed, a tiny pre-training and a 2500-step budget per run.
+        #[arg(long)]
+        smoke: bool,
+        /// Seeds per condition (default 5; --quick 2; --smoke 1).
+        #[arg(long)]
+        seeds: Option<u64>,
+        /// Belief conditions, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "sb,perfect,none,reference")]
+        conditions: Vec<Condition>,
+        /// Local actors per run.
+        #[arg(long, default_value_t = 2)]
+        actors: u32,
+        /// A task preset (pf9-v1, the default; pf9-v2, pf11-v2, pf13-v2), given before any
+        /// KEY=VALUE variant (e.g. see_through=false), for phase 1, the ceiling and every run.
+        #[arg(long, value_name = "PRESET|KEY=VALUE")]
+        task: Vec<String>,
+        /// Flags for every learner run (after --).
+        #[arg(last = true)]
+        learner_flags: Vec<String>,
+    },
     /// Medians across seeds with 95 % bootstrap intervals of EXPERIMENT_DIR/runs/<condition>-s<seed>/eval.csv:
     /// summary.csv, fig2b.png and fig2b.svg in EXPERIMENT_DIR, and the final points as a markdown table.
     Summarize {
         /// The experiment directory (scripts/experiment NAME writes experiments/NAME).
         experiment_dir: PathBuf,
+    },
+    /// One run directory's tables as markdown: behaviour episodes of returns.csv by env steps (mean
+    /// and median return, escorted share), episodes by end reason, and eval.csv's evaluations.
+    SummarizeRun {
+        /// A learner run directory (runs/NAME).
+        run_dir: PathBuf,
     },
     /// Fig. 2(a): one perspective shift of a `models pretrain` output as a PNG (the global state, the
     /// follower's view, b_0, the planned actions, b̂_t over t, decoded b̂_n beside the true leader
@@ -126,17 +167,22 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     node::logging::init(false);
     match args.command {
-        Command::Summarize { experiment_dir } => {
-            let (summary, written) = harness::experiment::summarize(&experiment_dir)
-                .with_context(|| format!("summarizing the experiment {}", experiment_dir.display()))?;
-            for warning in &summary.warnings {
-                eprintln!("warning: {warning}");
-            }
-            print!("{}", summary.markdown());
-            for path in [&written.csv, &written.png, &written.svg] {
-                eprintln!("wrote {}", path.display());
-            }
+        Command::Run { name, quick, smoke, seeds, conditions, actors, task, learner_flags } => {
+            // the arguments after NAME, as commands.log and the resume hint repeat them
+            let argv = std::env::args().skip_while(|a| *a != name).skip(1).collect();
+            let size = match (quick, smoke) {
+                (true, _) => Size::Quick,
+                (_, true) => Size::Smoke,
+                _ => Size::Full,
+            };
+            let plan = Plan { name, size, seeds, conditions, actors, task, extra: learner_flags, argv };
+            let bin = std::env::current_exe().context("locating mbexperiment")?;
+            let bin = bin.parent().context("the folder of mbexperiment")?.to_path_buf();
+            let root = std::env::current_dir().context("the current directory")?;
+            harness::pipeline::run(&plan, &Paths { bin, root })?;
         }
+        Command::Summarize { experiment_dir } => harness::experiment::summarize_and_report(&experiment_dir)?,
+        Command::SummarizeRun { run_dir } => print!("{}", harness::run_tables::tables(&run_dir)?),
         Command::Shift { pretrained, seed, step, belief, out, config, set } => {
             let cfg = node::RunConfig::load(config.as_deref(), &set).context("reading the run config")?;
             let device = tch::Device::Cpu;

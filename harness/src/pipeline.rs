@@ -1,0 +1,634 @@
+//! An experiment end to end (`mbexperiment run NAME`, what `scripts/experiment NAME` calls after
+//! building the release binaries): SPEC §7's protocol for Fig. 2(b).
+//!
+//! Phase 1, once per experiment: `models pretrain` into `experiments/NAME/pretrained` (written to
+//! `pretrained.partial` and renamed when complete, so that `report.md` means every weight is there).
+//! Then, once, `gridworld ceiling` over the 200 evaluation episodes into `ceiling.csv`. Phase 2: one
+//! `learner` run per seed and condition, seed-major (seed 1 of every condition first, so that a
+//! partial experiment already compares them), into `runs/<condition>-s<seed>/`. Last, the summary
+//! across seeds ([`crate::experiment::summarize`]).
+//!
+//! Resumable: a run with a `DONE` marker is skipped, and a run is marked only when its learner
+//! exited 0 and its `summary.json` says the budget (not a signal) stopped it. An experiment keeps
+//! one budget: its `settings` line must match the next invocation's. The progress bar reads the
+//! learner's `status.jsonl` ([`node::status`]), never its log.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail, ensure};
+use indicatif::{ProgressBar, ProgressStyle};
+use models::belief::Condition;
+
+use crate::experiment::run_name;
+
+/// How big an experiment is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Size {
+    /// The default budget, 5 seeds.
+    Full,
+    /// `--quick`: 2 seeds, a small phase 1 and 6000 env steps / 60 s per run.
+    Quick,
+    /// `--smoke` (CI): 1 seed, a tiny phase 1 and 2500 env steps per run.
+    Smoke,
+}
+
+impl Size {
+    /// The number `settings` records (`quick=N`), kept from the shell script so that old
+    /// experiments still match.
+    fn code(self) -> u8 {
+        match self {
+            Size::Full => 0,
+            Size::Quick => 1,
+            Size::Smoke => 2,
+        }
+    }
+    fn default_seeds(self) -> u64 {
+        match self {
+            Size::Full => 5,
+            Size::Quick => 2,
+            Size::Smoke => 1,
+        }
+    }
+    fn budget(self) -> &'static [&'static str] {
+        match self {
+            Size::Full => &[],
+            Size::Quick => &[
+                "--set",
+                "learner.max_env_steps=6000",
+                "--set",
+                "learner.max_seconds=60",
+                "--set",
+                "learner.eval_every=250",
+            ],
+            Size::Smoke => &[
+                "--set",
+                "learner.max_env_steps=2500",
+                "--set",
+                "learner.max_seconds=60",
+                "--set",
+                "learner.eval_every=100",
+            ],
+        }
+    }
+    fn pretrain(self) -> &'static [&'static str] {
+        match self {
+            Size::Full => &[],
+            Size::Quick => &[
+                "--tuples",
+                "4000",
+                "--held-out",
+                "600",
+                "--wm-steps",
+                "1200",
+                "--batch",
+                "64",
+                "--bridge-steps",
+                "150",
+            ],
+            Size::Smoke => &[
+                "--tuples",
+                "1500",
+                "--held-out",
+                "300",
+                "--wm-steps",
+                "150",
+                "--batch",
+                "64",
+                "--bridge-steps",
+                "20",
+            ],
+        }
+    }
+}
+
+/// What `scripts/experiment NAME …` asked for.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub name: String,
+    pub size: Size,
+    pub seeds: Option<u64>,
+    pub conditions: Vec<Condition>,
+    pub actors: u32,
+    /// `--task` values in order: at most one preset (`pf9-v2`) first, then `KEY=VALUE`s.
+    pub task: Vec<String>,
+    /// Flags passed to every learner run.
+    pub extra: Vec<String>,
+    /// The invocation's arguments after NAME, for `commands.log`.
+    pub argv: Vec<String>,
+}
+
+/// The SPEC §7 evaluation episodes of each point (returns are bimodal).
+const EVAL_EPISODES: &str = "learner.eval_episodes=200";
+
+/// A task preset's name: `pf9-v1`, `pf13-v2`.
+fn is_preset(s: &str) -> bool {
+    let Some((grid, version)) = s.strip_prefix("pf").and_then(|r| r.split_once("-v")) else { return false };
+    let digits = |t: &str| !t.is_empty() && t.bytes().all(|b| b.is_ascii_digit());
+    digits(grid) && digits(version)
+}
+
+/// The `--task` values as flags of `models pretrain`, of the learner and of `gridworld ceiling`.
+struct TaskFlags {
+    pretrain: Vec<String>,
+    learner: Vec<String>,
+    ceiling: Vec<String>,
+}
+
+impl TaskFlags {
+    fn of(task: &[String]) -> anyhow::Result<TaskFlags> {
+        let mut t =
+            TaskFlags { pretrain: vec![], learner: vec![], ceiling: vec!["--task".into(), "pf9-v1".into()] };
+        for v in task {
+            if is_preset(v) {
+                ensure!(t.pretrain.is_empty(), "--task {v}: name the preset before any --task KEY=VALUE");
+                t.pretrain.extend(["--task".into(), v.clone()]);
+                t.learner.extend(["--set".into(), format!("task={v}")]);
+                t.ceiling = vec!["--task".into(), v.clone()];
+            } else {
+                let ok = v.split_once('=').is_some_and(|(k, val)| {
+                    !k.is_empty()
+                        && k.bytes().all(|b| b.is_ascii_lowercase() || b == b'_' || b == b'.')
+                        && !val.is_empty()
+                });
+                ensure!(
+                    ok,
+                    "--task needs a preset (pf9-v2) or KEY=VALUE, e.g. --task see_through=false; got {v:?}"
+                );
+                t.pretrain.extend(["--task".into(), v.clone()]);
+                t.learner.extend(["--set".into(), format!("task.{v}")]);
+                t.ceiling.extend(["--set".into(), v.clone()]);
+            }
+        }
+        Ok(t)
+    }
+}
+
+impl Plan {
+    /// Checks what the shell script checked: the name, the conditions.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let ok = (1..=40).contains(&self.name.len())
+            && self.name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        ensure!(
+            ok,
+            "experiment NAME {:?} must be 1–40 characters of A–Z a–z 0–9 _ - (it names the folder and the runs' run_id)",
+            self.name
+        );
+        ensure!(!self.conditions.is_empty(), "--conditions is empty: name some of sb,perfect,none,reference");
+        for (i, c) in self.conditions.iter().enumerate() {
+            ensure!(!self.conditions[..i].contains(c), "--conditions names {c} twice");
+        }
+        ensure!(self.seeds != Some(0), "--seeds must be a positive integer");
+        ensure!(self.actors > 0, "--actors must be a positive integer");
+        TaskFlags::of(&self.task).map(|_| ())
+    }
+
+    fn seeds(&self) -> u64 {
+        self.seeds.unwrap_or(self.size.default_seeds())
+    }
+
+    /// The runs in the order they are trained: seed-major.
+    pub fn runs(&self) -> Vec<(Condition, u64)> {
+        (1..=self.seeds()).flat_map(|s| self.conditions.iter().map(move |&c| (c, s))).collect()
+    }
+
+    /// The learner flags every run of this experiment shares (the budget, then the task).
+    fn learner_budget(&self) -> Vec<String> {
+        let mut v: Vec<String> = self.size.budget().iter().map(|s| s.to_string()).collect();
+        v.extend(["--set".into(), EVAL_EPISODES.into()]);
+        v
+    }
+
+    /// The `settings` line: one experiment, one budget (spelled as the shell script spelled it).
+    pub fn settings(&self) -> anyhow::Result<String> {
+        let task = TaskFlags::of(&self.task)?;
+        let pretrain = if self.size.pretrain().is_empty() {
+            "(defaults)".into()
+        } else {
+            self.size.pretrain().join(" ")
+        };
+        let with = |v: &[String]| if v.is_empty() { String::new() } else { format!(" {}", v.join(" ")) };
+        Ok(format!(
+            "quick={} | pretrain {pretrain}{} | learner {}{}{}",
+            self.size.code(),
+            with(&task.pretrain),
+            self.learner_budget().join(" "),
+            with(&task.learner),
+            with(&self.extra)
+        ))
+    }
+}
+
+/// `[mindbridge] …` on stderr, as the scripts log.
+fn log(msg: impl std::fmt::Display) {
+    eprintln!("[mindbridge] {msg}");
+}
+
+/// `date -Is`'s form of now, local time (for commands.log and DONE, as before).
+fn now_iso() -> String {
+    Command::new("date")
+        .arg("-Is")
+        .output()
+        .ok()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_default()
+}
+
+/// `1h02m`, `3m05s`, `42s`.
+pub fn fmt_dur(d: Duration) -> String {
+    let s = d.as_secs();
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, s % 3600 / 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{s}s")
+    }
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// SIGINT and SIGTERM set [`INTERRUPTED`]; the running child is then stopped and nothing half
+/// done is marked done.
+fn catch_signals() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
+/// Why a supervised process ended early.
+#[derive(Debug)]
+enum Ended {
+    /// Exit status 0.
+    Ok,
+    /// Another exit status (or none: killed by a signal).
+    Failed(Option<i32>),
+    /// This process got SIGINT/SIGTERM; the child was stopped.
+    Interrupted,
+}
+
+/// Runs `command` with stdout and stderr appended to `log`, calling `tick` about every second.
+fn supervise(mut command: Command, log: &Path, mut tick: impl FnMut()) -> anyhow::Result<Ended> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    command.stdin(Stdio::null()).stdout(file.try_clone()?).stderr(file);
+    let mut child: Child =
+        command.spawn().with_context(|| format!("starting {:?}", command.get_program()))?;
+    let mut signalled = false;
+    let mut last_tick = Instant::now() - Duration::from_secs(1);
+    loop {
+        if interrupted() && !signalled {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+            }
+            signalled = true;
+        }
+        if let Some(status) = child.try_wait()? {
+            return Ok(match status.code() {
+                _ if interrupted() => Ended::Interrupted,
+                Some(0) => Ended::Ok,
+                code => Ended::Failed(code),
+            });
+        }
+        if last_tick.elapsed() >= Duration::from_secs(1) {
+            tick();
+            last_tick = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The last lines of a log, for the error message of a failed stage.
+fn tail_lines(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// Where the binaries and the experiment live.
+pub struct Paths {
+    /// The folder of the release `learner`, `models`, `gridworld` (beside `mbexperiment`).
+    pub bin: PathBuf,
+    /// The checkout; the experiment is `experiments/NAME` under it.
+    pub root: PathBuf,
+}
+
+/// Runs (or continues) the experiment; the summary is the last step.
+pub fn run(plan: &Plan, paths: &Paths) -> anyhow::Result<()> {
+    plan.validate()?;
+    let task = TaskFlags::of(&plan.task)?;
+    let rel = PathBuf::from("experiments").join(&plan.name);
+    let exp = paths.root.join(&rel);
+    let runs_dir = exp.join("runs");
+    std::fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
+
+    let settings = plan.settings()?;
+    let settings_path = exp.join("settings");
+    if let Ok(old) = std::fs::read_to_string(&settings_path)
+        && old.trim_end_matches('\n') != settings
+    {
+        bail!(
+            "{} was started with other settings ({}); now: {settings}. Use a new NAME, or delete {} to mix them anyway",
+            exp.display(),
+            old.trim_end(),
+            settings_path.display()
+        );
+    }
+    std::fs::write(&settings_path, format!("{settings}\n"))?;
+    let git = Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .current_dir(&paths.root)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("?".into(), |o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    let line =
+        format!("{}  git {git}  scripts/experiment {} {}\n", now_iso(), plan.name, plan.argv.join(" "));
+    append(&exp.join("commands.log"), &line)?;
+    catch_signals();
+    let stage = |result: anyhow::Result<()>| {
+        if interrupted() {
+            log(format!(
+                "stopped by a signal; run the same command again to continue: scripts/experiment {} {}",
+                plan.name,
+                plan.argv.join(" ")
+            ));
+            std::process::exit(130);
+        }
+        result
+    };
+    stage(phase1(plan, paths, &exp, &task))?;
+    stage(ceiling(paths, &exp, &rel, &task))?;
+    stage(phase2(plan, paths, &exp, &task))?;
+
+    crate::experiment::summarize_and_report(&exp)?;
+    log(format!("summary: {}", exp.join("summary.csv").display()));
+    log(format!("figure:  {} and {}", exp.join("fig2b.png").display(), exp.join("fig2b.svg").display()));
+    Ok(())
+}
+
+fn append(path: &Path, text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .and_then(|mut f| f.write_all(text.as_bytes()))
+        .with_context(|| format!("appending to {}", path.display()))
+}
+
+fn bar(template: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template(template).expect("a valid template"));
+    bar
+}
+
+fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::Result<()> {
+    if exp.join("pretrained/report.md").exists() {
+        return Ok(());
+    }
+    let log_path = exp.join("pretrained.log");
+    log(format!("phase 1: pre-training the world model and the bridge (log: {}) ...", log_path.display()));
+    let (done, partial) = (exp.join("pretrained"), exp.join("pretrained.partial"));
+    for d in [&done, &partial] {
+        if d.exists() {
+            std::fs::remove_dir_all(d).with_context(|| format!("removing {}", d.display()))?;
+        }
+    }
+    let mut cmd = Command::new(paths.bin.join("models"));
+    cmd.args(["pretrain", "--device", "cpu", "--threads", "2", "--out"]).arg(&partial);
+    cmd.args(plan.size.pretrain()).args(&task.pretrain);
+    let spinner = bar("[{prefix}] pre-training: {elapsed}");
+    spinner.set_prefix(plan.name.clone());
+    let ended = supervise(cmd, &log_path, || spinner.tick())?;
+    spinner.finish();
+    match ended {
+        Ended::Ok => {}
+        Ended::Interrupted => bail!("interrupted"),
+        Ended::Failed(code) => {
+            eprintln!("{}", tail_lines(&log_path, 20));
+            bail!("pre-training failed (exit {code:?}); see {}", log_path.display());
+        }
+    }
+    std::fs::rename(&partial, &done)
+        .with_context(|| format!("renaming {} to {}", partial.display(), done.display()))?;
+    log(format!("pre-training done: {}", done.join("report.md").display()));
+    Ok(())
+}
+
+/// The task's exact ceiling over the evaluation episodes the runs are evaluated on (SPEC §2, §7).
+fn ceiling(paths: &Paths, exp: &Path, rel: &Path, task: &TaskFlags) -> anyhow::Result<()> {
+    let csv = exp.join("ceiling.csv");
+    if std::fs::metadata(&csv).is_ok_and(|m| m.len() > 0) {
+        return Ok(());
+    }
+    log(format!("the exact ceiling of {} over the 200 evaluation episodes ...", task.ceiling.join(" ")));
+    let txt = exp.join("ceiling.txt");
+    let out = std::fs::File::create(&txt).with_context(|| format!("creating {}", txt.display()))?;
+    // relative to the checkout, which it runs in, so that ceiling.txt names no absolute path
+    let partial = rel.join("ceiling.csv.partial");
+    let status = Command::new(paths.bin.join("gridworld"))
+        .arg("ceiling")
+        .args(&task.ceiling)
+        .args(["--episodes", "200", "--json", "--csv"])
+        .arg(&partial)
+        .current_dir(&paths.root)
+        .stdout(out)
+        .status()
+        .context("starting gridworld ceiling")?;
+    ensure!(status.success(), "gridworld ceiling failed; see {}", txt.display());
+    std::fs::rename(paths.root.join(&partial), &csv)?;
+    let text = std::fs::read_to_string(&txt).unwrap_or_default();
+    for line in text.lines().take(8) {
+        eprintln!("{line}");
+    }
+    Ok(())
+}
+
+fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::Result<()> {
+    let runs = plan.runs();
+    let total = runs.len() as u64;
+    let is_done = |c: Condition, s: u64| exp.join("runs").join(run_name(c, s)).join("DONE").exists();
+    let mut done = runs.iter().filter(|&&(c, s)| is_done(c, s)).count() as u64;
+    log(format!(
+        "phase 2: {total} runs ({} seeds × {} conditions, {} actors each), {done} done already",
+        plan.seeds(),
+        plan.conditions.len(),
+        plan.actors
+    ));
+    let progress = bar("[{prefix}] runs {pos}/{len} done | elapsed {elapsed} | {msg}");
+    progress.set_prefix(plan.name.clone());
+    progress.set_length(total);
+    progress.set_position(done);
+    let (mut finished_here, mut spent_here) = (0u32, Duration::ZERO);
+    for (condition, seed) in runs {
+        let name = run_name(condition, seed);
+        let dir = exp.join("runs").join(&name);
+        if dir.join("DONE").exists() {
+            continue;
+        }
+        std::fs::create_dir_all(&dir)?;
+        let log_path = dir.join("learner.log");
+        append(&log_path, &format!("=== {}  {name}\n", now_iso()))?;
+        // this process's summary, not a previous one's
+        let summary_path = dir.join(learner::run::SUMMARY_FILE);
+        let _ = std::fs::remove_file(&summary_path);
+        let mut cmd = Command::new(paths.bin.join("learner"));
+        cmd.arg("--actors").arg(plan.actors.to_string()).arg("--run-dir").arg(&dir);
+        cmd.args(["--belief", condition.as_str(), "--pretrained"]).arg(exp.join("pretrained"));
+        cmd.args([
+            "--set",
+            &format!("seed={seed}"),
+            "--set",
+            &format!("run_id=\"{}-{condition}-s{seed}\"", plan.name),
+        ]);
+        cmd.args(plan.learner_budget()).args(&task.learner).args(&plan.extra);
+        let t_run = Instant::now();
+        let left = total - done;
+        let ended = supervise(cmd, &log_path, || {
+            let eta = match finished_here {
+                0 => "? (after the first run)".to_string(),
+                n => fmt_dur((spent_here / n * left as u32).saturating_sub(t_run.elapsed())),
+            };
+            let steps = last_env_steps(&dir).unwrap_or(0);
+            progress.set_message(format!(
+                "ETA {eta} | now {name}: {}, env steps {steps}",
+                fmt_dur(t_run.elapsed())
+            ));
+        })?;
+        match ended {
+            Ended::Ok => {}
+            Ended::Interrupted => {
+                progress.abandon();
+                bail!("interrupted")
+            }
+            Ended::Failed(code) => {
+                progress.abandon();
+                eprintln!("{}", tail_lines(&log_path, 20));
+                bail!(
+                    "run {name} failed (exit {code:?}); see {}. Rerun the same command to resume it from its checkpoint",
+                    log_path.display()
+                );
+            }
+        }
+        // the learner also exits 0 when a signal from elsewhere stopped it: that run is not done
+        let summary = read_summary(&summary_path)?;
+        if summary.reason == "signal" {
+            progress.abandon();
+            bail!(
+                "run {name} was stopped by a signal before its budget was spent; rerun the same command to continue it"
+            );
+        }
+        std::fs::write(dir.join("DONE"), format!("{}\n", now_iso()))?;
+        done += 1;
+        finished_here += 1;
+        spent_here += t_run.elapsed();
+        progress.set_position(done);
+    }
+    progress.set_message("");
+    progress.finish();
+    Ok(())
+}
+
+fn read_summary(path: &Path) -> anyhow::Result<learner::run::RunSummary> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading {} (the learner writes it when it stops)", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The env steps of the run's latest progress line in `status.jsonl`.
+fn last_env_steps(run_dir: &Path) -> Option<u64> {
+    node::status::tail(run_dir, 4096).ok()?.into_iter().rev().find_map(|r| match r.event {
+        node::status::Event::Progress { env_steps, .. } => Some(env_steps),
+        _ => None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(size: Size, task: &[&str], extra: &[&str]) -> Plan {
+        Plan {
+            name: "x".into(),
+            size,
+            seeds: None,
+            conditions: vec![Condition::Sb, Condition::NoBelief],
+            actors: 2,
+            task: task.iter().map(|s| s.to_string()).collect(),
+            extra: extra.iter().map(|s| s.to_string()).collect(),
+            argv: vec![],
+        }
+    }
+
+    #[test]
+    fn settings_are_spelled_as_the_shell_script_spelled_them() {
+        // what experiments made by the old scripts/experiment hold in their `settings`
+        assert_eq!(
+            plan(Size::Full, &[], &[]).settings().unwrap(),
+            "quick=0 | pretrain (defaults) | learner --set learner.eval_episodes=200"
+        );
+        assert_eq!(
+            plan(Size::Smoke, &[], &[]).settings().unwrap(),
+            "quick=2 | pretrain --tuples 1500 --held-out 300 --wm-steps 150 --batch 64 --bridge-steps 20 | learner \
+             --set learner.max_env_steps=2500 --set learner.max_seconds=60 --set learner.eval_every=100 --set \
+             learner.eval_episodes=200"
+        );
+        assert_eq!(
+            plan(Size::Full, &["pf9-v2", "see_through=false"], &["--set", "learner.samples_per_insert=4"])
+                .settings()
+                .unwrap(),
+            "quick=0 | pretrain (defaults) --task pf9-v2 --task see_through=false | learner --set \
+             learner.eval_episodes=200 --set task=pf9-v2 --set task.see_through=false --set \
+             learner.samples_per_insert=4"
+        );
+    }
+
+    #[test]
+    fn task_flags_and_their_order() {
+        let t = TaskFlags::of(&["pf11-v2".into(), "see_through=false".into()]).unwrap();
+        assert_eq!(t.ceiling, ["--task", "pf11-v2", "--set", "see_through=false"]);
+        assert_eq!(t.learner, ["--set", "task=pf11-v2", "--set", "task.see_through=false"]);
+        assert!(TaskFlags::of(&["see_through=false".into(), "pf9-v2".into()]).is_err());
+        assert!(TaskFlags::of(&["Bad".into()]).is_err());
+        assert_eq!(TaskFlags::of(&[]).unwrap().ceiling, ["--task", "pf9-v1"]);
+    }
+
+    #[test]
+    fn runs_are_seed_major_and_the_plan_is_checked() {
+        let mut p = plan(Size::Quick, &[], &[]);
+        assert_eq!(
+            p.runs(),
+            [(Condition::Sb, 1), (Condition::NoBelief, 1), (Condition::Sb, 2), (Condition::NoBelief, 2)]
+        );
+        p.validate().unwrap();
+        p.conditions.push(Condition::Sb);
+        assert!(p.validate().is_err());
+        p.conditions.pop();
+        p.name = "a/b".into();
+        assert!(p.validate().is_err());
+    }
+
+    #[test]
+    fn durations() {
+        assert_eq!(fmt_dur(Duration::from_secs(42)), "42s");
+        assert_eq!(fmt_dur(Duration::from_secs(185)), "3m05s");
+        assert_eq!(fmt_dur(Duration::from_secs(3720)), "1h02m");
+    }
+}

@@ -2,32 +2,28 @@
 //! behaviour episodes of `returns.csv` binned by the env step at which they were reported, the
 //! episodes by end reason, and the greedy evaluations of `eval.csv`, as markdown (docs/RESULTS.md).
 //!
-//! `returns.csv`'s `end` is read through [`end_name`], the one place that knows its spelling: the
-//! end's name (`escorted`, …, `max_steps`), or for files of older learners its code 1..=6. A value
-//! that is neither is an error that names the row, never a silently wrong table.
+//! `returns.csv`'s `end` is read by [`obs::End`], the one home of end reasons: its name
+//! (`escorted`, …, `max_steps`), or for files of older learners its code 1..=6. A value that is no
+//! ending is an error that names the row, never a silently wrong table.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Context;
 use learner::records::{EvalRow, read_eval};
+use obs::End;
 
 /// Bin edges of the behaviour table (env steps); episodes past the last edge get one more bin.
 pub const BINS: [u64; 8] = [0, 25_000, 50_000, 100_000, 150_000, 200_000, 250_000, 300_000];
 
-/// The end reasons an episode can have, in code order (1..=6; `running` never ends one).
-fn end_names() -> &'static [&'static str] {
-    &obs::end::NAMES[1..]
-}
-
-/// The name of an end as `returns.csv` spells it: its name, or (older files) its code 1..=6.
-pub fn end_name(cell: &str) -> Option<&'static str> {
-    let names = end_names();
-    if let Some(&name) = names.iter().find(|&&n| n == cell) {
-        return Some(name);
+/// How an episode ended, as `returns.csv` spells it ([`End`]'s `FromStr`: a name or an old code);
+/// `running` is no ending.
+pub fn ending(cell: &str) -> Result<End, String> {
+    match cell.parse::<End>() {
+        Ok(end) if end != End::Running => Ok(end),
+        Ok(_) => Err(format!("{cell:?} (running) is no ending")),
+        Err(e) => Err(e.to_string()),
     }
-    let code: usize = cell.parse().ok()?;
-    names.get(code.checked_sub(1)?).copied()
 }
 
 /// The columns of `returns.csv` these tables need (the learner's `learner::records` writes it).
@@ -44,7 +40,7 @@ struct Episode {
 pub struct EpisodeRow {
     pub env_steps: u64,
     pub episode_return: f64,
-    pub end: &'static str,
+    pub end: End,
 }
 
 /// Reads `returns.csv` (by column name).
@@ -53,15 +49,7 @@ pub fn read_returns(path: &Path) -> anyhow::Result<Vec<EpisodeRow>> {
     let mut rows = Vec::new();
     for (i, row) in reader.deserialize::<Episode>().enumerate() {
         let e = row.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
-        let end = end_name(&e.end).with_context(|| {
-            format!(
-                "{}: row {} has the end {:?}, which is none of {} (nor a code 1..=6): written by another version?",
-                path.display(),
-                i + 2,
-                e.end,
-                end_names().join(", ")
-            )
-        })?;
+        let end = ending(&e.end).map_err(|why| anyhow::anyhow!("{}: row {}: {why}", path.display(), i + 2))?;
         rows.push(EpisodeRow { env_steps: e.env_steps, episode_return: e.episode_return, end });
     }
     Ok(rows)
@@ -100,7 +88,7 @@ pub fn returns_table(rows: &[EpisodeRow]) -> String {
             continue;
         }
         let returns: Vec<f64> = sel.iter().map(|r| r.episode_return).collect();
-        let escorted = sel.iter().filter(|r| r.end == "escorted").count() as f64 / sel.len() as f64;
+        let escorted = sel.iter().filter(|r| r.end == End::Escorted).count() as f64 / sel.len() as f64;
         let _ = writeln!(
             out,
             "| {}–{} | {} | {:.2} | {:.2} | {:.1} % |",
@@ -118,10 +106,10 @@ pub fn returns_table(rows: &[EpisodeRow]) -> String {
 /// Episodes by end reason over the whole run: count and share, every reason listed.
 pub fn ends_table(rows: &[EpisodeRow]) -> String {
     let mut out = String::from("| end | episodes | share |\n|---|---:|---:|\n");
-    for &name in end_names() {
-        let n = rows.iter().filter(|r| r.end == name).count();
+    for end in End::ENDINGS {
+        let n = rows.iter().filter(|r| r.end == end).count();
         let share = if rows.is_empty() { 0.0 } else { 100.0 * n as f64 / rows.len() as f64 };
-        let _ = writeln!(out, "| {name} | {n} | {share:.1} % |");
+        let _ = writeln!(out, "| {end} | {n} | {share:.1} % |");
     }
     out
 }
@@ -182,13 +170,13 @@ wall_s,env_steps,actor,env,episode,return,length,end,dqn_version
 ";
 
     #[test]
-    fn every_end_is_read_by_name_and_by_code() {
-        assert_eq!(end_name("escorted"), Some("escorted"));
-        assert_eq!(end_name("1"), Some("escorted"));
-        assert_eq!(end_name("6"), Some("max_steps"));
-        assert_eq!(end_name("max_steps"), Some("max_steps"));
+    fn every_ending_is_read_by_name_and_by_code() {
+        for end in End::ENDINGS {
+            assert_eq!(ending(end.name()), Ok(end));
+            assert_eq!(ending(&end.code().to_string()), Ok(end));
+        }
         for bad in ["0", "7", "running", "", "-1", "Escorted"] {
-            assert_eq!(end_name(bad), None, "{bad:?}");
+            assert!(ending(bad).is_err(), "{bad:?}");
         }
     }
 
@@ -197,9 +185,9 @@ wall_s,env_steps,actor,env,episode,return,length,end,dqn_version
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("returns.csv"), RETURNS).unwrap();
         let rows = read_returns(&dir.path().join("returns.csv")).unwrap();
-        let ends: Vec<&str> = rows.iter().map(|r| r.end).collect();
+        let ends: Vec<End> = rows.iter().map(|r| r.end).collect();
+        assert_eq!(ends, [End::ENDINGS, End::ENDINGS].concat());
         let six = ["escorted", "lost", "unescorted", "follower_goal", "follower_lava", "max_steps"];
-        assert_eq!(ends, [six, six].concat());
 
         let table = tables(dir.path()).unwrap();
         // each bin holds one episode of each end: 1 of 6 escorted
@@ -223,9 +211,9 @@ wall_s,env_steps,actor,env,episode,return,length,end,dqn_version
     #[test]
     fn episodes_past_the_last_edge_get_their_own_bin() {
         let rows = [
-            EpisodeRow { env_steps: 299_999, episode_return: 1.0, end: "lost" },
-            EpisodeRow { env_steps: 410_000, episode_return: 100.0, end: "escorted" },
-            EpisodeRow { env_steps: 420_000, episode_return: 0.0, end: "escorted" },
+            EpisodeRow { env_steps: 299_999, episode_return: 1.0, end: End::Lost },
+            EpisodeRow { env_steps: 410_000, episode_return: 100.0, end: End::Escorted },
+            EpisodeRow { env_steps: 420_000, episode_return: 0.0, end: End::Escorted },
         ];
         let table = returns_table(&rows);
         assert!(table.contains("| 250 k–300 k | 1 | 1.00 | 1.00 | 0.0 % |"), "{table}");

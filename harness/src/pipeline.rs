@@ -314,6 +314,11 @@ fn supervise(mut command: Command, log: &Path, mut tick: impl FnMut()) -> anyhow
     }
 }
 
+/// `exit 1`, or `killed by a signal`.
+fn exit_text(code: Option<i32>) -> String {
+    code.map_or("killed by a signal".into(), |c| format!("exit {c}"))
+}
+
 /// The last lines of a log, for the error message of a failed stage.
 fn tail_lines(path: &Path, n: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -423,7 +428,7 @@ fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
         Ended::Interrupted => bail!("interrupted"),
         Ended::Failed(code) => {
             eprintln!("{}", tail_lines(&log_path, 20));
-            bail!("pre-training failed (exit {code:?}); see {}", log_path.display());
+            bail!("pre-training failed ({}); see {}", exit_text(code), log_path.display());
         }
     }
     std::fs::rename(&partial, &done)
@@ -522,7 +527,8 @@ fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
                 progress.abandon();
                 eprintln!("{}", tail_lines(&log_path, 20));
                 bail!(
-                    "run {name} failed (exit {code:?}); see {}. Rerun the same command to resume it from its checkpoint",
+                    "run {name} failed ({}); see {}. Rerun the same command to resume it from its checkpoint",
+                    exit_text(code),
                     log_path.display()
                 );
             }

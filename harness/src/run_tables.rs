@@ -49,7 +49,8 @@ pub fn read_returns(path: &Path) -> anyhow::Result<Vec<EpisodeRow>> {
     let mut rows = Vec::new();
     for (i, row) in reader.deserialize::<Episode>().enumerate() {
         let e = row.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
-        let end = ending(&e.end).map_err(|why| anyhow::anyhow!("{}: row {}: {why}", path.display(), i + 2))?;
+        let end =
+            ending(&e.end).map_err(|why| anyhow::anyhow!("{}: row {}: {why}", path.display(), i + 2))?;
         rows.push(EpisodeRow { env_steps: e.env_steps, episode_return: e.episode_return, end });
     }
     Ok(rows)

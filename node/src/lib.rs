@@ -8,6 +8,7 @@ pub mod metrics;
 pub mod net;
 pub mod security;
 pub mod shutdown;
+pub mod status;
 
 /// The git revision this binary was built from (`git describe --always`, 12-digit hash), stamped
 /// at build time so a deployed binary names its source; "unknown" when built outside a checkout.

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use node::RunConfig;
+use config::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
 use proto::{ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel};
@@ -76,7 +76,7 @@ fn security(
                 opts.credentials.as_deref(),
                 &cfg.run_id,
                 security::Role::Learner,
-                join,
+                join.is_file(),
             )?;
             let flags = match &opts.credentials {
                 Some(file) => vec!["--credentials".into(), file.display().to_string()],
@@ -94,7 +94,7 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     let path = run_dir.join("config.toml");
     let text = format!(
         "# mindbridge run config, git revision {}\n# every key is documented in node/src/config.rs\n{}",
-        node::config::git_revision(),
+        node::GIT_REVISION.to_string(),
         cfg.to_toml()
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
@@ -123,9 +123,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let phase1_s = started.elapsed().as_secs_f64();
     let mut wall_before = 0.0;
     if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
-        wall_before = checkpoint::restore(&mut learner, &dir)?;
+        wall_before = learner.resume(&dir)?;
         tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
             env_steps = learner.counters.env_steps, "resumed");
+        let checkpoint = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        let env_steps = learner.counters.env_steps;
+        node::status::append(&run_dir, node::status::Event::Resumed { checkpoint, env_steps });
     } else {
         // a new run: the local actors' sequences start again with its counters
         let ledgers = run_dir.join(crate::launch::LEDGERS);
@@ -133,7 +136,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
         }
     }
-    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.belief))?;
+    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.condition))?;
 
     let stop = Stop::new();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
@@ -144,6 +147,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let endpoints = run_dir.join("endpoints");
     std::fs::create_dir_all(&endpoints)?;
     std::fs::write(endpoints.join("learner"), metrics_addr.to_string())?;
+    node::status::append(&run_dir, node::status::Event::Started { metrics: metrics_addr.to_string() });
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let (security, actor_security) = security(&cfg, &opts, &keys)?;
@@ -293,8 +297,8 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
                         learner.record_episode(&mut records, wall(t0), actor_id, e)?;
                     }
                 }
-                Ok(ActorReport::Hello { actor_id, pid, belief, .. }) => {
-                    tracing::info!(actor = actor_id, pid, belief = %belief, "actor joined");
+                Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
+                    tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");
                     // a new actor starts held: tell it the limiter's state now, not at the next
                     // 2-s repeat (which cost every run ~2 s of idle start-up)
                     pace_now = true;
@@ -372,6 +376,12 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
             );
             learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
             clock.export(&learner.metrics.loop_seconds);
+            let (env_steps, dqn_updates, episodes, version) =
+                (c.env_steps, c.dqn_updates, records.episodes(), c.version);
+            node::status::append(
+                &run_dir,
+                node::status::Event::Progress { env_steps, dqn_updates, episodes, version },
+            );
             steps_at_progress = c.env_steps;
             last_progress = Instant::now();
         }
@@ -401,6 +411,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     clock.export(&learner.metrics.loop_seconds);
     let seconds = Seconds { started, phase1: phase1_s, loop_s };
     write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), seconds, &clock))?;
+    node::status::append(&run_dir, node::status::Event::Stopped { reason: reason.to_string() });
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
     let _ = session.close().wait();
     eprintln!(
@@ -589,7 +600,7 @@ impl Default for StageClock {
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct RunSummary {
     pub reason: String,
-    pub belief: String,
+    pub condition: proto::Condition,
     pub env_steps: u64,
     pub episodes: usize,
     pub dqn_updates: u64,
@@ -618,7 +629,7 @@ impl RunSummary {
         let c = &learner.counters;
         RunSummary {
             reason: reason.to_string(),
-            belief: learner.cfg.belief.to_string(),
+            condition: learner.cfg.condition,
             env_steps: c.env_steps,
             episodes,
             dqn_updates: c.dqn_updates,

@@ -6,9 +6,9 @@ use std::time::{Duration, Instant};
 
 use actor::ActorCore;
 use anyhow::Context;
+use config::Protocol;
 use learner::trainer::Trainers;
 use models::belief::Condition;
-use node::Protocol;
 use serde_json::json;
 use tch::Device;
 
@@ -51,7 +51,7 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
     for protocol in [Protocol::Frozen, Protocol::Joint] {
         for belief in [Condition::Sb, Condition::NoBelief] {
             let mut cfg = bench.config(protocol);
-            cfg.belief = belief;
+            cfg.condition = belief;
             cfg.actor.send_every = 16;
             let weights = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?;
             for b in ACTOR_B {

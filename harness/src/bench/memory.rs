@@ -6,8 +6,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
+use config::Protocol;
 use learner::trainer::Trainers;
-use node::Protocol;
 use node::net::Join;
 use node::security::Security;
 use proto::Keys;

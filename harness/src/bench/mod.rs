@@ -84,9 +84,9 @@ use std::process::Command;
 
 use actor::ActorCore;
 use anyhow::{Context, anyhow, bail};
+use config::{Protocol, RunConfig};
 use gridworld::task::PersonFollowingConfig;
 use learner::trainer::Trainers;
-use node::{Protocol, RunConfig};
 use proto::{ExperienceBatch, ModelId, WeightsMessage};
 use serde_json::json;
 use tch::Device;
@@ -149,7 +149,7 @@ pub fn machine_facts(rep: &mut Report, b: &Bench) -> anyhow::Result<()> {
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|| "unknown date".into());
     let load = process::load_average();
-    let git = node::config::git_revision();
+    let git = node::GIT_REVISION.to_string();
     say!(rep, "# mbbench\n");
     say!(
         rep,
@@ -196,7 +196,7 @@ pub(crate) fn loaded_actor(cfg: &RunConfig, weights: &[WeightsMessage]) -> anyho
     for msg in weights {
         core.models.apply(msg).with_context(|| format!("loading {} weights into the actor", msg.model))?;
     }
-    if !core.models.ready(cfg.belief) || core.models.dqn_updates == 0 {
+    if !core.models.ready(cfg.condition) || core.models.dqn_updates == 0 {
         bail!("the actor's models are not ready after loading all three weights messages");
     }
     Ok(core)

@@ -1,7 +1,7 @@
 //! What mbbench measures of processes and of the machine: resident memory from
 //! `/proc/<pid>/status`, the process's and the calling thread's CPU clocks, the load average and
 //! the CPU model. /proc is parsed by `procfs` and the clocks are read through `rustix`, so nothing
-//! here parses kernel text by hand or calls libc unsafely (DECISIONS 102).
+//! here parses kernel text by hand or calls libc unsafely (DECISIONS 103).
 
 use procfs::Current;
 use procfs::process::Process;

@@ -6,9 +6,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail};
+use config::Protocol;
 use learner::core::Learner;
 use learner::replay::Replay;
-use node::Protocol;
 use node::net::Join;
 use node::security::{Credentials, Security};
 use proto::{ExperienceBatch, Keys};

@@ -6,11 +6,11 @@ use std::time::Instant;
 
 use actor::ActorCore;
 use anyhow::{Context, anyhow, bail};
+use config::{Protocol, RunConfig};
 use learner::core::Learner;
 use learner::replay::Replay;
 use learner::trainer::{FlushSubnormals, Trainers};
 use models::dqn::{Dqn, DqnBatch};
-use node::{Protocol, RunConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -184,7 +184,7 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<LearnerRss> {
     say!(
         rep,
         "## 3. Learner: updates/s (batch {bs}, default model sizes, belief `{}`, untrained models)\n",
-        cfg.belief
+        cfg.condition
     );
     say!(
         rep,

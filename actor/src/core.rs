@@ -11,7 +11,7 @@ use config::{Protocol, RunConfig};
 use models::belief::BeliefProvider;
 use models::cache::{BeliefCache, CacheStats};
 use models::policy::{Policy, Timing};
-use proto::{BatchShape, EpisodeSummary, ExperienceBatch, WeightVersions};
+use proto::{BatchShape, EpisodeSummary, ExperienceBatch, ModelId, WeightVersions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Device;
@@ -136,13 +136,13 @@ impl ActorCore {
         let explore = !self.models.ready(self.cfg.condition) || self.models.dqn_updates == 0;
         if explore && !frozen {
             for a in self.actions.iter_mut() {
-                *a = self.rng.random_range(0..4u8);
+                *a = self.rng.random_range(0..obs::NUM_ACTIONS as u8);
             }
             return Ok(None);
         }
         let v = self.models.versions;
         if let Some(c) = &self.cache {
-            c.borrow_mut().sync(v.world_model, v.bridge);
+            c.borrow_mut().sync(v[ModelId::WorldModel], v[ModelId::Bridge]);
         }
         let policy = Policy {
             models: self.models.models(),

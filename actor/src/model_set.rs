@@ -82,13 +82,13 @@ impl ModelSet {
 
     /// Whether every model `condition` needs has weights.
     pub fn ready(&self, condition: Condition) -> bool {
-        self.beliefs_ready(condition) && self.versions.dqn > 0
+        self.beliefs_ready(condition) && self.versions[ModelId::Dqn] > 0
     }
 
     /// Whether the beliefs of `condition` can be computed: every model it needs but the DQN has
     /// weights.
     pub fn beliefs_ready(&self, condition: Condition) -> bool {
-        ModelId::ALL.into_iter().all(|m| m == ModelId::Dqn || !condition.needs(m) || self.versions.get(m) > 0)
+        ModelId::ALL.into_iter().all(|m| m == ModelId::Dqn || !condition.needs(m) || self.versions[m] > 0)
     }
 
     /// The world model and bridge, as a belief provider reads them.
@@ -103,7 +103,7 @@ impl ModelSet {
         if msg.arch_hash != want {
             return Err(ApplyError::Arch { model, got: msg.arch_hash.clone(), want });
         }
-        let have = self.versions.get_mut(model);
+        let have = &mut self.versions[model];
         let vs = match model {
             ModelId::WorldModel => &mut self.wm_vs,
             ModelId::Bridge => &mut self.bridge_vs,

@@ -32,6 +32,6 @@ pub fn pose_dim(pose_features: bool) -> usize {
 /// Width D of the `models::policy::dqn_input` row for an (N, K) belief (SPEC §5): 2·N·K, the paper's
 /// [b_0 | b̂]; 2·N·K + 8 with the `pose_features` ablation. The one rule every input width
 /// follows ([`crate::DqnConfig::input_dim_for`], the run config's check).
-pub fn feature_dim(n: usize, k: usize, pose_features: bool) -> usize {
+pub fn dqn_input_dim(n: usize, k: usize, pose_features: bool) -> usize {
     belief_dim(n, k) + pose_dim(pose_features)
 }

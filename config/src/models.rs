@@ -214,7 +214,7 @@ impl BridgeConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DqnConfig {
-    /// Feature size D of the input: [`crate::feature_dim`] of the belief and `pose_features`
+    /// Feature size D of the input: [`crate::dqn_input_dim`] of the belief and `pose_features`
     /// ([`DqnConfig::input_dim_for`]), 128 for the default N = K = 8 belief (136 with the ablation). The run
     /// config derives it from the world model and `pose_features` unless a file or an override sets it.
     pub input_dim: usize,
@@ -252,7 +252,7 @@ pub struct DqnConfig {
 impl Default for DqnConfig {
     fn default() -> Self {
         Self {
-            input_dim: crate::feature_dim(8, 8, false),
+            input_dim: crate::dqn_input_dim(8, 8, false),
             pose_features: false,
             n_actions: 4,
             hidden: vec![256, 256],
@@ -275,10 +275,10 @@ impl DqnConfig {
         apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
     }
 
-    /// The input width D this config needs for an (N, K) belief ([`crate::feature_dim`] under
+    /// The input width D this config needs for an (N, K) belief ([`crate::dqn_input_dim`] under
     /// `pose_features`): what `input_dim` must be.
     pub fn input_dim_for(&self, n: usize, k: usize) -> usize {
-        crate::feature_dim(n, k, self.pose_features)
+        crate::dqn_input_dim(n, k, self.pose_features)
     }
 
     /// The architecture string hashed into weight files.

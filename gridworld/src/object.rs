@@ -27,8 +27,8 @@ pub enum Kind {
     Agent = 10,
 }
 
-/// Number of object classes (ids 0..=10).
-pub const NUM_KINDS: usize = 11;
+/// Number of object classes (ids 0..=10): the record's table ([`obs::NUM_KINDS`]).
+pub use obs::NUM_KINDS;
 
 impl Kind {
     /// Parses an object id.

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use learner::plot::{Band, BandPanel, BandPoint, Reference, band_figure};
 use learner::records::{EvalRow, read_eval};
-use models::belief::Condition;
+use proto::Condition;
 use serde::{Serialize, Serializer};
 
 use crate::stats;

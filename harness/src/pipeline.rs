@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
 use indicatif::{ProgressBar, ProgressStyle};
-use models::belief::Condition;
+use proto::Condition;
 
 use crate::experiment::run_name;
 
@@ -405,7 +405,7 @@ fn bar(template: &str) -> ProgressBar {
 }
 
 fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::Result<()> {
-    if exp.join("pretrained/report.md").exists() {
+    if exp.join("pretrained").join(models::pretrain::REPORT_FILE).exists() {
         return Ok(());
     }
     let log_path = exp.join("pretrained.log");
@@ -433,7 +433,7 @@ fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
     }
     std::fs::rename(&partial, &done)
         .with_context(|| format!("renaming {} to {}", partial.display(), done.display()))?;
-    log(format!("pre-training done: {}", done.join("report.md").display()));
+    log(format!("pre-training done: {}", done.join(models::pretrain::REPORT_FILE).display()));
     Ok(())
 }
 
@@ -496,7 +496,7 @@ fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
         let _ = std::fs::remove_file(&summary_path);
         let mut cmd = Command::new(paths.bin.join("learner"));
         cmd.arg("--actors").arg(plan.actors.to_string()).arg("--run-dir").arg(&dir);
-        cmd.args(["--belief", condition.as_str(), "--pretrained"]).arg(exp.join("pretrained"));
+        cmd.args(["--condition", condition.as_str(), "--pretrained"]).arg(exp.join("pretrained"));
         cmd.args([
             "--set",
             &format!("seed={seed}"),

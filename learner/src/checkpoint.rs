@@ -80,7 +80,7 @@ pub fn save(
     std::fs::create_dir_all(&tmp)?;
     for model in proto::ModelId::ALL {
         let (bytes, _) = trainers.export(model, counters.version)?;
-        fsio::write_atomic(&tmp.join(format!("{model}.safetensors")), &bytes)?;
+        fsio::write_atomic(&tmp.join(models::weights::file_name(model)), &bytes)?;
     }
     let state = State {
         counters: counters.clone(),
@@ -130,7 +130,7 @@ pub fn restore(trainers: &mut Trainers, run_id: &str, dir: &Path) -> anyhow::Res
         anyhow::bail!("checkpoint {} belongs to run {:?}, not {:?}", dir.display(), state.run_id, run_id);
     }
     for model in proto::ModelId::ALL {
-        let path = dir.join(format!("{model}.safetensors"));
+        let path = dir.join(models::weights::file_name(model));
         trainers.load(model, &path).with_context(|| format!("loading {}", path.display()))?;
     }
     Ok(state)

@@ -149,8 +149,10 @@ impl Learner {
             self.metrics.lost.inc_by(gap);
         }
         self.counters.last_seq.insert(batch.actor_id, batch.seq);
-        if batch.behaviour.dqn > 0 {
-            self.metrics.policy_lag.observe(self.counters.version.saturating_sub(batch.behaviour.dqn) as f64);
+        if batch.behaviour[ModelId::Dqn] > 0 {
+            self.metrics
+                .policy_lag
+                .observe(self.counters.version.saturating_sub(batch.behaviour[ModelId::Dqn]) as f64);
         }
         let n = self.replay.insert_batch(batch);
         self.counters.inserted = self.replay.inserted;
@@ -292,7 +294,7 @@ impl Learner {
         /// More than this above the learner's version is no resume gap but a broken or hostile
         /// report (an actor login may send stats): ignored, so nobody can push versions to overflow.
         const MAX_JUMP: u64 = 1 << 20;
-        let top = ModelId::ALL.into_iter().map(|m| v.get(m)).max().unwrap_or(0);
+        let top = ModelId::ALL.into_iter().map(|m| v[m]).max().unwrap_or(0);
         if top > self.counters.version.saturating_add(MAX_JUMP) {
             tracing::warn!(
                 actor,

@@ -48,7 +48,7 @@ struct Args {
     /// Instead of training: publish a control command (stop, pause, resume) to the run's actors
     /// through --connect (or --zenoh-config), then exit.
     #[arg(long, value_name = "COMMAND")]
-    send_ctl: Option<String>,
+    send_ctl: Option<proto::ControlCommand>,
     /// Target of --send-ctl: `all` or an actor id.
     #[arg(long, default_value = "all")]
     ctl_target: String,
@@ -78,14 +78,8 @@ struct Args {
 }
 
 /// Publishes one control message and exits.
-fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
+fn send_ctl(cfg: &RunConfig, args: &Args, command: proto::ControlCommand) -> anyhow::Result<()> {
     use zenoh::Wait;
-    let command = match command {
-        "stop" => proto::ControlCommand::Stop,
-        "pause" => proto::ControlCommand::Pause,
-        "resume" => proto::ControlCommand::Resume,
-        other => anyhow::bail!("unknown control command {other:?}: use stop, pause or resume"),
-    };
     let join = match (&args.zenoh_config, &args.connect) {
         (Some(path), _) => Join::File(path.clone()),
         (None, Some(ep)) => Join::Connect(vec![ep.clone()]),
@@ -127,7 +121,7 @@ fn main() -> anyhow::Result<()> {
         print!("{}", cfg.to_toml());
         return Ok(());
     }
-    if let Some(command) = &args.send_ctl {
+    if let Some(command) = args.send_ctl {
         return send_ctl(&cfg, &args, command);
     }
     if let Some(dir) = &args.make_credentials {

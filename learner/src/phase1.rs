@@ -14,22 +14,20 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use config::RunConfig;
 use models::pretrain::{PretrainConfig, run};
+use models::weights::{PRETRAINED, file_name};
 use tch::Device;
-
-/// The two files a pre-trained folder holds.
-pub const FILES: [&str; 2] = ["world_model.safetensors", "bridge.safetensors"];
 
 /// The folder of pre-trained models for this run: `learner.pretrained` if set (it must hold both
 /// files), else `RUN/pretrained/`, where phase 1 runs first unless both files are already there.
 pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Result<PathBuf> {
-    let has_files = |dir: &Path| FILES.iter().all(|f| dir.join(f).is_file());
+    let has_files = |dir: &Path| PRETRAINED.iter().all(|&m| dir.join(file_name(m)).is_file());
     if !cfg.learner.pretrained.is_empty() {
         let dir = PathBuf::from(&cfg.learner.pretrained);
         anyhow::ensure!(
             has_files(&dir),
             "--pretrained {}: want {} there (make them with `models pretrain --out {}`)",
             dir.display(),
-            FILES.join(" and "),
+            PRETRAINED.map(file_name).join(" and "),
             dir.display()
         );
         return Ok(dir);
@@ -73,7 +71,7 @@ pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Resul
         reconstruction = report.world_model.recon_acc,
         next_step = report.world_model.next_acc,
         "phase 1 done; report in {}",
-        dir.join("report.md").display()
+        dir.join(models::pretrain::REPORT_FILE).display()
     );
     for goal in report.unmet_goals() {
         tracing::warn!("phase 1 quality goal not met: {goal}");

@@ -310,7 +310,7 @@ impl Records {
             episode_return: e.episode_return,
             length: e.length,
             end: End::from_code(e.end).context("an episode summary's end code (validated on arrival)")?,
-            dqn_version: e.behaviour.dqn,
+            dqn_version: e.behaviour[proto::ModelId::Dqn],
         })?;
         self.returns.flush()?;
         self.curve.push(env_steps as f64, e.episode_return as f64);
@@ -397,7 +397,7 @@ mod tests {
             episode_return: ret,
             length: 10 + k as u32,
             end: 2,
-            behaviour: proto::WeightVersions { world_model: 0, bridge: 0, dqn: 4 },
+            behaviour: proto::PerModel([0, 0, 4]),
         }
     }
 

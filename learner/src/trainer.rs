@@ -128,7 +128,7 @@ impl Trainers {
             (stored(&pairs.s)?, stored(&pairs.next)?)
         } else {
             let both_rows: Vec<usize> = pairs.s.iter().chain(&pairs.next).copied().collect(); // s then s'
-            let (both, _) = self.policy().features(&rows.gather(&both_rows))?; // [2B, D]
+            let (both, _) = self.policy().dqn_input_of(&rows.gather(&both_rows))?; // [2B, D]
             (both.narrow(0, 0, n as i64), both.narrow(0, n as i64, n as i64))
         };
         let _flush = FlushSubnormals::on();
@@ -178,10 +178,8 @@ impl Trainers {
 
     /// Loads the frozen world model and bridge of a pre-trained folder ([`crate::phase1`]).
     pub fn load_pretrained(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-        for (model, file) in
-            [(ModelId::WorldModel, crate::phase1::FILES[0]), (ModelId::Bridge, crate::phase1::FILES[1])]
-        {
-            self.load(model, &dir.join(file))?;
+        for model in models::weights::PRETRAINED {
+            self.load(model, &dir.join(models::weights::file_name(model)))?;
         }
         Ok(())
     }

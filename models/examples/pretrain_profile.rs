@@ -18,7 +18,12 @@ fn main() {
     let wcfg = WorldModelConfig::default();
     let mut wm = WorldModelTrainer::new(&wcfg, cpu).unwrap();
     let arch = models::weights::arch_hash(&wm.vs, &wcfg.arch());
-    models::weights::load_file(&mut wm.vs, dir.join("world_model.safetensors"), &arch).unwrap();
+    models::weights::load_file(
+        &mut wm.vs,
+        dir.join(models::weights::file_name(proto::ModelId::WorldModel)),
+        &arch,
+    )
+    .unwrap();
     let bcfg = BridgeConfig::default();
     let mut bridge = BridgeTrainer::new(&bcfg, cpu).unwrap();
     let mut k = 0usize;

@@ -13,7 +13,7 @@ use crate::bridge::{BridgeConfig, BridgeTrainer, reference_rollout};
 use crate::dqn::{Dqn, DqnBatch, DqnConfig};
 use crate::rollouts::Rollouts;
 use crate::tensors::ObsTensors;
-use crate::weights::{WeightsError, arch_hash, load_file};
+use crate::weights::{WeightsError, arch_hash, file_name, load_file};
 use crate::world_model::{WorldModelConfig, WorldModelTrainer};
 
 /// Why the benchmark could not run.
@@ -51,9 +51,9 @@ pub fn run(device: Device, reps: usize, weights: Option<&Path>) -> Result<String
     let mut bridge = BridgeTrainer::new(&BridgeConfig::default(), device)?;
     if let Some(dir) = weights {
         let arch = arch_hash(&wm.vs, &wm.model.cfg.arch());
-        load_file(&mut wm.vs, dir.join("world_model.safetensors"), &arch)?;
+        load_file(&mut wm.vs, dir.join(file_name(proto::ModelId::WorldModel)), &arch)?;
         let arch = arch_hash(&bridge.vs, &bridge.bridge.cfg.arch());
-        load_file(&mut bridge.vs, dir.join("bridge.safetensors"), &arch)?;
+        load_file(&mut bridge.vs, dir.join(file_name(proto::ModelId::Bridge)), &arch)?;
     }
     let models = Models { world_model: &wm.model, bridge: Some(&bridge.bridge) };
     let mut out = String::new();

@@ -15,7 +15,7 @@ use tch::{Kind, Tensor};
 
 use crate::bridge::reference_rollout;
 use crate::sinkhorn;
-use crate::world_model::{ObsBatch, WorldModel};
+use crate::world_model::{WorldModel, WorldModelBatch};
 
 /// δ of every kernel `[..., K, K]` (row-stochastic), `[...]`.
 pub fn dobrushin(kernels: &Tensor) -> Tensor {
@@ -65,7 +65,13 @@ pub struct ChainReport {
 
 /// Measures the chain on held-out problems: `ego`, `leader` [B, vs, vs] ids with their `plan`
 /// [B, n], and held-out (o_t, a_t, o_{t+1}) tuples `step` for persistence.
-pub fn chain(wm: &WorldModel, ego: &Tensor, leader: &Tensor, plan: &Tensor, step: &ObsBatch) -> ChainReport {
+pub fn chain(
+    wm: &WorldModel,
+    ego: &Tensor,
+    leader: &Tensor,
+    plan: &Tensor,
+    step: &WorldModelBatch,
+) -> ChainReport {
     tch::no_grad(|| {
         let b = ego.size()[0];
         let b0 = wm.belief(ego); // [B, N, K]

@@ -14,7 +14,6 @@
 //!
 //! The features, the action choice and the exploration schedule live in [`crate::policy`].
 
-use rand::Rng;
 use tch::nn::{self, Module};
 
 use crate::flat_mlp::{FlatAdam, FlatParams};
@@ -200,16 +199,10 @@ impl Dqn {
         tch::no_grad(|| self.online.forward(&self.to_input(obs)))
     }
 
-    /// Greedy actions argmax_a Q_online(s, a): `obs` [B, D] → [B] i64 (on this learner's device).
-    pub fn greedy(&self, obs: &Tensor) -> Tensor {
+    /// argmax_a Q_online(s, a): `obs` [B, D] → [B] i64 (on this learner's device). How the policy
+    /// acts on it (greedy or ε-greedy) is [`crate::policy`]'s.
+    pub fn argmax_q(&self, obs: &Tensor) -> Tensor {
         self.q_values(obs).argmax(1, false) // [B]
-    }
-
-    /// ε-greedy actions for a batch of observations, one ε for all of them.
-    pub fn act<R: Rng + ?Sized>(&self, obs: &Tensor, epsilon: f64, rng: &mut R) -> Vec<i64> {
-        let greedy = Vec::<i64>::try_from(self.greedy(obs).to_device(Device::Cpu))
-            .expect("argmax yields a 1-D i64 tensor");
-        crate::policy::epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
     }
 
     /// The double-DQN target, without gradient (SPEC §5), in the networks' units (r scaled by
@@ -304,6 +297,7 @@ impl Dqn {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::Rng;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -388,7 +382,7 @@ mod tests {
             "max |Q − Q*| = {err} ≥ 5% of max |Q*| = {q_max}\nQ  = {q:?}\nQ* = {q_star:?}"
         );
         // The greedy policy is optimal wherever Q* separates the actions by more than twice the tolerance.
-        let greedy = Vec::<i64>::try_from(dqn.greedy(&eye)).unwrap();
+        let greedy = Vec::<i64>::try_from(dqn.argmax_q(&eye)).unwrap();
         for s in 0..S {
             let row = &q_star[s * A..(s + 1) * A];
             let best = (0..A).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap();
@@ -432,7 +426,7 @@ mod tests {
         for (got, want) in y.iter().zip([1.0 + 0.9 * 7.0, 0.9 * 7.0]) {
             assert!((got - want as f32).abs() < 1e-4, "target {got}, want {want}");
         }
-        assert_eq!(Vec::<i64>::try_from(dqn.greedy(&obs)).unwrap(), vec![1, 1]);
+        assert_eq!(Vec::<i64>::try_from(dqn.argmax_q(&obs)).unwrap(), vec![1, 1]);
     }
 
     #[test]
@@ -650,9 +644,10 @@ mod tests {
         let dqn = Dqn::new(config.clone(), Device::Cpu).unwrap();
         let x = Tensor::rand([5, config.input_dim as i64], (Kind::Float, Device::Cpu));
         assert_eq!(dqn.q_values(&x).size(), vec![5, 4]);
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let greedy = Vec::<i64>::try_from(dqn.greedy(&x)).unwrap();
-        assert_eq!(dqn.act(&x, 0.0, &mut rng), greedy);
-        assert!(dqn.act(&x, 1.0, &mut rng).iter().all(|a| (0..4).contains(a)));
+        let best = Vec::<i64>::try_from(dqn.argmax_q(&x)).unwrap();
+        let q = Vec::<Vec<f32>>::try_from(dqn.q_values(&x)).unwrap();
+        for (row, a) in q.iter().zip(best) {
+            assert!(row.iter().all(|&v| v <= row[a as usize]), "{row:?} {a}");
+        }
     }
 }

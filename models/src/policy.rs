@@ -8,7 +8,7 @@
 //! 2. [`dqn_input`]: the paper's input π_DQN(b_0, b̂) = [b_0 | b̂] and nothing else, for every
 //!    condition (SPEC §5, amended 2026-12-19): the conditions differ only in b̂, the one channel
 //!    through which the leader reaches the policy. The observable pose features are an ablation
-//!    (`dqn.pose_features`, default off), appended after the beliefs; [`feature_dim`] is the
+//!    (`dqn.pose_features`, default off), appended after the beliefs; [`dqn_input_dim`] is the
 //!    one rule for the width either way;
 //! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
 //!    Ape-X ε ([`apex_epsilon`]).
@@ -24,7 +24,7 @@ use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::cache::BeliefCache;
 use crate::dqn::Dqn;
 use crate::tensors::{self, ObsTensors, pose_row};
-pub use config::{apex_epsilon, belief_dim, feature_dim, pose_dim};
+pub use config::{apex_epsilon, belief_dim, dqn_input_dim, pose_dim};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
 /// and the time the perspective shift (the provider's estimate) took. With a `cache` (valid for
@@ -52,7 +52,7 @@ pub fn beliefs(
 }
 
 /// The [`dqn_input`] of rows `rows` of `obs` from the beliefs they carry ([`flags::BELIEFS`]),
-/// [rows.len(), [`feature_dim`]] f32 on `device`; `None` unless each of those rows has them.
+/// [rows.len(), [`dqn_input_dim`]] f32 on `device`; `None` unless each of those rows has them.
 /// Written in one pass straight from `obs` (the replay's ring: no gathered copy of the rows first,
 /// only the belief columns, and the pose columns under `pose_features`, are read).
 pub fn stored_dqn_input(
@@ -76,7 +76,7 @@ pub fn stored_dqn_input(
     Some(Tensor::from_slice(&out).view([rows.len() as i64, width as i64]).to_device(device))
 }
 
-/// The DQN input of SPEC §5 (amended 2026-12-19), [B, [`feature_dim`]] f32 on `beliefs`' device:
+/// The DQN input of SPEC §5 (amended 2026-12-19), [B, [`dqn_input_dim`]] f32 on `beliefs`' device:
 /// the paper's π_DQN(b_0, b̂), the beliefs [B, 2NK] of [`beliefs`] and nothing else, for every
 /// condition. With `pose_features` (the `dqn.pose_features` ablation, off by default) the
 /// observable pose features of `obs` follow ([`tensors::pose_features`]: the leader's last-seen
@@ -105,7 +105,7 @@ pub fn dqn_input(beliefs: &Tensor, obs: &Observations, pose_features: bool) -> T
 
 /// The DQN input of every row of `obs` under the current models (see [`beliefs`] and
 /// [`dqn_input`]), and the perspective shift's time.
-pub fn features(
+pub fn dqn_input_of(
     models: &Models,
     provider: &dyn BeliefProvider,
     obs: &Observations,
@@ -116,9 +116,9 @@ pub fn features(
     Ok((dqn_input(&b, obs, pose_features), shift))
 }
 
-/// Greedy actions of `dqn` for features [B, D], as action codes.
-pub fn greedy(dqn: &Dqn, features: &Tensor) -> Vec<u8> {
-    let best = dqn.greedy(features).to_device(Device::Cpu).to_kind(Kind::Uint8);
+/// The greedy action of each row of a DQN input [B, D], as action codes.
+pub fn greedy_actions(dqn: &Dqn, input: &Tensor) -> Vec<u8> {
+    let best = dqn.argmax_q(input).to_device(Device::Cpu).to_kind(Kind::Uint8);
     Vec::<u8>::try_from(best).expect("greedy actions are a [B] tensor")
 }
 
@@ -143,9 +143,9 @@ pub struct Policy<'a> {
 }
 
 impl Policy<'_> {
-    /// The DQN input of `obs` (see [`features`]), uncached.
-    pub fn features(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
-        features(&self.models, self.provider, obs, self.pose_features(), self.device)
+    /// The DQN input of `obs` (see [`dqn_input_of`]), uncached.
+    pub fn dqn_input_of(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
+        dqn_input_of(&self.models, self.provider, obs, self.pose_features(), self.device)
     }
 
     /// Whether the DQN's input carries the pose ablation: the DQN's own config decides, so the
@@ -168,7 +168,7 @@ impl Policy<'_> {
     /// The greedy action of every row of `obs` (how evaluation acts).
     pub fn greedy(&self, obs: &Observations) -> Result<Vec<u8>, ProviderError> {
         let (b, _) = self.beliefs(obs)?;
-        Ok(greedy(self.dqn, &self.dqn_input(&b, obs)))
+        Ok(greedy_actions(self.dqn, &self.dqn_input(&b, obs)))
     }
 
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
@@ -183,7 +183,8 @@ impl Policy<'_> {
     ) -> Result<(Timing, Tensor), ProviderError> {
         let t0 = Instant::now();
         let (b, shift) = self.beliefs(obs)?;
-        let best: Vec<i64> = greedy(self.dqn, &self.dqn_input(&b, obs)).into_iter().map(i64::from).collect();
+        let best: Vec<i64> =
+            greedy_actions(self.dqn, &self.dqn_input(&b, obs)).into_iter().map(i64::from).collect();
         let chosen = epsilon_greedy(&best, epsilon, self.dqn.config().n_actions, rng);
         for (a, c) in actions.iter_mut().zip(chosen) {
             *a = c as u8;
@@ -249,8 +250,8 @@ mod tests {
 
     #[test]
     fn feature_widths_follow_the_pose_flag() {
-        assert_eq!(feature_dim(3, 2, false), 2 * 6);
-        assert_eq!(feature_dim(3, 2, true), 2 * 6 + 8);
+        assert_eq!(dqn_input_dim(3, 2, false), 2 * 6);
+        assert_eq!(dqn_input_dim(3, 2, true), 2 * 6 + 8);
         let paper = DqnConfig::default();
         assert!(!paper.pose_features, "the paper's input is the default");
         assert_eq!(paper.input_dim, 2 * 8 * 8);
@@ -264,7 +265,7 @@ mod tests {
         let _rng = crate::pyref::torch_rng();
         let (obs, b) = two_rows();
         let f = dqn_input(&b, &obs, false);
-        assert_eq!(f.size(), vec![2, feature_dim(3, 2, false) as i64]);
+        assert_eq!(f.size(), vec![2, dqn_input_dim(3, 2, false) as i64]);
         assert_eq!(f.kind(), Kind::Float);
         assert!(f.equal(&b), "[b_0 | b̂] column for column, nothing else");
         // whatever the pose, the input does not change: the leader reaches it only through b̂
@@ -279,7 +280,7 @@ mod tests {
         let _rng = crate::pyref::torch_rng();
         let (obs, b) = two_rows();
         let f = dqn_input(&b, &obs, true);
-        assert_eq!(f.size(), vec![2, feature_dim(3, 2, true) as i64]);
+        assert_eq!(f.size(), vec![2, dqn_input_dim(3, 2, true) as i64]);
         assert!(f.narrow(1, 0, 12).equal(&b), "the beliefs first");
         assert!(f.narrow(1, 12, config::POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
         let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
@@ -347,12 +348,12 @@ mod tests {
                 cache: None,
             };
             assert_eq!(p.pose_features(), pose, "the DQN's config decides");
-            let (f, _) = p.features(&obs).unwrap();
-            assert_eq!(f.size(), vec![40, feature_dim(8, 8, pose) as i64]);
+            let (f, _) = p.dqn_input_of(&obs).unwrap();
+            assert_eq!(f.size(), vec![40, dqn_input_dim(8, 8, pose) as i64]);
             let mut rng = ChaCha8Rng::seed_from_u64(0);
             let mut a = vec![9u8; 40];
             let (_, b) = p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
-            assert_eq!(a, greedy(&dqn, &f));
+            assert_eq!(a, greedy_actions(&dqn, &f));
             assert_eq!(b.size(), vec![40, belief_dim(8, 8) as i64], "act returns the beliefs alone");
             assert!(dqn_input(&b, &obs, pose).equal(&f), "act returns the beliefs it acted on");
             assert_eq!(p.greedy(&obs).unwrap(), a);

@@ -7,6 +7,7 @@
 //! decoded leader view against the true leader view.
 
 use gridworld::task::PersonFollowingConfig;
+use proto::ModelId;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +20,9 @@ use crate::progress::Progress;
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
 pub use config::PretrainSizes;
+
+/// The quality report a pre-trained folder holds beside its weights ([`crate::weights::PRETRAINED`]).
+pub const REPORT_FILE: &str = "report.md";
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -283,17 +287,17 @@ impl PretrainReport {
             move |source| WeightsError::Io { action, path, source }
         };
         std::fs::create_dir_all(out).map_err(io("create", out))?;
-        let md = out.join("report.md");
+        let md = out.join(REPORT_FILE);
         crate::fsio::write_atomic(&md, self.table().as_bytes()).map_err(io("write", &md))?;
         let mut written = vec![md];
         for (name, vs, arch, step) in [
-            ("world_model", &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),
-            ("bridge", &self.bridge.vs, self.bridge.bridge.cfg.arch(), self.bridge.step),
+            (ModelId::WorldModel, &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),
+            (ModelId::Bridge, &self.bridge.vs, self.bridge.bridge.cfg.arch(), self.bridge.step),
         ] {
-            let mut meta = WeightsMeta::new(name, vs, &arch);
+            let mut meta = WeightsMeta::new(name.as_str(), vs, &arch);
             meta.step = step;
             meta.config = Some(arch.clone());
-            let path = out.join(format!("{name}.safetensors"));
+            let path = out.join(crate::weights::file_name(name));
             save_file(vs, &meta, &path)?;
             written.push(path);
         }

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
 use crate::tensors::{ObsTensors, world_model_batch};
-use crate::world_model::ObsBatch;
+use crate::world_model::WorldModelBatch;
 
 /// Experience tuples (o_t, a_t, r, o_{t+1}) of one seeded stream, in the observation record: the
 /// world model reads the follower's views and actions, the bridge the s side (ego view, plan,
@@ -77,7 +77,7 @@ impl Rollouts {
     }
 
     /// The world-model batch of tuples `idx`.
-    pub fn batch(&self, idx: &[usize], device: Device) -> ObsBatch {
+    pub fn batch(&self, idx: &[usize], device: Device) -> WorldModelBatch {
         world_model_batch(&self.data.gather(idx), device)
     }
 

@@ -4,7 +4,7 @@
 use obs::{Observations, Tuples, flags};
 use tch::{Device, Kind, Tensor};
 
-use crate::world_model::ObsBatch;
+use crate::world_model::WorldModelBatch;
 
 pub use config::POSE_DIM;
 
@@ -55,8 +55,8 @@ impl ObsTensors {
 }
 
 /// The world model's batch of `tuples`: (o_t, a_t, o_{t+1}) as follower-view ids and actions.
-pub fn world_model_batch(tuples: &Tuples, device: Device) -> ObsBatch {
-    ObsBatch {
+pub fn world_model_batch(tuples: &Tuples, device: Device) -> WorldModelBatch {
+    WorldModelBatch {
         obs: object_ids(&tuples.s.ego_image, &tuples.s, device),
         action: Tensor::from_slice(&tuples.action).to_kind(Kind::Int64).to_device(device),
         next_obs: object_ids(&tuples.next.ego_image, &tuples.next, device),

@@ -99,6 +99,16 @@ pub enum WeightsError {
     File { path: PathBuf, source: Box<WeightsError> },
 }
 
+/// The file a model's weights are saved in, wherever a folder holds them (a `models pretrain`
+/// output, a checkpoint): `world_model.safetensors`, `bridge.safetensors`, `dqn.safetensors`.
+pub fn file_name(model: proto::ModelId) -> String {
+    format!("{model}.safetensors")
+}
+
+/// The two models a pre-trained folder (`models pretrain`'s output, phase 1) holds, and which it
+/// is complete without the report.
+pub const PRETRAINED: [proto::ModelId; 2] = [proto::ModelId::WorldModel, proto::ModelId::Bridge];
+
 /// Architecture hash: sha256 (lowercase hex) of the text
 ///
 /// ```text
@@ -518,7 +528,7 @@ mod tests {
 
         let dir = std::env::temp_dir().join(format!("mindbridge-weights-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("world_model.safetensors");
+        let path = dir.join(file_name(proto::ModelId::WorldModel));
         let meta2 = WeightsMeta { version: 43, config: None, ..meta.clone() };
         save_file(&src, &meta2, &path).unwrap();
         save_file(&src, &meta2, &path).unwrap(); // overwriting is fine

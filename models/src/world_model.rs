@@ -18,8 +18,8 @@ use crate::entmax::entmax;
 use crate::gumbel::{gumbel_softmax, kl_to_uniform, one_hot_argmax};
 pub use config::WorldModelConfig;
 
-/// Object classes per cell (MiniGrid ids 0..=10).
-pub const NUM_CLASSES: i64 = gridworld::object::NUM_KINDS as i64;
+/// Object classes per cell (MiniGrid ids 0..=10), as a tensor dimension.
+const NUM_KINDS: i64 = obs::NUM_KINDS as i64;
 
 /// Two-hidden-layer ReLU MLP (variables `l1`, `l2`, `l3` under its path).
 #[derive(Debug)]
@@ -278,10 +278,10 @@ impl WorldModel {
         let cells = cfg.cells();
         WorldModel {
             cfg: cfg.clone(),
-            obs_encoder: mlp(p / "obs_encoder", cells * NUM_CLASSES, cfg.hidden, cfg.c * cfg.f),
+            obs_encoder: mlp(p / "obs_encoder", cells * NUM_KINDS, cfg.hidden, cfg.c * cfg.f),
             state_encoder: mlp(p / "state_encoder", cfg.c * cfg.f, cfg.hidden, cfg.n * cfg.k),
             state_decoder: mlp(p / "state_decoder", cfg.n * cfg.k, cfg.hidden, cfg.c * cfg.f),
-            obs_decoder: mlp(p / "obs_decoder", cfg.c * cfg.f, cfg.hidden, cells * NUM_CLASSES),
+            obs_decoder: mlp(p / "obs_decoder", cfg.c * cfg.f, cfg.hidden, cells * NUM_KINDS),
             transition: TransitionModel::new(p / "transition", cfg),
         }
     }
@@ -289,7 +289,7 @@ impl WorldModel {
     /// q(c|o) logits: [B, vs, vs] ids → [B, C, F].
     pub fn obs_logits(&self, ids: &Tensor) -> Tensor {
         let b = ids.size()[0];
-        let x = ids.reshape([b, -1]).one_hot(NUM_CLASSES).to_kind(Kind::Float).reshape([b, -1]);
+        let x = ids.reshape([b, -1]).one_hot(NUM_KINDS).to_kind(Kind::Float).reshape([b, -1]);
         bounded(&self.obs_encoder.forward(&x)).view([b, self.cfg.c, self.cfg.f])
     }
 
@@ -304,7 +304,7 @@ impl WorldModel {
         let b = s.size()[0];
         let c = self.state_decoder.forward(&s.reshape([b, -1])).view([b, self.cfg.c, self.cfg.f]);
         let c = c.softmax(-1, Kind::Float).reshape([b, -1]);
-        self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_CLASSES])
+        self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_KINDS])
     }
 
     /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities. It is
@@ -325,7 +325,7 @@ impl WorldModel {
 }
 
 /// One training batch of (o_t, a_t, o_{t+1}).
-pub struct ObsBatch {
+pub struct WorldModelBatch {
     /// [B, vs, vs] i64 object ids.
     pub obs: Tensor,
     /// [B] i64 follower actions.
@@ -359,10 +359,10 @@ pub struct WorldModelEval {
 /// plain cross-entropy).
 fn weighted_ce(logits: &Tensor, ids: &Tensor, power: f64) -> Tensor {
     let target = ids.reshape([-1]);
-    let counts = target.bincount::<Tensor>(None, NUM_CLASSES).to_kind(Kind::Float) + 1.0;
-    let w = (counts.sum(Kind::Float) / (&counts * NUM_CLASSES as f64)).pow_tensor_scalar(power);
+    let counts = target.bincount::<Tensor>(None, NUM_KINDS).to_kind(Kind::Float) + 1.0;
+    let w = (counts.sum(Kind::Float) / (&counts * NUM_KINDS as f64)).pow_tensor_scalar(power);
     let wt = w.index_select(0, &target); // [B*cells]
-    let logp = logits.reshape([-1, NUM_CLASSES]).log_softmax(-1, Kind::Float);
+    let logp = logits.reshape([-1, NUM_KINDS]).log_softmax(-1, Kind::Float);
     let nll = -logp.gather(1, &target.unsqueeze(1), false).squeeze_dim(1);
     (nll * &wt).sum(Kind::Float) / wt.sum(Kind::Float)
 }
@@ -409,7 +409,7 @@ impl WorldModelTrainer {
     }
 
     /// One update on (o_t, a_t, o_{t+1}) (SPEC §3 losses).
-    pub fn train_step(&mut self, batch: &ObsBatch) -> WorldModelStats {
+    pub fn train_step(&mut self, batch: &WorldModelBatch) -> WorldModelStats {
         let m = &self.model;
         let cfg = &m.cfg;
         let tau = cfg.tau.at(self.step);
@@ -454,7 +454,7 @@ impl WorldModelTrainer {
     }
 
     /// Reconstruction and next-step accuracy on a held-out batch.
-    pub fn evaluate(&self, batch: &ObsBatch) -> WorldModelEval {
+    pub fn evaluate(&self, batch: &WorldModelBatch) -> WorldModelEval {
         tch::no_grad(|| {
             let m = &self.model;
             let b = batch.obs.size()[0];

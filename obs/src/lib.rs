@@ -22,6 +22,17 @@ use wincode::{SchemaRead, SchemaWrite};
 pub mod column;
 pub use column::{Le, Scalar};
 
+/// MiniGrid object types (`OBJECT_TO_IDX`, ids 0..=10): an image's object channel is below this.
+pub const NUM_KINDS: usize = 11;
+/// MiniGrid colours (`COLOR_TO_IDX`): an image's colour channel is below this.
+pub const NUM_COLOURS: usize = 6;
+/// MiniGrid door states (open, closed, locked): an image's state channel is below this.
+pub const NUM_STATES: usize = 3;
+/// Directions (and relative headings): below this.
+pub const NUM_DIRECTIONS: usize = 4;
+/// Follower actions (left, right, forward, stay): an action code is below this.
+pub const NUM_ACTIONS: usize = 4;
+
 /// Flag bits of [`Observations::flags`], one byte per observation.
 pub mod flags {
     /// Arriving at this observation ended the episode by termination (a real end: no bootstrap).

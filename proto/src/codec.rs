@@ -30,6 +30,7 @@
 use wincode::config::{Configuration, PREALLOCATION_SIZE_LIMIT_DISABLED};
 use wincode::{SchemaRead, SchemaWrite};
 
+use crate::PerModel;
 pub use crate::limits::Limits;
 use crate::messages::{
     ActorReport, Control, ExperienceBatch, ExperienceView, WeightVersions, WeightsMessage,
@@ -165,11 +166,8 @@ impl<'a> Reader<'a> {
         let run_id = std::str::from_utf8(self.bytes("run_id")?).map_err(|e| format!("run_id: {e}"))?;
         let actor_id = self.scalar("actor_id")?;
         let seq = self.scalar("seq")?;
-        let behaviour = WeightVersions {
-            world_model: self.scalar("behaviour")?,
-            bridge: self.scalar("behaviour")?,
-            dqn: self.scalar("behaviour")?,
-        };
+        let behaviour: WeightVersions =
+            PerModel([self.scalar("behaviour")?, self.scalar("behaviour")?, self.scalar("behaviour")?]);
         let num_envs = self.scalar("num_envs")?;
         let steps = self.scalar("steps")?;
         let obs = ObservationsView {

@@ -13,38 +13,10 @@
 use obs::{Observations, ObservationsView};
 use wincode::{SchemaRead, SchemaWrite};
 
-use crate::model::ModelId;
+use crate::model::{ModelId, PerModel};
 
-/// Versions of the three models an actor acted with (0 = no weights yet).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
-pub struct WeightVersions {
-    /// Version of the world model's weights.
-    pub world_model: u64,
-    /// Version of the bridge's weights.
-    pub bridge: u64,
-    /// Version of the DQN's weights.
-    pub dqn: u64,
-}
-
-impl WeightVersions {
-    /// The version of `model`'s weights.
-    pub fn get(&self, model: ModelId) -> u64 {
-        match model {
-            ModelId::WorldModel => self.world_model,
-            ModelId::Bridge => self.bridge,
-            ModelId::Dqn => self.dqn,
-        }
-    }
-
-    /// The version of `model`'s weights, to update.
-    pub fn get_mut(&mut self, model: ModelId) -> &mut u64 {
-        match model {
-            ModelId::WorldModel => &mut self.world_model,
-            ModelId::Bridge => &mut self.bridge,
-            ModelId::Dqn => &mut self.dqn,
-        }
-    }
-}
+/// Versions of the three models an actor acted with (0 = no weights yet), by model.
+pub type WeightVersions = PerModel<u64>;
 
 /// k steps of E environment streams of one actor, struct-of-arrays. Each stream carries T+1 consecutive
 /// observations (T = `steps`) and the T actions taken between them, so every batch is self-contained:
@@ -314,8 +286,9 @@ impl ActorReport {
     }
 }
 
-/// What a [`Control`] message asks of its targets.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead)]
+/// What a [`Control`] message asks of its targets. A user sends the first three
+/// (`learner --send-ctl stop|pause|resume`); the rate limiter's two are the learner's own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead, clap::ValueEnum)]
 pub enum ControlCommand {
     /// Finish the current batch, send it, and exit.
     Stop,
@@ -325,8 +298,10 @@ pub enum ControlCommand {
     Resume,
     /// The learner's rate limiter: inserts run ahead of sampling, stop stepping until `Release`
     /// (independent of a user's `Pause`).
+    #[value(skip)]
     Hold,
     /// The learner's rate limiter: step again.
+    #[value(skip)]
     Release,
 }
 

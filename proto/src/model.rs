@@ -123,8 +123,9 @@ impl std::str::FromStr for Condition {
     }
 }
 
-/// A table with one `T` per model, indexed by [`ModelId`].
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+/// A table with one `T` per model, indexed by [`ModelId`]. On the wire: the three values in
+/// [`ModelId::ALL`] order (a fixed-size array: no length).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
 pub struct PerModel<T>(pub [T; 3]);
 
 impl<T> PerModel<T> {

@@ -42,7 +42,7 @@ impl Mix {
 
 /// Versions derived from a seed (all >= 1).
 fn versions(rng: &mut Mix) -> WeightVersions {
-    WeightVersions { world_model: 1 + rng.below(100), bridge: 1 + rng.below(100), dqn: 1 + rng.below(100) }
+    crate::PerModel::from_fn(|_| 1 + rng.below(100))
 }
 
 /// A batch of `shape` with random but consistent contents: episodes that end (terminated or

@@ -17,16 +17,12 @@ use crate::messages::{
     ActorReport, Control, EpisodeSummary, ExperienceBatch, ExperienceView, WeightsMessage,
 };
 use crate::reject::Reject;
-/// MiniGrid object types (`OBJECT_TO_IDX`): an image's object channel is below this.
-pub const NUM_OBJECTS: u8 = 11;
-/// MiniGrid colours (`COLOR_TO_IDX`): an image's colour channel is below this.
-pub const NUM_COLOURS: u8 = 6;
-/// MiniGrid door states (open, closed, locked): an image's state channel is below this.
-pub const NUM_STATES: u8 = 3;
-/// Directions (and relative headings): below this.
-pub const NUM_DIRECTIONS: u8 = 4;
-/// Follower actions (left, right, forward, stay): below this.
-pub const NUM_ACTIONS: u8 = 4;
+// The value tables of the record's columns ([`obs`]'s), as the byte values they bound.
+const NUM_KINDS: u8 = obs::NUM_KINDS as u8;
+const NUM_COLOURS: u8 = obs::NUM_COLOURS as u8;
+const NUM_STATES: u8 = obs::NUM_STATES as u8;
+const NUM_DIRECTIONS: u8 = obs::NUM_DIRECTIONS as u8;
+const NUM_ACTIONS: u8 = obs::NUM_ACTIONS as u8;
 
 /// Checks a schema version against [`SCHEMA_VERSION`].
 pub fn schema(got: u16) -> Result<(), Reject> {
@@ -79,7 +75,7 @@ const CELL_BOUNDS: [u8; 48] = {
     let mut t = [0u8; 48];
     let mut i = 0;
     while i < 48 {
-        t[i] = [NUM_OBJECTS, NUM_COLOURS, NUM_STATES][i % 3];
+        t[i] = [NUM_KINDS, NUM_COLOURS, NUM_STATES][i % 3];
         i += 1;
     }
     t
@@ -98,12 +94,12 @@ fn image(field: &'static str, pixels: &[u8]) -> Result<(), Reject> {
     if !any_bad {
         return Ok(());
     }
-    let bad = |c: &[u8]| c[0] >= NUM_OBJECTS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
+    let bad = |c: &[u8]| c[0] >= NUM_KINDS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
     match pixels.chunks_exact(3).position(bad) {
         Some(i) => Err(Reject::invalid(
             field,
             format!(
-                "cell {i} = {:?}, want object < {NUM_OBJECTS}, colour < {NUM_COLOURS}, state < {NUM_STATES}",
+                "cell {i} = {:?}, want object < {NUM_KINDS}, colour < {NUM_COLOURS}, state < {NUM_STATES}",
                 &pixels[3 * i..3 * i + 3]
             ),
         )),

@@ -27,8 +27,8 @@ use crate::view::{ViewScratch, gen_view, world_to_view};
 /// Generated maps whose goal fields each stream keeps.
 const FIELD_CACHE: usize = 64;
 
-/// Number of follower actions: left, right, forward, stay.
-pub const NUM_ACTIONS: usize = 4;
+/// Follower actions: the record's table ([`obs::NUM_ACTIONS`]).
+pub use obs::NUM_ACTIONS;
 
 /// Draws a reset may make before it gives up on a configuration (no admissible episode).
 const MAX_DRAWS: u32 = 100_000;

@@ -22,7 +22,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use harness::pipeline::{Paths, Plan, Size};
 use harness::shift_figure;
-use models::belief::Condition;
+use proto::Condition;
 
 #[derive(Parser, Debug)]
 #[command(

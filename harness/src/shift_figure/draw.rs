@@ -9,10 +9,10 @@ use gridworld::object::{Color as CellColor, Kind};
 use gridworld::render::{self, Frame, Marker, RenderOptions};
 use gridworld::task::plan::{FORWARD, LEFT, RIGHT, STAY};
 use learner::plot::INK;
-use models::belief::Condition;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
+use proto::Condition;
 
 use super::{Scene, action_name};
 

@@ -30,7 +30,7 @@ use serde::Serialize;
 use tch::{Device, Kind as TensorKind, Tensor};
 
 /// The world model and bridge of a `models pretrain` folder, loaded as the learner's phase 1 does
-/// (`learner::phase1::FILES`), into an actor's inference copies built from `cfg` (the config that
+/// (`models::weights::PRETRAINED`), into an actor's inference copies built from `cfg` (the config that
 /// made them). Nothing is written.
 pub fn load_pretrained(
     cfg: &config::RunConfig,
@@ -39,7 +39,7 @@ pub fn load_pretrained(
 ) -> anyhow::Result<actor::ModelSet> {
     let mut set = actor::ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)
         .context("building the world model and the bridge")?;
-    let [wm_file, bridge_file] = learner::phase1::FILES;
+    let [wm_file, bridge_file] = models::weights::PRETRAINED.map(models::weights::file_name);
     for (model, file, ours) in [
         (ModelId::WorldModel, wm_file, cfg.world_model.arch()),
         (ModelId::Bridge, bridge_file, cfg.bridge.arch()),

@@ -2,7 +2,7 @@ use wincode::TypeMeta;
 
 use super::*;
 use crate::messages::{BatchShape, ControlCommand, EpisodeSummary, WeightVersions};
-use crate::{ModelId, SCHEMA_VERSION, sample};
+use crate::{ModelId, PerModel, SCHEMA_VERSION, sample};
 
 fn limits() -> Limits {
     Limits::default()
@@ -73,7 +73,7 @@ fn layout_is_bincode_legacy() {
         seq: 5,
         env_steps: 6,
         episodes: 7,
-        weights: WeightVersions { world_model: 8, bridge: 9, dqn: 10 },
+        weights: PerModel([8, 9, 10]),
         steps_per_second: 1.5,
         finished: vec![EpisodeSummary {
             env: 2,
@@ -81,7 +81,7 @@ fn layout_is_bincode_legacy() {
             episode_return: -2.0,
             length: 3,
             end: 4,
-            behaviour: WeightVersions { world_model: 1, bridge: 2, dqn: 3 },
+            behaviour: PerModel([1, 2, 3]),
         }],
     };
     let mut want = vec![1, 0, 0, 0]; // variant 1 (Stats)

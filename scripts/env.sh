@@ -108,6 +108,17 @@ mb_quick_pretrained() {
     mv "$dir.partial" "$dir"
 }
 
+# cargo-machete (unused dependencies fail scripts/test), pinned, built once into the cache.
+mb_setup_machete() {
+    local want=0.9.1 root=$MINDBRIDGE_CACHE/cargo-machete
+    export PATH=$root/bin:$PATH
+    if [ "$(cargo-machete --version 2>/dev/null)" = "cargo-machete $want" ]; then
+        return 0
+    fi
+    mb_log "building cargo-machete $want into $root (once) ..."
+    cargo install --quiet --locked --root "$root" --version "$want" cargo-machete
+}
+
 mb_setup() {
     command -v cargo >/dev/null || { mb_log "cargo is missing: install the Rust toolchain (rustup) first"; return 1; }
     mb_setup_python

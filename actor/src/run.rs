@@ -62,7 +62,6 @@ struct ActorMetrics {
     applied: prometheus::IntCounterVec,
     rejected: prometheus::IntCounterVec,
     cache: prometheus::IntGaugeVec,
-    rss: prometheus::IntGauge,
 }
 
 impl ActorMetrics {
@@ -97,7 +96,6 @@ impl ActorMetrics {
                 "Perspective-shift cache (actor.belief_cache): rows answered from it (hit) and computed (miss) so far",
                 &["kind"],
             ),
-            rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             set,
         };
         // every refusal reason is exported from the start (at 0), so that dashboards and alerts
@@ -134,210 +132,16 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     })?;
     tracing::info!(actor = opts.id, metrics = %format!("http://{metrics_addr}/metrics"), "actor starting");
     if let Some(path) = &opts.metrics_file {
-        models::fsio::write_atomic(path, metrics_addr.to_string().as_bytes())
+        fsio::write_atomic(path, metrics_addr.to_string().as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
-
-    let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let mut core = ActorCore::new(&cfg, opts.id, opts.num_actors, device).context("building the actor")?;
-    let ledger = match &opts.seq_file {
-        Some(path) => {
-            let (ledger, next) = Ledger::open(path)?;
-            if next > 0 {
-                tracing::info!(actor = opts.id, next, "continuing the experience sequence of the ledger");
-            }
-            core.continue_sequence(next);
-            Some(ledger)
-        }
-        None => None,
-    };
-    let session = node::net::open(&opts.join, &opts.security)?;
-    let limits = Limits::default();
-    let _token = session
-        .liveliness()
-        .declare_token(keys.actor_token(opts.id))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
-    let publisher = session
-        .declare_publisher(keys.experience(opts.id))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the experience publisher: {e}"))?;
-    let stats_pub = session
-        .declare_publisher(keys.stats(opts.id))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the stats publisher: {e}"))?;
-
-    let slots: Slots = Arc::new(Mutex::new(PerModel::default()));
-    let bad_weights = Arc::new(AtomicU64::new(0));
-    let _weights_sub = {
-        let (slots, bad, rejected, run) =
-            (slots.clone(), bad_weights.clone(), metrics.rejected.clone(), cfg.run_id.clone());
-        session
-            .declare_subscriber(keys.weights_all())
-            .callback(move |sample| match proto::decode_weights(&sample.payload().to_bytes(), &limits) {
-                Ok(msg) if msg.run_id == run => offer(&slots, msg),
-                Ok(_) => rejected.with_label_values(&[RejectReason::WrongRun.label()]).inc(),
-                Err(e) => {
-                    rejected.with_label_values(&[e.reason().label()]).inc();
-                    if bad.fetch_add(1, Ordering::Relaxed) == 0 {
-                        tracing::warn!("refused a weights message: {e}");
-                    }
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?
-    };
-    let paused = Arc::new(AtomicBool::new(false));
-    // the learner's rate limiter holds the actors while inserts run ahead of its sampling; a new
-    // actor starts held until the learner's first pacing message (sent at its start, on every
-    // change and every 2 s): one that started stepping at once would flood a learner that is
-    // holding the others (seen in the chaos run: 230 000 random-action tuples in 2 s)
-    let held = Arc::new(AtomicBool::new(true));
-    let _ctl_sub = {
-        let (stop, paused, held, run, me) =
-            (stop.clone(), paused.clone(), held.clone(), cfg.run_id.clone(), opts.id);
-        // a held actor parks; a release wakes it at once instead of after its nap, so the learner
-        // does not idle waiting for experience that a sleeping actor could have been making
-        let stepper = std::thread::current();
-        session
-            .declare_subscriber(keys.ctl_all())
-            .callback(move |sample| {
-                let target = proto::ctl_target_from_key(sample.key_expr().as_str());
-                let for_me = target.is_some_and(|t| t.includes(me));
-                match proto::decode_control(&sample.payload().to_bytes(), &limits) {
-                    Ok(c) if c.run_id == run && for_me => {
-                        match c.command {
-                            ControlCommand::Stop => {
-                                tracing::info!("ctl stop");
-                                stop.set()
-                            }
-                            ControlCommand::Pause => paused.store(true, Ordering::SeqCst),
-                            ControlCommand::Resume => paused.store(false, Ordering::SeqCst),
-                            ControlCommand::Hold => held.store(true, Ordering::SeqCst),
-                            ControlCommand::Release => held.store(false, Ordering::SeqCst),
-                        }
-                        stepper.unpark();
-                    }
-                    Ok(_) => {}
-                    Err(e) => tracing::warn!("refused a control message: {e}"),
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("subscribing to ctl: {e}"))?
-    };
-    let hello = ActorReport::Hello {
-        schema: SCHEMA_VERSION,
-        run_id: cfg.run_id.clone(),
-        actor_id: opts.id,
-        pid: std::process::id(),
-        num_envs: cfg.actor.num_envs as u16,
-        condition: cfg.condition,
-        seed: cfg.seed + opts.id as u64,
-    };
-    let _ = stats_pub.put(proto::encode(&hello)).wait();
-
-    let period = if cfg.actor.steps_per_second > 0.0 {
-        Some(Duration::from_secs_f64(1.0 / cfg.actor.steps_per_second))
-    } else {
-        None
-    };
-    let stats_every = Duration::from_secs_f64(cfg.actor.stats_every_s.max(0.1));
-    let query_every = Duration::from_secs_f64(cfg.actor.weights_query_every_s.max(0.1));
-    let (mut last_stats, mut last_query) = (Instant::now(), None::<Instant>);
-    let (mut stats_seq, mut steps, mut steps_at_stats) = (0u64, 0u64, 0u64);
-    let mut next_tick = Instant::now();
-    while !stop.is_set() && (opts.max_steps == 0 || steps < opts.max_steps) {
-        // weights: ask while some model has none; apply whatever arrived
-        if !core.models.ready(cfg.condition) && last_query.is_none_or(|t| t.elapsed() >= query_every) {
-            query_latest(&session, &keys, &slots, &limits, &cfg.run_id);
-            last_query = Some(Instant::now());
-        }
-        let pending: Vec<WeightsMessage> =
-            slots.lock().unwrap().0.iter_mut().filter_map(Option::take).collect();
-        for msg in pending {
-            match core.models.apply(&msg) {
-                Ok(_) => {
-                    metrics.applied.with_label_values(&[msg.model.as_str()]).inc();
-                    metrics.version.with_label_values(&[msg.model.as_str()]).set(msg.version as i64);
-                    tracing::debug!(model = %msg.model, version = msg.version, "weights applied");
-                }
-                Err(e) => {
-                    metrics.rejected.with_label_values(&[e.reason()]).inc();
-                    tracing::warn!("weights not applied: {e}");
-                }
-            }
-        }
-        if paused.load(Ordering::SeqCst) || held.load(Ordering::SeqCst) {
-            std::thread::park_timeout(Duration::from_millis(50)); // a control message unparks it
-            continue;
-        }
-        let out = core.step()?;
-        if !out.stepped {
-            // frozen protocol: no beliefs without the frozen models; the query above asks again
-            std::thread::sleep(Duration::from_millis(50));
-            continue;
-        }
-        steps += 1;
-        metrics.env_steps.inc_by(cfg.actor.num_envs as u64);
-        if let Some(t) = out.timing {
-            metrics.inference.observe(t.inference.as_secs_f64());
-            metrics.shift.observe(t.shift.as_secs_f64());
-        }
-        if let Some(batch) = out.batch {
-            // the encoded buffer moves into the put (no copy); Block: never drop experience
-            let bytes = proto::encode(&batch);
-            metrics.batch_bytes.observe(bytes.len() as f64);
-            if let Some(ledger) = &ledger {
-                ledger.record(batch.seq)?;
-            }
-            match publisher.put(bytes).wait() {
-                Ok(()) => {
-                    metrics.batches.inc();
-                    metrics.sent.inc_by((batch.num_envs as u64) * batch.steps as u64);
-                }
-                Err(e) => tracing::warn!("sending an experience batch: {e}"),
-            }
-        }
-        if last_stats.elapsed() >= stats_every {
-            let finished = core.take_finished();
-            for f in &finished {
-                metrics.episodes.inc();
-                metrics.episode_return.observe(f.episode_return as f64);
-            }
-            let secs = last_stats.elapsed().as_secs_f64();
-            let report = ActorReport::Stats {
-                schema: SCHEMA_VERSION,
-                run_id: cfg.run_id.clone(),
-                actor_id: opts.id,
-                seq: stats_seq,
-                env_steps: core.env_steps,
-                episodes: core.episodes,
-                weights: core.versions(),
-                steps_per_second: ((steps - steps_at_stats) as f64 * cfg.actor.num_envs as f64 / secs) as f32,
-                finished,
-            };
-            let _ = stats_pub.put(proto::encode(&report)).wait();
-            metrics.rss.set(node::metrics::rss_bytes() as i64);
-            if let Some(c) = core.cache_stats() {
-                metrics.cache.with_label_values(&["hit"]).set(c.hits as i64);
-                metrics.cache.with_label_values(&["miss"]).set(c.misses as i64);
-            }
-            stats_seq += 1;
-            steps_at_stats = steps;
-            last_stats = Instant::now();
-        }
-        if let Some(p) = period {
-            next_tick += p;
-            let now = Instant::now();
-            if next_tick > now {
-                std::thread::sleep(next_tick - now);
-            } else if now - next_tick > p * 4 {
-                next_tick = now; // fell far behind: do not try to catch up in a burst
-            }
-        }
-    }
+    let ledger = open_ledger(&mut core, &opts)?;
+    let wires = Wires::open(&cfg, &opts, &metrics, &stop)?;
+    wires.hello(&cfg, opts.id);
+    let mut stepper = Stepper { cfg: &cfg, opts: &opts, core, metrics, ledger, wires, stats_seq: 0 };
+    stepper.run(&stop)?;
+    let Stepper { core, wires, .. } = stepper;
     let hit_rate = core.cache_stats().map(|c| c.hit_rate());
     tracing::info!(
         actor = opts.id,
@@ -346,9 +150,295 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
         belief_cache_hit_rate = ?hit_rate,
         "actor stopped"
     );
-    drop(_token);
-    let _ = session.close().wait();
+    wires.close();
     Ok(())
+}
+
+/// The sequence ledger of `--seq-file`, if given; the core continues the sequence it holds.
+fn open_ledger(core: &mut ActorCore, opts: &ActorOptions) -> anyhow::Result<Option<Ledger>> {
+    let Some(path) = &opts.seq_file else { return Ok(None) };
+    let (ledger, next) = Ledger::open(path)?;
+    if next > 0 {
+        tracing::info!(actor = opts.id, next, "continuing the experience sequence of the ledger");
+    }
+    core.continue_sequence(next);
+    Ok(Some(ledger))
+}
+
+/// The actor's Zenoh side: its token, publishers, and the weights and control subscribers, whose
+/// callbacks only fill the latest-weights slots and set the flags the stepping loop reads.
+struct Wires {
+    session: zenoh::Session,
+    keys: Keys,
+    limits: Limits,
+    token: zenoh::liveliness::LivelinessToken,
+    experience: zenoh::pubsub::Publisher<'static>,
+    stats: zenoh::pubsub::Publisher<'static>,
+    slots: Slots,
+    _weights_sub: zenoh::pubsub::Subscriber<()>,
+    _ctl_sub: zenoh::pubsub::Subscriber<()>,
+    /// A user's `Pause` (until `Resume`).
+    paused: Arc<AtomicBool>,
+    /// The learner's rate limiter: inserts ran ahead, stop stepping until `Release`.
+    held: Arc<AtomicBool>,
+}
+
+impl Wires {
+    fn open(
+        cfg: &RunConfig,
+        opts: &ActorOptions,
+        metrics: &ActorMetrics,
+        stop: &Stop,
+    ) -> anyhow::Result<Wires> {
+        let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
+        let session = node::net::open(&opts.join, &opts.security)?;
+        let limits = Limits::default();
+        let token = session
+            .liveliness()
+            .declare_token(keys.actor_token(opts.id))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+        let experience = session
+            .declare_publisher(keys.experience(opts.id))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the experience publisher: {e}"))?;
+        let stats = session
+            .declare_publisher(keys.stats(opts.id))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the stats publisher: {e}"))?;
+        let slots: Slots = Arc::new(Mutex::new(PerModel::default()));
+        let bad_weights = Arc::new(AtomicU64::new(0));
+        let _weights_sub = {
+            let (slots, bad, rejected, run) =
+                (slots.clone(), bad_weights.clone(), metrics.rejected.clone(), cfg.run_id.clone());
+            session
+                .declare_subscriber(keys.weights_all())
+                .callback(move |sample| match proto::decode_weights(&sample.payload().to_bytes(), &limits) {
+                    Ok(msg) if msg.run_id == run => offer(&slots, msg),
+                    Ok(_) => rejected.with_label_values(&[RejectReason::WrongRun.label()]).inc(),
+                    Err(e) => {
+                        rejected.with_label_values(&[e.reason().label()]).inc();
+                        if bad.fetch_add(1, Ordering::Relaxed) == 0 {
+                            tracing::warn!("refused a weights message: {e}");
+                        }
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?
+        };
+        let paused = Arc::new(AtomicBool::new(false));
+        // the learner's rate limiter holds the actors while inserts run ahead of its sampling; a
+        // new actor starts held until the learner's first pacing message (sent at its start, on
+        // every change and every 2 s): one that started stepping at once would flood a learner
+        // that is holding the others (seen in the chaos run: 230 000 random-action tuples in 2 s)
+        let held = Arc::new(AtomicBool::new(true));
+        let _ctl_sub = {
+            let (stop, paused, held, run, me) =
+                (stop.clone(), paused.clone(), held.clone(), cfg.run_id.clone(), opts.id);
+            // a held actor parks; a release wakes it at once instead of after its nap, so the
+            // learner does not idle waiting for experience that a sleeping actor could have made
+            let stepper = std::thread::current();
+            session
+                .declare_subscriber(keys.ctl_all())
+                .callback(move |sample| {
+                    let target = proto::ctl_target_from_key(sample.key_expr().as_str());
+                    let for_me = target.is_some_and(|t| t.includes(me));
+                    match proto::decode_control(&sample.payload().to_bytes(), &limits) {
+                        Ok(c) if c.run_id == run && for_me => {
+                            match c.command {
+                                ControlCommand::Stop => {
+                                    tracing::info!("ctl stop");
+                                    stop.set()
+                                }
+                                ControlCommand::Pause => paused.store(true, Ordering::SeqCst),
+                                ControlCommand::Resume => paused.store(false, Ordering::SeqCst),
+                                ControlCommand::Hold => held.store(true, Ordering::SeqCst),
+                                ControlCommand::Release => held.store(false, Ordering::SeqCst),
+                            }
+                            stepper.unpark();
+                        }
+                        Ok(_) => {}
+                        Err(e) => tracing::warn!("refused a control message: {e}"),
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to ctl: {e}"))?
+        };
+        Ok(Wires {
+            session,
+            keys,
+            limits,
+            token,
+            experience,
+            stats,
+            slots,
+            _weights_sub,
+            _ctl_sub,
+            paused,
+            held,
+        })
+    }
+
+    /// Says hello on `stats/<actor>`: who this actor is and how it acts.
+    fn hello(&self, cfg: &RunConfig, id: u32) {
+        let hello = ActorReport::Hello {
+            schema: SCHEMA_VERSION,
+            run_id: cfg.run_id.clone(),
+            actor_id: id,
+            pid: std::process::id(),
+            num_envs: cfg.actor.num_envs as u16,
+            condition: cfg.condition,
+            seed: cfg.seed + id as u64,
+        };
+        let _ = self.stats.put(proto::encode(&hello)).wait();
+    }
+
+    /// Whether a user's pause or the learner's rate limiter holds this actor.
+    fn waiting(&self) -> bool {
+        self.paused.load(Ordering::SeqCst) || self.held.load(Ordering::SeqCst)
+    }
+
+    /// Withdraws the liveliness token, then closes the session.
+    fn close(self) {
+        drop(self.token);
+        let _ = self.session.close().wait();
+    }
+}
+
+/// The stepping loop and what it keeps between steps.
+struct Stepper<'a> {
+    cfg: &'a RunConfig,
+    opts: &'a ActorOptions,
+    core: ActorCore,
+    metrics: ActorMetrics,
+    ledger: Option<Ledger>,
+    wires: Wires,
+    stats_seq: u64,
+}
+
+impl Stepper<'_> {
+    /// Steps until stopped or `max_steps`: weights between two steps, a batch every k steps, a
+    /// report every `stats_every_s`, paced at `steps_per_second` when set.
+    fn run(&mut self, stop: &Stop) -> anyhow::Result<()> {
+        let a = &self.cfg.actor;
+        let period = (a.steps_per_second > 0.0).then(|| Duration::from_secs_f64(1.0 / a.steps_per_second));
+        let stats_every = Duration::from_secs_f64(a.stats_every_s.max(0.1));
+        let query_every = Duration::from_secs_f64(a.weights_query_every_s.max(0.1));
+        let (mut last_stats, mut last_query) = (Instant::now(), None::<Instant>);
+        let (mut steps, mut steps_at_stats) = (0u64, 0u64);
+        let mut next_tick = Instant::now();
+        while !stop.is_set() && (self.opts.max_steps == 0 || steps < self.opts.max_steps) {
+            // weights: ask while some model has none; apply whatever arrived
+            if !self.core.models.ready(self.cfg.condition)
+                && last_query.is_none_or(|t| t.elapsed() >= query_every)
+            {
+                let w = &self.wires;
+                query_latest(&w.session, &w.keys, &w.slots, &w.limits, &self.cfg.run_id);
+                last_query = Some(Instant::now());
+            }
+            self.apply_weights();
+            if self.wires.waiting() {
+                std::thread::park_timeout(Duration::from_millis(50)); // a control message unparks it
+                continue;
+            }
+            let out = self.core.step()?;
+            if !out.stepped {
+                // frozen protocol: no beliefs without the frozen models; the query above asks again
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+            steps += 1;
+            self.metrics.env_steps.inc_by(a.num_envs as u64);
+            if let Some(t) = out.timing {
+                self.metrics.inference.observe(t.inference.as_secs_f64());
+                self.metrics.shift.observe(t.shift.as_secs_f64());
+            }
+            if let Some(batch) = out.batch {
+                self.send(&batch)?;
+            }
+            if last_stats.elapsed() >= stats_every {
+                let per_s =
+                    (steps - steps_at_stats) as f64 * a.num_envs as f64 / last_stats.elapsed().as_secs_f64();
+                self.report(per_s as f32);
+                (steps_at_stats, last_stats) = (steps, Instant::now());
+            }
+            if let Some(p) = period {
+                next_tick += p;
+                let now = Instant::now();
+                if next_tick > now {
+                    std::thread::sleep(next_tick - now);
+                } else if now - next_tick > p * 4 {
+                    next_tick = now; // fell far behind: do not try to catch up in a burst
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies the weights that arrived since the last step.
+    fn apply_weights(&mut self) {
+        let pending: Vec<WeightsMessage> =
+            self.wires.slots.lock().unwrap().0.iter_mut().filter_map(Option::take).collect();
+        for msg in pending {
+            match self.core.models.apply(&msg) {
+                Ok(_) => {
+                    self.metrics.applied.with_label_values(&[msg.model.as_str()]).inc();
+                    self.metrics.version.with_label_values(&[msg.model.as_str()]).set(msg.version as i64);
+                    tracing::debug!(model = %msg.model, version = msg.version, "weights applied");
+                }
+                Err(e) => {
+                    self.metrics.rejected.with_label_values(&[e.reason()]).inc();
+                    tracing::warn!("weights not applied: {e}");
+                }
+            }
+        }
+    }
+
+    /// Sends one experience batch, its sequence in the ledger first. The encoded buffer moves
+    /// into the put (no copy); Block: never drop experience.
+    fn send(&mut self, batch: &proto::ExperienceBatch) -> anyhow::Result<()> {
+        let bytes = proto::encode(batch);
+        self.metrics.batch_bytes.observe(bytes.len() as f64);
+        if let Some(ledger) = &self.ledger {
+            ledger.record(batch.seq)?;
+        }
+        match self.wires.experience.put(bytes).wait() {
+            Ok(()) => {
+                self.metrics.batches.inc();
+                self.metrics.sent.inc_by((batch.num_envs as u64) * batch.steps as u64);
+            }
+            Err(e) => tracing::warn!("sending an experience batch: {e}"),
+        }
+        Ok(())
+    }
+
+    /// Reports the episodes finished since the last report, the counters and the throughput.
+    fn report(&mut self, steps_per_second: f32) {
+        let finished = self.core.take_finished();
+        for f in &finished {
+            self.metrics.episodes.inc();
+            self.metrics.episode_return.observe(f.episode_return as f64);
+        }
+        let report = ActorReport::Stats {
+            schema: SCHEMA_VERSION,
+            run_id: self.cfg.run_id.clone(),
+            actor_id: self.opts.id,
+            seq: self.stats_seq,
+            env_steps: self.core.env_steps,
+            episodes: self.core.episodes,
+            weights: self.core.versions(),
+            steps_per_second,
+            finished,
+        };
+        let _ = self.wires.stats.put(proto::encode(&report)).wait();
+        if let Some(c) = self.core.cache_stats() {
+            self.metrics.cache.with_label_values(&["hit"]).set(c.hits as i64);
+            self.metrics.cache.with_label_values(&["miss"]).set(c.misses as i64);
+        }
+        self.stats_seq += 1;
+    }
 }
 
 /// Asks the learner's queryable for the latest weights of every model (bounded wait).

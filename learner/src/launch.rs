@@ -9,13 +9,13 @@
 //! previous learner left running (its pid file names it; checked against the executable and the
 //! config path), for actors started by a learner without that guarantee.
 
-use std::os::unix::ffi::OsStrExt;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use rustix::process::{Pid, Signal, kill_process};
 
 /// One supervised actor process.
 struct Slot {
@@ -49,23 +49,27 @@ pub const LEDGERS: &str = "ledger";
 
 /// Whether `pid` is a live `exe` process started with `config` among its arguments.
 fn is_our_actor(pid: u32, exe: &Path, config: &Path) -> bool {
-    let proc = PathBuf::from(format!("/proc/{pid}"));
-    let same_exe = std::fs::read_link(proc.join("exe")).is_ok_and(|p| {
+    let Ok(proc) = procfs::process::Process::new(pid as i32) else { return false };
+    let same_exe = proc.exe().is_ok_and(|p| {
         // a rebuilt binary shows as "PATH (deleted)"
         let p = p.to_string_lossy().trim_end_matches(" (deleted)").to_string();
         std::fs::canonicalize(exe).is_ok_and(|e| Path::new(&p) == e)
     });
-    let (Ok(config), Ok(cwd)) = (std::fs::canonicalize(config), std::fs::read_link(proc.join("cwd"))) else {
+    let (Ok(config), Ok(cwd)) = (std::fs::canonicalize(config), proc.cwd()) else {
         return false;
     };
     // its --config, however the previous learner spelled the path
     same_exe
-        && std::fs::read(proc.join("cmdline")).is_ok_and(|c| {
-            c.split(|&b| b == 0).any(|arg| {
-                let arg = Path::new(std::ffi::OsStr::from_bytes(arg));
-                std::fs::canonicalize(cwd.join(arg)).is_ok_and(|a| a == config)
-            })
+        && proc.cmdline().is_ok_and(|args| {
+            args.iter().any(|arg| std::fs::canonicalize(cwd.join(arg)).is_ok_and(|a| a == config))
         })
+}
+
+/// Sends `signal` to process `pid` (gone already: nothing to do).
+fn signal(pid: u32, signal: Signal) {
+    if let Some(pid) = Pid::from_raw(pid as i32) {
+        let _ = kill_process(pid, signal);
+    }
 }
 
 /// Stops the actors of this run directory that a previous learner left running.
@@ -84,17 +88,13 @@ fn stop_leftovers(endpoints: &Path, exe: &Path, config: &Path) {
             continue;
         }
         tracing::warn!(pid, file = %name, "an actor of a previous learner of this run is still running: stopping it");
-        unsafe {
-            libc::kill(pid as i32, libc::SIGTERM);
-        }
+        signal(pid, Signal::TERM);
         let t0 = Instant::now();
         while is_our_actor(pid, exe, config) && t0.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(20));
         }
         if is_our_actor(pid, exe, config) {
-            unsafe {
-                libc::kill(pid as i32, libc::SIGKILL);
-            }
+            signal(pid, Signal::KILL);
         }
     }
 }
@@ -187,18 +187,16 @@ impl Launcher {
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log);
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: between fork and exec the closure calls only async-signal-safe functions
-        // (prctl, getppid, raise) and allocates nothing.
+        let parent = rustix::process::getpid();
+        // SAFETY: between fork and exec the closure makes only system calls (prctl, getppid,
+        // kill: async-signal-safe) and allocates nothing.
         unsafe {
             command.pre_exec(move || {
                 // the actor gets SIGTERM when this learner dies, however it dies; if it already
                 // died before this line, the actor goes at once
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if libc::getppid() != parent {
-                    libc::raise(libc::SIGTERM);
+                rustix::process::set_parent_process_death_signal(Some(Signal::TERM))?;
+                if rustix::process::getppid() != Some(parent) {
+                    kill_process(rustix::process::getpid(), Signal::TERM)?;
                 }
                 Ok(())
             });
@@ -260,9 +258,7 @@ impl Launcher {
     pub fn stop(&mut self, grace: Duration) {
         for s in &self.slots {
             if let Some(c) = &s.child {
-                unsafe {
-                    libc::kill(c.id() as i32, libc::SIGTERM);
-                }
+                signal(c.id(), Signal::TERM);
             }
         }
         let t0 = Instant::now();

@@ -31,7 +31,6 @@ pub struct LearnerMetrics {
     /// The greedy evaluation's perspective-shift cache: rows held, hits and misses so far.
     pub eval_cache: IntGaugeVec,
     pub actor_restarts: IntCounter,
-    pub rss: IntGauge,
     /// Wall seconds of the training loop, by stage ([`crate::run::Stage`]): where the learner's
     /// time goes in a real run, beside the updates themselves.
     pub loop_seconds: prometheus::CounterVec,
@@ -91,7 +90,6 @@ impl LearnerMetrics {
                 &["kind"],
             ),
             actor_restarts: set.counter("actor_restarts_total", "Local actor processes restarted"),
-            rss: set.gauge("resident_memory_bytes", "Resident set size of this process, bytes"),
             loop_seconds: set.float_counter_vec(
                 "learner_loop_seconds_total",
                 "Wall seconds of the training loop, by stage (experience, reports, pace, update, broadcast, housekeeping, idle)",

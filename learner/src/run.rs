@@ -7,7 +7,7 @@
 //! publishers (their puts use `CongestionControl::Block`).
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -20,7 +20,7 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
+use zenoh::sample::{Sample, SampleKind};
 
 use crate::checkpoint;
 use crate::core::{Housekeeping, Learner};
@@ -94,7 +94,7 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
     let path = run_dir.join("config.toml");
     let text = format!(
         "# mindbridge run config, git revision {}\n# every key is documented in node/src/config.rs\n{}",
-        node::GIT_REVISION.to_string(),
+        node::GIT_REVISION,
         cfg.to_toml()
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
@@ -121,22 +121,8 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let mut learner = Learner::new(&cfg, device)?;
     learner.prepare_models(&run_dir)?;
     let phase1_s = started.elapsed().as_secs_f64();
-    let mut wall_before = 0.0;
-    if let Some(dir) = checkpoint::latest(&run_dir).filter(|_| !opts.fresh) {
-        wall_before = learner.resume(&dir)?;
-        tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
-            env_steps = learner.counters.env_steps, "resumed");
-        let checkpoint = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
-        let env_steps = learner.counters.env_steps;
-        node::status::append(&run_dir, node::status::Event::Resumed { checkpoint, env_steps });
-    } else {
-        // a new run: the local actors' sequences start again with its counters
-        let ledgers = run_dir.join(crate::launch::LEDGERS);
-        if ledgers.exists() {
-            std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
-        }
-    }
-    let mut records = Records::open(&run_dir, &format!("{} - belief {}", cfg.run_id, cfg.condition))?;
+    let wall_before = resume_or_start(&mut learner, &run_dir, opts.fresh)?;
+    let mut records = Records::open(&run_dir, &format!("{} - condition {}", cfg.run_id, cfg.condition))?;
 
     let stop = Stop::new();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
@@ -151,94 +137,11 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
 
     let keys = Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
     let (security, actor_security) = security(&cfg, &opts, &keys)?;
-    let session = node::net::open(&opts.join, &security)?;
-    let limits = Limits::default();
-    let experience = session
-        .declare_subscriber(keys.experience_all())
-        .with(FifoChannel::new(cfg.learner.queue))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to experience: {e}"))?;
-    let stats = session
-        .declare_subscriber(keys.stats_all())
-        .with(FifoChannel::new(1024))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to stats: {e}"))?;
-    let alive_sub = session
-        .liveliness()
-        .declare_subscriber(keys.actors_all())
-        .history(true)
-        .with(FifoChannel::new(1024))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to actor liveliness: {e}"))?;
-    let mut publishers = Vec::new();
-    for model in ModelId::ALL {
-        publishers.push(
-            session
-                .declare_publisher(keys.weights(model))
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring the {model} weights publisher: {e}"))?,
-        );
-    }
-    let publishers = PerModel(publishers.try_into().map_err(|_| anyhow::anyhow!("one publisher per model"))?);
-    // the latest encoded weights message per model, served to new actors
-    let latest: Arc<Mutex<PerModel<Option<Vec<u8>>>>> = Arc::new(Mutex::new(PerModel::default()));
-    let _queryable = {
-        let (latest, keys) = (latest.clone(), keys.clone());
-        session
-            .declare_queryable(keys.weights_latest_all())
-            .callback(move |query| {
-                let asked = query.key_expr().clone();
-                let slots = latest.lock().unwrap().clone();
-                for (model, slot) in slots.iter() {
-                    let key = keys.weights_latest(model);
-                    let Ok(k) = KeyExpr::try_from(key.clone()) else { continue };
-                    if let (true, Some(bytes)) = (asked.intersects(&k), slot)
-                        && let Err(e) = query.reply(key, bytes.clone()).wait()
-                    {
-                        tracing::warn!("answering a latest-weights query: {e}");
-                    }
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring the latest-weights queryable: {e}"))?
-    };
-    let broadcast = |learner: &mut Learner| -> anyhow::Result<()> {
-        let msgs = learner.broadcast()?;
-        let mut slots = latest.lock().unwrap();
-        for msg in &msgs {
-            let bytes = proto::encode(msg);
-            learner.metrics.broadcast_bytes.inc_by(bytes.len() as u64);
-            if let Err(e) = publishers[msg.model].put(bytes.clone()).wait() {
-                tracing::warn!("broadcasting {} weights: {e}", msg.model);
-            }
-            slots[msg.model] = Some(bytes);
-        }
-        Ok(())
-    };
+    let wires = Wires::open(&cfg, &keys, node::net::open(&opts.join, &security)?)?;
     // weights exist from the start (a resumed run continues its versions), so actors never wait a
     // whole broadcast period
-    broadcast(&mut learner)?;
-
-    let mut launcher = if opts.actors > 0 {
-        let mut actor_args = opts.actor_args.clone();
-        actor_args.extend(actor_security);
-        let connect = match &opts.join {
-            Join::Listen(eps) => eps.first().cloned().unwrap_or_else(|| cfg.net.listen.clone()),
-            _ => cfg.net.listen.clone(),
-        };
-        Some(Launcher::start(
-            opts.actors,
-            &config_path,
-            &connect,
-            &run_dir,
-            cfg.learner.max_actor_restarts,
-            opts.actor_metrics_port_base,
-            &actor_args,
-        )?)
-    } else {
-        None
-    };
+    wires.broadcast(&mut learner)?;
+    let mut launcher = start_actors(&cfg, &opts, &config_path, actor_security)?;
     eprintln!(
         "mindbridge learner: run directory {}\n  learner metrics http://{metrics_addr}/metrics\n  actor metrics addresses appear in {}/",
         run_dir.display(),
@@ -246,174 +149,24 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     );
 
     let t0 = Instant::now();
-    let wall = |t0: Instant| wall_before + t0.elapsed().as_secs_f64();
-    let l = cfg.learner.clone();
-    let mut last_progress = Instant::now();
-    let ctl_pub = session
-        .declare_publisher(keys.ctl(CtlTarget::All))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
-    // actors start held: the first pacing message goes out at once
-    let (mut inserting, mut last_pace) =
-        (true, Instant::now().checked_sub(Duration::from_secs(2)).unwrap_or_else(Instant::now));
-    let (mut steps_at_progress, mut alive) = (learner.counters.env_steps, Alive::new());
-    let mut warned = BTreeSet::<(proto::RejectReason, u32)>::new();
-    let mut pace_now = false;
-    let reason;
-    let mut clock = StageClock::new();
-    loop {
-        clock.lap(Stage::Progress);
-        if stop.is_set() {
-            reason = "signal";
-            break;
-        }
-        if l.max_env_steps > 0 && learner.counters.env_steps >= l.max_env_steps {
-            reason = "env-step budget";
-            break;
-        }
-        if l.max_seconds > 0.0 && wall(t0) >= l.max_seconds {
-            reason = "time budget";
-            break;
-        }
-        // 1. experience
-        let mut drained = 0u32;
-        while let Ok(Some(sample)) = experience.try_recv() {
-            drained += 1;
-            take_experience(&mut learner, &sample, &mut warned);
-        }
-        if drained > 0 {
-            learner.metrics.queue_depth.observe(drained as f64);
-        }
-        clock.lap(Stage::Experience);
-        // 2. episode reports and liveliness
-        while let Ok(Some(sample)) = stats.try_recv() {
-            match proto::decode_report(&sample.payload().to_bytes(), &limits) {
-                Ok(ActorReport::Stats { run_id, actor_id, finished, weights, .. })
-                    if run_id == cfg.run_id =>
-                {
-                    learner.actor_versions(actor_id, &weights);
-                    for e in &finished {
-                        learner.record_episode(&mut records, wall(t0), actor_id, e)?;
-                    }
-                }
-                Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
-                    tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");
-                    // a new actor starts held: tell it the limiter's state now, not at the next
-                    // 2-s repeat (which cost every run ~2 s of idle start-up)
-                    pace_now = true;
-                }
-                Ok(_) => {}
-                Err(e) => tracing::warn!("refused a stats message: {e}"),
-            }
-        }
-        while let Ok(Some(sample)) = alive_sub.try_recv() {
-            if let Some(id) = proto::actor_from_key(sample.key_expr().as_str()) {
-                let put = sample.kind() == SampleKind::Put;
-                alive.event(id, put);
-                pace_now |= put;
-            }
-        }
-        alive.resync(&session, &keys);
-        learner.metrics.actors_alive.set(alive.ids.len() as i64);
-        if let Some(launcher) = launcher.as_mut() {
-            let n = launcher.supervise();
-            learner.metrics.actor_restarts.inc_by(n as u64);
-        }
-        clock.lap(Stage::Reports);
-        // 3. the rate limiter's other half: hold the actors while inserts run ahead (said again
-        // every 2 s for actors that joined since)
-        let allowed = learner.inserts_allowed();
-        if allowed != inserting || pace_now || last_pace.elapsed() >= Duration::from_secs(2) {
-            pace_now = false;
-            let command = if allowed { ControlCommand::Release } else { ControlCommand::Hold };
-            let msg = Control::new(&cfg.run_id, command);
-            if let Err(e) = ctl_pub.put(proto::encode(&msg)).wait() {
-                tracing::warn!("sending {command:?} to the actors: {e}");
-            }
-            learner.metrics.held.set(!allowed as i64);
-            (inserting, last_pace) = (allowed, Instant::now());
-        }
-        clock.lap(Stage::Pace);
-        // 4. training
-        let it = learner.iterate()?;
-        clock.lap(Stage::Update);
-        if it.broadcast {
-            broadcast(&mut learner)?;
-            clock.lap(Stage::Broadcast);
-        }
-        log_housekeeping(&learner.housekeeping(&mut records, &run_dir, wall(t0))?, "greedy evaluation");
-        clock.lap(Stage::Housekeeping);
-        if !it.worked {
-            // nothing to do until experience arrives: wait for it, not a fixed nap
-            let arrived = experience.recv_timeout(IDLE_WAIT);
-            clock.lap(Stage::Idle);
-            if let Ok(Some(sample)) = arrived {
-                take_experience(&mut learner, &sample, &mut warned);
-                clock.lap(Stage::Experience);
-            }
-        }
-        // 5. bookkeeping
-        if last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
-            let secs = last_progress.elapsed().as_secs_f64();
-            let c = &learner.counters;
-            eprintln!(
-                "[{:>6.0}s] {:>7.0} steps/s | env steps {:>8} | episodes {:>6} | median return {:>7.2} | v{} | actors alive {} | replay {} | updates wm {} bridge {} dqn {} | loss {:.3}/{:.3}/{:.3}",
-                wall(t0),
-                (c.env_steps - steps_at_progress) as f64 / secs,
-                c.env_steps,
-                records.episodes(),
-                records.median_recent(),
-                c.version,
-                alive.ids.len(),
-                learner.replay.len(),
-                c.wm_updates,
-                c.bridge_updates,
-                c.dqn_updates,
-                learner.last_loss[ModelId::WorldModel],
-                learner.last_loss[ModelId::Bridge],
-                learner.last_loss[ModelId::Dqn],
-            );
-            learner.metrics.rss.set(node::metrics::rss_bytes() as i64);
-            clock.export(&learner.metrics.loop_seconds);
-            let (env_steps, dqn_updates, episodes, version) =
-                (c.env_steps, c.dqn_updates, records.episodes(), c.version);
-            node::status::append(
-                &run_dir,
-                node::status::Event::Progress { env_steps, dqn_updates, episodes, version },
-            );
-            steps_at_progress = c.env_steps;
-            last_progress = Instant::now();
-        }
-    }
+    let mut train = Training::new(&learner, &run_dir, wall_before);
+    let reason = train.run(&mut learner, &mut records, &wires, launcher.as_mut(), &stop)?;
     tracing::info!(reason, "learner stopping");
     // the local actors stop first and their last batches are taken in, so that the final
     // checkpoint counts everything they sent (sent − received = lost, exactly)
-    if let Some(mut launcher) = launcher {
-        launcher.stop(Duration::from_secs(5));
-        let quiet = Duration::from_millis(300);
-        let (t_stop, mut last) = (Instant::now(), Instant::now());
-        while last.elapsed() < quiet && t_stop.elapsed() < Duration::from_secs(5) {
-            match experience.try_recv() {
-                Ok(Some(sample)) => {
-                    let key_actor = proto::actor_from_key(sample.key_expr().as_str());
-                    let _ = learner.accept(&sample.payload().to_bytes(), key_actor);
-                    last = Instant::now();
-                }
-                _ => std::thread::sleep(Duration::from_millis(10)),
-            }
-        }
+    if let Some(launcher) = launcher.take() {
+        wires.drain_stopping(launcher, &mut learner);
     }
     let loop_s = t0.elapsed().as_secs_f64();
-    let done = learner.finish(&mut records, &run_dir, wall(t0))?;
+    let done = learner.finish(&mut records, &run_dir, train.wall())?;
     log_housekeeping(&done, "final greedy evaluation");
-    clock.lap(Stage::Finish);
-    clock.export(&learner.metrics.loop_seconds);
+    train.clock.lap(Stage::Finish);
+    train.clock.export(&learner.metrics.loop_seconds);
     let seconds = Seconds { started, phase1: phase1_s, loop_s };
-    write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), seconds, &clock))?;
+    write_summary(&run_dir, &RunSummary::new(reason, &learner, records.episodes(), seconds, &train.clock))?;
     node::status::append(&run_dir, node::status::Event::Stopped { reason: reason.to_string() });
     let dir = done.checkpoint.expect("finish always writes a checkpoint");
-    let _ = session.close().wait();
+    let _ = wires.session.close().wait();
     eprintln!(
         "mindbridge learner stopped ({reason}) after {:.0} s (phase 1 {:.0} s): {} env steps, {} episodes, median return of the last 100 {:.2}, version {}\n  checkpoint {}\n  curve {}",
         started.elapsed().as_secs_f64(),
@@ -426,6 +179,359 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
         run_dir.join("returns.png").display()
     );
     Ok(())
+}
+
+/// Resumes from the run directory's latest checkpoint (unless `fresh`); returns the wall seconds
+/// the run had spent before. A new run clears the local actors' sequence ledgers, so that their
+/// sequences start again with its counters.
+fn resume_or_start(learner: &mut Learner, run_dir: &Path, fresh: bool) -> anyhow::Result<f64> {
+    let Some(dir) = checkpoint::latest(run_dir).filter(|_| !fresh) else {
+        let ledgers = run_dir.join(crate::launch::LEDGERS);
+        if ledgers.exists() {
+            std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
+        }
+        return Ok(0.0);
+    };
+    let wall_before = learner.resume(&dir)?;
+    tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
+        env_steps = learner.counters.env_steps, "resumed");
+    let checkpoint = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    let env_steps = learner.counters.env_steps;
+    node::status::append(run_dir, node::status::Event::Resumed { checkpoint, env_steps });
+    Ok(wall_before)
+}
+
+/// Starts the `--actors N` local actors (none without it), connected to this learner's listener.
+fn start_actors(
+    cfg: &RunConfig,
+    opts: &LearnerOptions,
+    config_path: &Path,
+    actor_security: Vec<String>,
+) -> anyhow::Result<Option<Launcher>> {
+    if opts.actors == 0 {
+        return Ok(None);
+    }
+    let mut actor_args = opts.actor_args.clone();
+    actor_args.extend(actor_security);
+    let connect = match &opts.join {
+        Join::Listen(eps) => eps.first().cloned().unwrap_or_else(|| cfg.net.listen.clone()),
+        _ => cfg.net.listen.clone(),
+    };
+    Ok(Some(Launcher::start(
+        opts.actors,
+        config_path,
+        &connect,
+        &opts.run_dir,
+        cfg.learner.max_actor_restarts,
+        opts.actor_metrics_port_base,
+        &actor_args,
+    )?))
+}
+
+type Fifo<T> = zenoh::handlers::FifoChannelHandler<T>;
+
+/// The learner's Zenoh side: what it subscribes to, publishes and answers.
+struct Wires {
+    session: zenoh::Session,
+    keys: Keys,
+    run_id: String,
+    experience: zenoh::pubsub::Subscriber<Fifo<Sample>>,
+    stats: zenoh::pubsub::Subscriber<Fifo<Sample>>,
+    alive: zenoh::pubsub::Subscriber<Fifo<Sample>>,
+    weights: PerModel<zenoh::pubsub::Publisher<'static>>,
+    ctl: zenoh::pubsub::Publisher<'static>,
+    /// The latest encoded weights message per model, served to new actors by `_queryable`.
+    latest: Arc<Mutex<PerModel<Option<Vec<u8>>>>>,
+    _queryable: zenoh::query::Queryable<()>,
+}
+
+impl Wires {
+    /// Declares every subscriber, publisher and the latest-weights queryable on `session`.
+    fn open(cfg: &RunConfig, keys: &Keys, session: zenoh::Session) -> anyhow::Result<Wires> {
+        let experience = session
+            .declare_subscriber(keys.experience_all())
+            .with(FifoChannel::new(cfg.learner.queue))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to experience: {e}"))?;
+        let stats = session
+            .declare_subscriber(keys.stats_all())
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to stats: {e}"))?;
+        let alive = session
+            .liveliness()
+            .declare_subscriber(keys.actors_all())
+            .history(true)
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to actor liveliness: {e}"))?;
+        let mut weights = Vec::new();
+        for model in ModelId::ALL {
+            weights.push(
+                session
+                    .declare_publisher(keys.weights(model))
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("declaring the {model} weights publisher: {e}"))?,
+            );
+        }
+        let weights = PerModel(weights.try_into().map_err(|_| anyhow::anyhow!("one publisher per model"))?);
+        let ctl = session
+            .declare_publisher(keys.ctl(CtlTarget::All))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the control publisher: {e}"))?;
+        let latest: Arc<Mutex<PerModel<Option<Vec<u8>>>>> = Arc::new(Mutex::new(PerModel::default()));
+        let _queryable = {
+            let (latest, keys) = (latest.clone(), keys.clone());
+            session
+                .declare_queryable(keys.weights_latest_all())
+                .callback(move |query| {
+                    let asked = query.key_expr().clone();
+                    let slots = latest.lock().unwrap().clone();
+                    for (model, slot) in slots.iter() {
+                        let key = keys.weights_latest(model);
+                        let Ok(k) = KeyExpr::try_from(key.clone()) else { continue };
+                        if let (true, Some(bytes)) = (asked.intersects(&k), slot)
+                            && let Err(e) = query.reply(key, bytes.clone()).wait()
+                        {
+                            tracing::warn!("answering a latest-weights query: {e}");
+                        }
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the latest-weights queryable: {e}"))?
+        };
+        let (keys, run_id) = (keys.clone(), cfg.run_id.clone());
+        Ok(Wires { session, keys, run_id, experience, stats, alive, weights, ctl, latest, _queryable })
+    }
+
+    /// Publishes the learner's due weights messages and keeps them for the queryable.
+    fn broadcast(&self, learner: &mut Learner) -> anyhow::Result<()> {
+        let msgs = learner.broadcast()?;
+        let mut slots = self.latest.lock().unwrap();
+        for msg in &msgs {
+            let bytes = proto::encode(msg);
+            learner.metrics.broadcast_bytes.inc_by(bytes.len() as u64);
+            if let Err(e) = self.weights[msg.model].put(bytes.clone()).wait() {
+                tracing::warn!("broadcasting {} weights: {e}", msg.model);
+            }
+            slots[msg.model] = Some(bytes);
+        }
+        Ok(())
+    }
+
+    /// Tells every actor the rate limiter's state: hold (inserts ran ahead) or release.
+    fn pace(&self, learner: &Learner, allowed: bool) {
+        let command = if allowed { ControlCommand::Release } else { ControlCommand::Hold };
+        let msg = Control::new(&self.run_id, command);
+        if let Err(e) = self.ctl.put(proto::encode(&msg)).wait() {
+            tracing::warn!("sending {command:?} to the actors: {e}");
+        }
+        learner.metrics.held.set(!allowed as i64);
+    }
+
+    /// Stops the local actors and takes in the batches they send while they go (until 300 ms
+    /// pass without one, 5 s at most).
+    fn drain_stopping(&self, mut launcher: Launcher, learner: &mut Learner) {
+        launcher.stop(Duration::from_secs(5));
+        let quiet = Duration::from_millis(300);
+        let (t_stop, mut last) = (Instant::now(), Instant::now());
+        while last.elapsed() < quiet && t_stop.elapsed() < Duration::from_secs(5) {
+            match self.experience.try_recv() {
+                Ok(Some(sample)) => {
+                    let key_actor = proto::actor_from_key(sample.key_expr().as_str());
+                    let _ = learner.accept(&sample.payload().to_bytes(), key_actor);
+                    last = Instant::now();
+                }
+                _ => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    }
+}
+
+/// The training loop's state between iterations: its clocks, the pacing it last sent, the
+/// actors it sees, the rejections it has warned about.
+struct Training {
+    run_dir: PathBuf,
+    t0: Instant,
+    wall_before: f64,
+    clock: StageClock,
+    inserting: bool,
+    last_pace: Instant,
+    pace_now: bool,
+    alive: Alive,
+    warned: BTreeSet<(proto::RejectReason, u32)>,
+    last_progress: Instant,
+    steps_at_progress: u64,
+}
+
+impl Training {
+    fn new(learner: &Learner, run_dir: &Path, wall_before: f64) -> Training {
+        Training {
+            run_dir: run_dir.to_path_buf(),
+            t0: Instant::now(),
+            wall_before,
+            clock: StageClock::new(),
+            // actors start held: the first pacing message goes out at once
+            inserting: true,
+            last_pace: Instant::now().checked_sub(Duration::from_secs(2)).unwrap_or_else(Instant::now),
+            pace_now: false,
+            alive: Alive::new(),
+            warned: BTreeSet::new(),
+            last_progress: Instant::now(),
+            steps_at_progress: learner.counters.env_steps,
+        }
+    }
+
+    /// Seconds of the run, across resumes.
+    fn wall(&self) -> f64 {
+        self.wall_before + self.t0.elapsed().as_secs_f64()
+    }
+
+    /// Iterates until a signal or a budget stops the run; returns why it stopped.
+    fn run(
+        &mut self,
+        learner: &mut Learner,
+        records: &mut Records,
+        wires: &Wires,
+        mut launcher: Option<&mut Launcher>,
+        stop: &Stop,
+    ) -> anyhow::Result<&'static str> {
+        let l = learner.cfg.learner.clone();
+        loop {
+            self.clock.lap(Stage::Progress);
+            if stop.is_set() {
+                return Ok("signal");
+            }
+            if l.max_env_steps > 0 && learner.counters.env_steps >= l.max_env_steps {
+                return Ok("env-step budget");
+            }
+            if l.max_seconds > 0.0 && self.wall() >= l.max_seconds {
+                return Ok("time budget");
+            }
+            // 1. experience
+            let mut drained = 0u32;
+            while let Ok(Some(sample)) = wires.experience.try_recv() {
+                drained += 1;
+                take_experience(learner, &sample, &mut self.warned);
+            }
+            if drained > 0 {
+                learner.metrics.queue_depth.observe(drained as f64);
+            }
+            self.clock.lap(Stage::Experience);
+            // 2. episode reports and liveliness
+            self.reports(learner, records, wires)?;
+            if let Some(launcher) = launcher.as_deref_mut() {
+                let n = launcher.supervise();
+                learner.metrics.actor_restarts.inc_by(n as u64);
+            }
+            self.clock.lap(Stage::Reports);
+            // 3. the rate limiter's other half: hold the actors while inserts run ahead (said
+            // again every 2 s for actors that joined since)
+            let allowed = learner.inserts_allowed();
+            if allowed != self.inserting
+                || self.pace_now
+                || self.last_pace.elapsed() >= Duration::from_secs(2)
+            {
+                wires.pace(learner, allowed);
+                (self.inserting, self.last_pace, self.pace_now) = (allowed, Instant::now(), false);
+            }
+            self.clock.lap(Stage::Pace);
+            // 4. training
+            let it = learner.iterate()?;
+            self.clock.lap(Stage::Update);
+            if it.broadcast {
+                wires.broadcast(learner)?;
+                self.clock.lap(Stage::Broadcast);
+            }
+            log_housekeeping(
+                &learner.housekeeping(records, &self.run_dir, self.wall())?,
+                "greedy evaluation",
+            );
+            self.clock.lap(Stage::Housekeeping);
+            if !it.worked {
+                // nothing to do until experience arrives: wait for it, not a fixed nap
+                let arrived = wires.experience.recv_timeout(IDLE_WAIT);
+                self.clock.lap(Stage::Idle);
+                if let Ok(Some(sample)) = arrived {
+                    take_experience(learner, &sample, &mut self.warned);
+                    self.clock.lap(Stage::Experience);
+                }
+            }
+            // 5. bookkeeping
+            if self.last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
+                self.progress(learner, records);
+            }
+        }
+    }
+
+    /// Takes in the actors' episode reports and liveliness changes.
+    fn reports(&mut self, learner: &mut Learner, records: &mut Records, wires: &Wires) -> anyhow::Result<()> {
+        let limits = Limits::default();
+        while let Ok(Some(sample)) = wires.stats.try_recv() {
+            match proto::decode_report(&sample.payload().to_bytes(), &limits) {
+                Ok(ActorReport::Stats { run_id, actor_id, finished, weights, .. })
+                    if run_id == wires.run_id =>
+                {
+                    learner.actor_versions(actor_id, &weights);
+                    for e in &finished {
+                        learner.record_episode(records, self.wall(), actor_id, e)?;
+                    }
+                }
+                Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
+                    tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");
+                    // a new actor starts held: tell it the limiter's state now, not at the next
+                    // 2-s repeat (which cost every run ~2 s of idle start-up)
+                    self.pace_now = true;
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!("refused a stats message: {e}"),
+            }
+        }
+        while let Ok(Some(sample)) = wires.alive.try_recv() {
+            if let Some(id) = proto::actor_from_key(sample.key_expr().as_str()) {
+                let put = sample.kind() == SampleKind::Put;
+                self.alive.event(id, put);
+                self.pace_now |= put;
+            }
+        }
+        self.alive.resync(&wires.session, &wires.keys);
+        learner.metrics.actors_alive.set(self.alive.ids.len() as i64);
+        Ok(())
+    }
+
+    /// The progress line on stderr, the loop's stage seconds exported, a status line.
+    fn progress(&mut self, learner: &Learner, records: &Records) {
+        let secs = self.last_progress.elapsed().as_secs_f64();
+        let c = &learner.counters;
+        eprintln!(
+            "[{:>6.0}s] {:>7.0} steps/s | env steps {:>8} | episodes {:>6} | median return {:>7.2} | v{} | actors alive {} | replay {} | updates wm {} bridge {} dqn {} | loss {:.3}/{:.3}/{:.3}",
+            self.wall(),
+            (c.env_steps - self.steps_at_progress) as f64 / secs,
+            c.env_steps,
+            records.episodes(),
+            records.median_recent(),
+            c.version,
+            self.alive.ids.len(),
+            learner.replay.len(),
+            c.wm_updates,
+            c.bridge_updates,
+            c.dqn_updates,
+            learner.last_loss[ModelId::WorldModel],
+            learner.last_loss[ModelId::Bridge],
+            learner.last_loss[ModelId::Dqn],
+        );
+        self.clock.export(&learner.metrics.loop_seconds);
+        let (env_steps, dqn_updates, episodes, version) =
+            (c.env_steps, c.dqn_updates, records.episodes(), c.version);
+        node::status::append(
+            &self.run_dir,
+            node::status::Event::Progress { env_steps, dqn_updates, episodes, version },
+        );
+        self.steps_at_progress = c.env_steps;
+        self.last_progress = Instant::now();
+    }
 }
 
 /// The actors that hold a liveliness token. Kept from the liveliness subscriber's events, and

@@ -30,6 +30,10 @@ impl MetricSet {
         info.with_label_values(&[env!("CARGO_PKG_VERSION"), role]).set(1);
         // what this process's Zenoh refused (counted by the logging layer, process-wide)
         set.register(crate::security::refusals().clone());
+        // process_resident_memory_bytes, process_cpu_seconds_total, process_open_fds, ...
+        set.registry
+            .register(Box::new(prometheus::process_collector::ProcessCollector::for_self()))
+            .expect("one process collector per registry");
         set
     }
 
@@ -114,13 +118,10 @@ async fn metrics(State(set): State<MetricSet>) -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], set.render())
 }
 
-/// Resident set size of this process in bytes (Linux `/proc/self/statm`), 0 where unknown.
+/// Resident set size of this process in bytes (procfs), 0 where unknown. The endpoint exports
+/// it as `process_resident_memory_bytes`; this is for tools that measure in-process.
 pub fn rss_bytes() -> u64 {
-    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
-    std::fs::read_to_string("/proc/self/statm")
-        .ok()
-        .and_then(|s| s.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))
-        .map_or(0, |pages| pages * page)
+    procfs::process::Process::myself().and_then(|p| p.statm()).map_or(0, |m| m.resident * procfs::page_size())
 }
 
 #[cfg(test)]

@@ -441,7 +441,7 @@ fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> 
             format!("[{i}] = 0, episodes last at least one step"),
         ));
     }
-    if !End::from_code(s.end).is_some_and(|e| e != End::Running) {
+    if End::from_code(s.end).is_none_or(|e| e == End::Running) {
         let codes = End::ALL.len();
         return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want 1..{codes}", s.end)));
     }

@@ -112,7 +112,7 @@ mb_quick_pretrained() {
 mb_setup_machete() {
     local want=0.9.1 root=$MINDBRIDGE_CACHE/cargo-machete
     export PATH=$root/bin:$PATH
-    if [ "$(cargo-machete --version 2>/dev/null)" = "cargo-machete $want" ]; then
+    if [ "$(cargo-machete --version 2>/dev/null)" = "$want" ]; then
         return 0
     fi
     mb_log "building cargo-machete $want into $root (once) ..."

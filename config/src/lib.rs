@@ -2,8 +2,8 @@
 //! config ([`RunConfig`], one TOML file whose every key has a documented default), the models'
 //! hyperparameters as plain data ([`models`]), the one `key=value` override parser
 //! ([`overrides`]), the command-line flags every binary that loads a run config takes ([`cli`]),
-//! and the widths every policy input follows. It links neither libtorch nor Zenoh, so the
-//! transport crate (`node`) reads a run config without linking the models.
+//! and the widths every policy input follows. It links neither libtorch nor Zenoh: what names
+//! model sizes is plain data, so no crate links the models just to read a run config.
 
 pub mod cli;
 pub mod models;

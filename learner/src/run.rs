@@ -16,6 +16,7 @@ use config::RunConfig;
 use node::net::Join;
 use node::shutdown::Stop;
 use proto::{ActorReport, Control, ControlCommand, CtlTarget, Keys, Limits, ModelId, PerModel};
+use strum::VariantArray;
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
 use zenoh::key_expr::KeyExpr;
@@ -93,7 +94,7 @@ pub fn write_config(cfg: &RunConfig, run_dir: &std::path::Path) -> anyhow::Resul
         .with_context(|| format!("creating the run directory {}", run_dir.display()))?;
     let path = run_dir.join("config.toml");
     let text = format!(
-        "# mindbridge run config, git revision {}\n# every key is documented in node/src/config.rs\n{}",
+        "# mindbridge run config, git revision {}\n# every key is documented in config/src/run.rs and config/src/models.rs\n{}",
         node::GIT_REVISION,
         cfg.to_toml()
     );
@@ -607,7 +608,8 @@ const IDLE_WAIT: Duration = Duration::from_millis(5);
 
 /// The stages of one pass of the training loop, for `mindbridge_learner_loop_seconds_total` and
 /// `summary.json`: where a real run's time goes beside the updates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
 pub enum Stage {
     /// Draining experience and `Learner::accept` (validation, replay insert).
     Experience,
@@ -630,47 +632,19 @@ pub enum Stage {
     Finish,
 }
 
-impl Stage {
-    pub const ALL: [Stage; 9] = [
-        Stage::Experience,
-        Stage::Reports,
-        Stage::Pace,
-        Stage::Update,
-        Stage::Broadcast,
-        Stage::Housekeeping,
-        Stage::Idle,
-        Stage::Progress,
-        Stage::Finish,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Stage::Experience => "experience",
-            Stage::Reports => "reports",
-            Stage::Pace => "pace",
-            Stage::Update => "update",
-            Stage::Broadcast => "broadcast",
-            Stage::Housekeeping => "housekeeping",
-            Stage::Idle => "idle",
-            Stage::Progress => "progress",
-            Stage::Finish => "finish",
-        }
-    }
-}
-
 /// Wall time per stage: each `lap` charges the time since the previous one to its stage.
 pub struct StageClock {
     last: Instant,
-    seconds: [f64; Stage::ALL.len()],
-    exported: [f64; Stage::ALL.len()],
+    seconds: [f64; Stage::VARIANTS.len()],
+    exported: [f64; Stage::VARIANTS.len()],
 }
 
 impl StageClock {
     pub fn new() -> StageClock {
         StageClock {
             last: Instant::now(),
-            seconds: [0.0; Stage::ALL.len()],
-            exported: [0.0; Stage::ALL.len()],
+            seconds: [0.0; Stage::VARIANTS.len()],
+            exported: [0.0; Stage::VARIANTS.len()],
         }
     }
 
@@ -686,9 +660,9 @@ impl StageClock {
 
     /// Adds what was charged since the last export to the counter.
     pub fn export(&mut self, counter: &prometheus::CounterVec) {
-        for stage in Stage::ALL {
+        for &stage in Stage::VARIANTS {
             let i = stage as usize;
-            counter.with_label_values(&[stage.as_str()]).inc_by(self.seconds[i] - self.exported[i]);
+            counter.with_label_values(&[<&str>::from(stage)]).inc_by(self.seconds[i] - self.exported[i]);
             self.exported[i] = self.seconds[i];
         }
     }
@@ -745,7 +719,10 @@ impl RunSummary {
             run_seconds: s.started.elapsed().as_secs_f64(),
             phase1_seconds: s.phase1,
             loop_seconds: s.loop_s,
-            stages: Stage::ALL.iter().map(|&st| (st.as_str().to_string(), clock.seconds(st))).collect(),
+            stages: Stage::VARIANTS
+                .iter()
+                .map(|&st| (<&str>::from(st).to_string(), clock.seconds(st)))
+                .collect(),
         }
     }
 }

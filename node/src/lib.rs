@@ -1,7 +1,7 @@
 //! Process plumbing shared by the `actor` and `learner` binaries: Zenoh session set-up and its
 //! security, the Prometheus endpoint, logging, shutdown signals and the build's git revision. No
 //! learning math lives here (that is `models`), no message layout (that is `proto`) and no
-//! configuration schema (that is `config`, which this crate reads without linking libtorch).
+//! configuration schema (that is `config`): the transport links Zenoh, never libtorch.
 
 pub mod logging;
 pub mod metrics;

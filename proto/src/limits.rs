@@ -21,7 +21,7 @@ pub struct Limits {
     pub max_grid: i32,
     /// Largest |reward| of one step.
     pub max_abs_reward: f32,
-    /// Longest free-form label (model name, architecture hash, belief name), in bytes.
+    /// Longest free-form label (the weights' architecture hash), in bytes.
     pub max_string: usize,
     /// Most finished-episode summaries in one stats report.
     pub max_finished: usize,

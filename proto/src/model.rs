@@ -7,7 +7,22 @@ use wincode::{SchemaRead, SchemaWrite};
 
 /// One of the three models whose weights travel, in the order the learner trains them.
 /// On the wire: its `u32` variant index (bincode enum layout).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, SchemaWrite, SchemaRead)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    SchemaWrite,
+    SchemaRead,
+    strum::VariantArray,
+    strum::IntoStaticStr,
+    strum::EnumString,
+)]
+#[strum(serialize_all = "snake_case")]
 pub enum ModelId {
     /// The world model (encoder, decoder, transition Ṫ).
     WorldModel,
@@ -21,13 +36,10 @@ impl ModelId {
     /// Every model, in training order; `ALL[m.index()] == m`.
     pub const ALL: [ModelId; 3] = [ModelId::WorldModel, ModelId::Bridge, ModelId::Dqn];
 
-    /// The name used in keys (`weights/<name>`), metric labels and file names.
+    /// The name used in keys (`weights/<name>`), metric labels and file names: the variant's
+    /// in snake case (`world_model`, `bridge`, `dqn`).
     pub fn as_str(self) -> &'static str {
-        match self {
-            ModelId::WorldModel => "world_model",
-            ModelId::Bridge => "bridge",
-            ModelId::Dqn => "dqn",
-        }
+        self.into()
     }
 
     /// Position in [`ModelId::ALL`], for per-model tables.
@@ -37,7 +49,7 @@ impl ModelId {
 
     /// The model called `name` ([`ModelId::as_str`]).
     pub fn parse(name: &str) -> Option<ModelId> {
-        ModelId::ALL.into_iter().find(|m| m.as_str() == name)
+        name.parse().ok()
     }
 }
 
@@ -65,8 +77,10 @@ impl std::fmt::Display for ModelId {
     serde::Serialize,
     serde::Deserialize,
     clap::ValueEnum,
+    strum::IntoStaticStr,
 )]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum Condition {
     /// The amortized Schrödinger bridge Φ_SB (ours).
     Sb,
@@ -75,6 +89,7 @@ pub enum Condition {
     /// Uniform: no perspective-taking.
     #[serde(rename = "none")]
     #[value(name = "none")]
+    #[strum(serialize = "none")]
     NoBelief,
     /// The reference rollout b_n: the local model without the bridge.
     Reference,
@@ -87,12 +102,7 @@ impl Condition {
 
     /// The condition's name (`sb`, `perfect`, `none`, `reference`).
     pub fn as_str(self) -> &'static str {
-        match self {
-            Condition::Sb => "sb",
-            Condition::Perfect => "perfect",
-            Condition::NoBelief => "none",
-            Condition::Reference => "reference",
-        }
+        self.into()
     }
 
     /// Whether acting under this condition needs `model`'s weights: the world model (b_0 is in
@@ -164,8 +174,27 @@ mod tests {
             assert_eq!(ModelId::parse(m.as_str()), Some(m));
         }
         assert_eq!(ModelId::parse("dqn2"), None);
+        assert_eq!(
+            ModelId::ALL.as_slice(),
+            <ModelId as strum::VariantArray>::VARIANTS,
+            "ALL in declaration order"
+        );
         let mut t = PerModel::from_fn(|m| m.index() * 10);
         t[ModelId::Dqn] += 1;
         assert_eq!(t.0, [0, 10, 21]);
+    }
+
+    #[test]
+    fn a_condition_has_one_name_in_every_table() {
+        use clap::ValueEnum;
+        for c in Condition::ALL {
+            let name = c.as_str();
+            assert_eq!(name.parse::<Condition>(), Ok(c));
+            assert_eq!(c.to_possible_value().unwrap().get_name(), name, "clap");
+            let toml = serde_json::to_string(&c).unwrap();
+            assert_eq!(toml, format!("\"{name}\""), "serde");
+        }
+        assert_eq!(Condition::NoBelief.as_str(), "none");
+        assert_eq!(Condition::value_variants(), Condition::ALL, "ALL in declaration order");
     }
 }

@@ -97,34 +97,26 @@ pub fn signal(pid: u32, sig: i32) {
     let _ = Command::new("kill").arg(format!("-{sig}")).arg(pid.to_string()).status();
 }
 
-/// Whether process `pid` exists.
+/// Whether process `pid` exists (and is no zombie).
 pub fn pid_alive(pid: u32) -> bool {
-    Path::new(&format!("/proc/{pid}")).exists()
-        && !std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default().contains(") Z ")
+    procfs::process::Process::new(pid as i32).and_then(|p| p.stat()).is_ok_and(|s| s.state != 'Z')
 }
 
 /// Live `actor` processes whose arguments hold `run_dir`'s config (a run's actors, wherever they
-/// came from), by /proc.
+/// came from), by procfs.
 pub fn actor_processes(run_dir: &Path) -> Vec<u32> {
     let config = std::fs::canonicalize(run_dir.join("config.toml")).ok();
     let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let Ok(exe) = std::fs::read_link(entry.path().join("exe")) else { continue };
+    for p in procfs::process::all_processes().into_iter().flatten().flatten() {
+        let Ok(exe) = p.exe() else { continue };
         if exe.file_name().is_none_or(|n| n != "actor") {
             continue;
         }
-        let (Ok(cmdline), Ok(cwd)) =
-            (std::fs::read(entry.path().join("cmdline")), std::fs::read_link(entry.path().join("cwd")))
-        else {
-            continue;
-        };
-        let ours = cmdline.split(|&b| b == 0).any(|arg| {
-            let arg = Path::new(std::str::from_utf8(arg).unwrap_or(""));
-            std::fs::canonicalize(cwd.join(arg)).ok() == config && config.is_some()
-        });
+        let (Ok(cmdline), Ok(cwd)) = (p.cmdline(), p.cwd()) else { continue };
+        let ours =
+            cmdline.iter().any(|arg| config.is_some() && std::fs::canonicalize(cwd.join(arg)).ok() == config);
         if ours {
-            out.push(pid);
+            out.push(p.pid() as u32);
         }
     }
     out.sort();

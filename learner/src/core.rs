@@ -2,8 +2,8 @@
 //! process (`run`) and serial mode (the `harness` crate) drive the same code: accept a batch
 //! (validate, count, insert), do one training iteration under the rate limiter, export weights
 //! when a broadcast is due, and follow one schedule for what happens between iterations
-//! (episode counting, greedy evaluations, checkpoints and their retention, curve refreshes), so
-//! that the two drivers cannot drift apart.
+//! (episode counting, greedy evaluations, checkpoints and their retention, curve refreshes,
+//! TensorBoard's training scalars), so that the two drivers cannot drift apart.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -21,6 +21,7 @@ use crate::eval::{EvalResult, evaluate};
 use crate::metrics::LearnerMetrics;
 use crate::records::Records;
 use crate::replay::{RateLimiter, Replay};
+use crate::tensorboard::{LossSums, Mark, training_scalars};
 use crate::trainer::Trainers;
 
 /// Counters that survive a restart (the checkpoint sidecar).
@@ -64,6 +65,8 @@ pub struct Learner {
     rng: ChaCha8Rng,
     /// Last losses, for the progress line.
     pub last_loss: PerModel<f64>,
+    /// Finite losses since TensorBoard's last training scalars.
+    loss_sums: LossSums,
     schedule: Schedule,
     /// Frozen protocol: whether this process has broadcast the frozen world model and bridge
     /// (once; later broadcasts carry the DQN only, the latest-weights queryable keeps the rest).
@@ -78,6 +81,8 @@ struct Schedule {
     /// Wall seconds of the last checkpoint and curve refresh.
     checkpoint_s: f64,
     plot_s: f64,
+    /// The counters when TensorBoard's training scalars were last written.
+    scalars: Mark,
 }
 
 /// What [`Learner::housekeeping`] did.
@@ -115,6 +120,7 @@ impl Learner {
             metrics: LearnerMetrics::new(),
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1ea2_4e20),
             last_loss: PerModel([f64::NAN; 3]),
+            loss_sums: LossSums::default(),
             schedule: Schedule::default(),
             frozen_sent: false,
             cfg: cfg.clone(),
@@ -292,6 +298,8 @@ impl Learner {
         self.metrics.update_duration.with_label_values(&[name]).observe(t0.elapsed().as_secs_f64());
         if loss.is_finite() {
             self.metrics.loss.with_label_values(&[name]).set(loss);
+            let (sum, n) = &mut self.loss_sums[model];
+            (*sum, *n) = (*sum + loss, *n + 1);
         } else {
             tracing::warn!(model = name, "non-finite training loss");
         }
@@ -379,6 +387,24 @@ impl Learner {
         Ok(r)
     }
 
+    /// TensorBoard's training scalars (`crate::tensorboard`): losses, rates, version and policy
+    /// lag since the last ones.
+    fn write_scalars(&mut self, records: &mut Records, wall_s: f64) {
+        let (c, lag) = (&self.counters, &self.metrics.policy_lag);
+        let now = Mark {
+            wall_s,
+            env_steps: c.env_steps,
+            dqn_updates: c.dqn_updates,
+            lag_sum: lag.get_sample_sum(),
+            lag_count: lag.get_sample_count(),
+        };
+        let scalars = training_scalars(&self.schedule.scalars, &now, c.version, &self.loss_sums);
+        records.training_scalars(c.env_steps, scalars);
+        (self.schedule.scalars, self.loss_sums) = (now, LossSums::default());
+        let errors = &self.metrics.tensorboard_errors;
+        errors.inc_by(records.tensorboard_errors().saturating_sub(errors.get()));
+    }
+
     /// A checkpoint under `run_dir`, keeping the newest `learner.checkpoints_kept`.
     pub fn checkpoint(&mut self, run_dir: &Path, wall_s: f64) -> anyhow::Result<PathBuf> {
         self.schedule.checkpoint_s = wall_s;
@@ -388,7 +414,8 @@ impl Learner {
     /// Does whatever the schedule says is due at wall time `wall_s` (seconds of the whole run,
     /// across resumes): a greedy evaluation every `eval_every` iterations once the world model is
     /// warm, a checkpoint every `checkpoint_every_s`, a refresh of the curves every
-    /// `plot_every_s`. Both drivers call it after every iteration.
+    /// `plot_every_s`, TensorBoard's training scalars every `progress_every_s`. Both drivers call
+    /// it after every iteration.
     pub fn housekeeping(
         &mut self,
         records: &mut Records,
@@ -405,6 +432,9 @@ impl Learner {
             records.refresh()?;
             self.schedule.plot_s = wall_s;
         }
+        if wall_s - self.schedule.scalars.wall_s >= self.cfg.learner.progress_every_s {
+            self.write_scalars(records, wall_s);
+        }
         if wall_s - self.schedule.checkpoint_s >= checkpoint_every {
             done.checkpoint = Some(self.checkpoint(run_dir, wall_s)?);
         }
@@ -412,7 +442,7 @@ impl Learner {
     }
 
     /// The end of a run: a last evaluation if iterations ran since the previous one (once warm),
-    /// the curves, a last checkpoint (always `Some` in the result).
+    /// the training scalars, the curves, a last checkpoint (always `Some` in the result).
     pub fn finish(
         &mut self,
         records: &mut Records,
@@ -420,6 +450,7 @@ impl Learner {
         wall_s: f64,
     ) -> anyhow::Result<Housekeeping> {
         let evaluation = if self.evaluation_due(1) { Some(self.evaluate(records, wall_s)?) } else { None };
+        self.write_scalars(records, wall_s);
         let checkpoint = Some(self.checkpoint(run_dir, wall_s)?);
         records.refresh()?;
         Ok(Housekeeping { evaluation, checkpoint })
@@ -438,8 +469,15 @@ impl Learner {
         self.limiter.drawn = counters.drawn;
         self.replay.inserted = counters.inserted;
         self.trainers.dqn.set_updates(counters.dqn_updates);
+        // this process's policy-lag histogram starts empty, so the mark's lag does too
+        let scalars = Mark {
+            wall_s,
+            env_steps: counters.env_steps,
+            dqn_updates: counters.dqn_updates,
+            ..Mark::default()
+        };
         self.schedule =
-            Schedule { eval_iteration: counters.iterations, checkpoint_s: wall_s, plot_s: wall_s };
+            Schedule { eval_iteration: counters.iterations, checkpoint_s: wall_s, plot_s: wall_s, scalars };
         // the process's counters continue where the checkpoint left them
         let m = &self.metrics;
         for model in ModelId::ALL {

@@ -3,7 +3,8 @@
 //! embedded default. [`core::Learner`] is the I/O-free part and owns the schedule; [`run`] is the
 //! distributed process (the one-process twin, serial mode, is the `harness` crate's: it drives
 //! actors too). The policy it trains and evaluates is `models::policy`; this crate does not
-//! depend on the actor.
+//! depend on the actor. Its scalars also go to TensorBoard's event files ([`tensorboard`], through
+//! the `tblog` crate).
 
 pub mod checkpoint;
 pub mod core;
@@ -15,4 +16,5 @@ pub mod plot;
 pub mod records;
 pub mod replay;
 pub mod run;
+pub mod tensorboard;
 pub mod trainer;

@@ -35,6 +35,8 @@ pub struct LearnerMetrics {
     /// Wall seconds of the training loop, by stage ([`crate::run::Stage`]): where the learner's
     /// time goes in a real run, beside the updates themselves.
     pub loop_seconds: prometheus::CounterVec,
+    /// TensorBoard batches not written to `RUN/tb/` ([`crate::tensorboard`]).
+    pub tensorboard_errors: IntCounter,
 }
 
 impl LearnerMetrics {
@@ -96,6 +98,10 @@ impl LearnerMetrics {
                 "learner_loop_seconds_total",
                 "Wall seconds of the training loop, by stage (experience, reports, pace, update, broadcast, housekeeping, idle)",
                 &["stage"],
+            ),
+            tensorboard_errors: set.counter(
+                "tensorboard_errors_total",
+                "Batches of scalars not written to RUN/tb's TensorBoard event files (training goes on)",
             ),
             set,
         };

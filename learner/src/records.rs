@@ -3,7 +3,9 @@
 //! refreshed while training). One serde row struct per CSV fixes its columns; on resume the CSVs
 //! are read back by column name, appended to, and the curve is rebuilt from them. A file whose
 //! columns are not this version's (an `eval.csv` from before `dqn_updates`, say) is refused rather
-//! than appended to, since its rows could not be read back beside the new ones.
+//! than appended to, since its rows could not be read back beside the new ones. The same
+//! episodes and evaluations, and the training scalars, also go to TensorBoard's event files in
+//! `tb/` ([`crate::tensorboard`]).
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
@@ -17,6 +19,7 @@ use serde::{Deserialize, Serialize, Serializer};
 
 use crate::eval::{EvalResult, median};
 use crate::plot::{Series, line_chart};
+use crate::tensorboard::{Tag, TensorBoard};
 
 /// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
@@ -96,10 +99,12 @@ pub struct Records {
     eval: csv::Writer<File>,
     curve: Curve,
     eval_points: Vec<(f64, f64)>,
-    recent: VecDeque<f64>,
+    /// The last 100 episodes' returns and whether each ended escorted.
+    recent: VecDeque<(f64, bool)>,
     /// Episodes recorded (returns.csv's rows).
     episodes: usize,
     title: String,
+    tb: TensorBoard,
 }
 
 /// Most points a series of the returns chart keeps.
@@ -263,7 +268,13 @@ impl Records {
         for r in &rows {
             curve.push(r.env_steps as f64, r.episode_return.into());
         }
-        let recent = rows.iter().rev().take(100).rev().map(|r| r.episode_return.into()).collect();
+        let recent = rows
+            .iter()
+            .rev()
+            .take(100)
+            .rev()
+            .map(|r| (r.episode_return.into(), r.end == obs::end::ESCORTED))
+            .collect();
         let episodes = rows.len();
         drop(rows);
         let (eval, rows) = open_csv::<EvalRow>(&dir.join("eval.csv"), EVAL_HEADER)?;
@@ -277,6 +288,7 @@ impl Records {
             recent,
             episodes,
             title: title.into(),
+            tb: TensorBoard::new(dir),
         })
     }
 
@@ -302,10 +314,11 @@ impl Records {
         self.returns.flush()?;
         self.curve.push(env_steps as f64, e.episode_return as f64);
         self.episodes += 1;
-        self.recent.push_back(e.episode_return as f64);
+        self.recent.push_back((e.episode_return as f64, e.end == obs::end::ESCORTED));
         if self.recent.len() > 100 {
             self.recent.pop_front();
         }
+        self.tb.write(env_steps, &[(Tag::TrainReturn, e.episode_return as f64)]);
         Ok(())
     }
 
@@ -333,12 +346,37 @@ impl Records {
         })?;
         self.eval.flush()?;
         self.eval_points.push((env_steps as f64, r.mean_return));
+        self.tb.write(
+            env_steps,
+            &[
+                (Tag::EvalMeanReturn, r.mean_return),
+                (Tag::EvalMedianReturn, r.median_return),
+                (Tag::EvalEscortRate, r.escort_rate),
+            ],
+        );
         Ok(())
+    }
+
+    /// Writes the training scalars at env step `env_steps` to TensorBoard
+    /// ([`crate::tensorboard::training_scalars`]), with the median return and the escort rate of
+    /// the last 100 reported episodes.
+    pub fn training_scalars(&mut self, env_steps: u64, mut scalars: Vec<(Tag, f64)>) {
+        if !self.recent.is_empty() {
+            let escorted = self.recent.iter().filter(|r| r.1).count();
+            scalars.push((Tag::TrainMedianReturn, self.median_recent()));
+            scalars.push((Tag::TrainEscortRate, escorted as f64 / self.recent.len() as f64));
+        }
+        self.tb.write(env_steps, &scalars);
+    }
+
+    /// TensorBoard batches this process could not write.
+    pub fn tensorboard_errors(&self) -> u64 {
+        self.tb.errors()
     }
 
     /// Median of the last 100 reported returns.
     pub fn median_recent(&self) -> f64 {
-        let mut v: Vec<f64> = self.recent.iter().copied().collect();
+        let mut v: Vec<f64> = self.recent.iter().map(|r| r.0).collect();
         v.sort_by(|a, b| a.total_cmp(b));
         median(&v)
     }
@@ -456,6 +494,10 @@ mod tests {
         for name in ["returns.png", "returns.svg"] {
             assert!(std::fs::metadata(dir.path().join(name)).unwrap().len() > 1000, "{name}");
         }
+        // the same episodes went to TensorBoard: one event file per opening that wrote
+        let tb = dir.path().join(crate::tensorboard::DIR);
+        assert_eq!(std::fs::read_dir(&tb).unwrap().count(), 2, "a resumed run starts a new event file");
+        assert_eq!(r.tensorboard_errors(), 0);
     }
 
     #[test]

@@ -173,7 +173,8 @@ pub struct LearnerConfig {
     pub max_env_steps: u64,
     /// ... or this many seconds of wall time (720; 0 = no limit), whichever comes first.
     pub max_seconds: f64,
-    /// Seconds between progress lines (5) and return-curve refreshes (15).
+    /// Seconds between progress lines and TensorBoard's training scalars in `RUN/tb/` (5), and
+    /// between return-curve refreshes (15).
     pub progress_every_s: f64,
     pub plot_every_s: f64,
     /// Subscriber queue of experience batches; the callback blocks when it is full (256).

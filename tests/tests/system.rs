@@ -19,6 +19,18 @@ struct Learner {
 }
 
 fn start_learner(dir: &Path, port: u16, actors: usize, run_id: &str, fresh: bool) -> Learner {
+    start_learner_with(dir, port, actors, run_id, fresh, &[])
+}
+
+/// [`start_learner`] with `extra` overrides (`key=value`) after [`small_run`]'s.
+fn start_learner_with(
+    dir: &Path,
+    port: u16,
+    actors: usize,
+    run_id: &str,
+    fresh: bool,
+    extra: &[&str],
+) -> Learner {
     let _ = std::fs::remove_file(dir.join("endpoints/learner"));
     let mut args: Vec<String> = vec![
         "--run-dir".into(),
@@ -32,6 +44,7 @@ fn start_learner(dir: &Path, port: u16, actors: usize, run_id: &str, fresh: bool
         args.push("--fresh".into());
     }
     args.extend(small_run(run_id));
+    args.extend(extra.iter().flat_map(|o| ["--set".to_string(), o.to_string()]));
     let log =
         dir.with_extension(format!("learner-{}.log", std::time::UNIX_EPOCH.elapsed().unwrap().as_millis()));
     let proc = Proc::spawn(&bin("learner"), &args, &log);
@@ -164,7 +177,9 @@ fn learner_and_two_actors_train_over_zenoh() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("train");
     let port = free_port();
-    let mut l = start_learner(&dir, port, 2, "systest-train", true);
+    // one greedy evaluation, the final one, so that TensorBoard gets its eval scalars too
+    let final_eval = ["learner.eval_every=1000000", "learner.eval_episodes=4"];
+    let mut l = start_learner_with(&dir, port, 2, "systest-train", true, &final_eval);
     let a0 = actor_endpoint(&dir, 0);
     let a1 = actor_endpoint(&dir, 1);
 
@@ -265,10 +280,68 @@ fn learner_and_two_actors_train_over_zenoh() {
         metric(&text, "mindbridge_learner_loop_seconds_total", "stage=\"update\"").is_some_and(|s| s > 0.0),
         "the loop's stage seconds are not exported"
     );
+    tensorboard_reads_every_scalar(&dir);
     let pid0 = actor_pid(&dir, 0);
     assert!(
         wait_for(Duration::from_secs(10), || (!pid_alive(pid0)).then_some(())).is_some(),
         "actor 0 survived the stop"
+    );
+}
+
+/// TensorBoard's own reader (`python/tb_read.py`) loads the learner's `RUN/tb/`: every tag the
+/// learner writes under the frozen protocol (the world model and bridge never train, so they have
+/// no loss), each with non-decreasing env steps and finite values, and `train/return` holds every
+/// episode of returns.csv with its exact value.
+fn tensorboard_reads_every_scalar(dir: &Path) {
+    let tb = dir.join("tb");
+    let out = gridworld::reference::run_script("tb_read.py", &[&tb.display().to_string()], vec![])
+        .unwrap_or_else(|e| {
+            panic!("TensorBoard's reader (the tensorboard package in the reference venv): {e}")
+        });
+    let all: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    let tags = all[tb.display().to_string()].as_object().expect("one directory read").clone();
+    let expected = [
+        "train/return",
+        "train/median_return",
+        "train/escort_rate",
+        "eval/mean_return",
+        "eval/median_return",
+        "eval/escort_rate",
+        "loss/td",
+        "rate/env_steps_per_s",
+        "rate/dqn_updates_per_s",
+        "weights/version",
+        "actors/policy_lag",
+    ];
+    let found: Vec<&String> = tags.keys().collect();
+    let mut want: Vec<&str> = expected.to_vec();
+    want.sort();
+    assert_eq!(found, want, "the tags in {}", tb.display());
+    for (tag, events) in &tags {
+        let events: Vec<(u64, f64)> = events
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| (e[0].as_u64().unwrap(), e[1].as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        assert!(!events.is_empty(), "{tag} has no events");
+        assert!(events.windows(2).all(|w| w[0].0 <= w[1].0), "{tag}: steps go back: {events:?}");
+        assert!(events.iter().all(|e| e.1.is_finite()), "{tag}: {events:?}");
+    }
+    let returns = std::fs::read_to_string(dir.join("returns.csv")).unwrap();
+    let column = returns.lines().next().unwrap().split(',').position(|c| c == "return").unwrap();
+    let csv: Vec<f64> = returns
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(column).unwrap().parse::<f32>().unwrap() as f64)
+        .collect();
+    let tb_returns: Vec<f64> =
+        tags["train/return"].as_array().unwrap().iter().map(|e| e[1].as_f64().unwrap()).collect();
+    assert_eq!(tb_returns, csv, "train/return against returns.csv");
+    let versions = &tags["weights/version"];
+    assert!(
+        versions.as_array().unwrap().last().unwrap()[1].as_f64().unwrap() >= 3.0,
+        "weights/version {versions}"
     );
 }
 

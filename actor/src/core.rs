@@ -7,11 +7,11 @@ use gridworld::task::{BatchEnv, BatchObs};
 use std::cell::RefCell;
 use std::num::NonZeroUsize;
 
+use config::{Protocol, RunConfig};
 use models::belief::BeliefProvider;
 use models::cache::{BeliefCache, CacheStats};
 use models::policy::{Policy, Timing};
-use node::{Protocol, RunConfig};
-use proto::{BatchShape, EpisodeSummary, ExperienceBatch, WeightVersions};
+use proto::{BatchShape, EpisodeSummary, ExperienceBatch, ModelId, WeightVersions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Device;
@@ -63,7 +63,7 @@ impl ActorCore {
         let mut obs = BatchObs::new(&cfg.task, b);
         env.observe(&mut obs);
         let models = ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)?;
-        let provider = cfg.belief.provider();
+        let provider = models::belief::provider(cfg.condition);
         let epsilon = cfg.dqn.actor_epsilon(id as usize, num_actors.max(1));
         let rng = ChaCha8Rng::seed_from_u64((cfg.seed + id as u64) ^ 0xac70_0000);
         let batch = empty_batch(cfg, id, 0);
@@ -95,7 +95,7 @@ impl ActorCore {
     /// seal the batch if its last observation has them now, step, record. Returns a batch every
     /// `send_every` steps.
     pub fn step(&mut self) -> anyhow::Result<StepOutput> {
-        if self.cfg.protocol == Protocol::Frozen && !self.models.beliefs_ready(self.cfg.belief) {
+        if self.cfg.protocol == Protocol::Frozen && !self.models.beliefs_ready(self.cfg.condition) {
             return Ok(StepOutput { batch: None, timing: None, stepped: false });
         }
         let timing = self.choose_actions()?;
@@ -133,16 +133,16 @@ impl ActorCore {
     /// stored in the batch either way.
     fn choose_actions(&mut self) -> anyhow::Result<Option<Timing>> {
         let frozen = self.cfg.protocol == Protocol::Frozen;
-        let explore = !self.models.ready(self.cfg.belief) || self.models.dqn_updates == 0;
+        let explore = !self.models.ready(self.cfg.condition) || self.models.dqn_updates == 0;
         if explore && !frozen {
             for a in self.actions.iter_mut() {
-                *a = self.rng.random_range(0..4u8);
+                *a = self.rng.random_range(0..obs::NUM_ACTIONS as u8);
             }
             return Ok(None);
         }
         let v = self.models.versions;
         if let Some(c) = &self.cache {
-            c.borrow_mut().sync(v.world_model, v.bridge);
+            c.borrow_mut().sync(v[ModelId::WorldModel], v[ModelId::Bridge]);
         }
         let policy = Policy {
             models: self.models.models(),
@@ -190,7 +190,7 @@ impl ActorCore {
                     episode: o.obs.episode[e],
                     episode_return: o.episode_return[e],
                     length: self.lengths[e],
-                    end: o.end[e].code(),
+                    end: o.obs.end[e],
                     behaviour: self.models.versions,
                 });
             }

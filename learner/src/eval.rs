@@ -4,7 +4,8 @@
 //! actions argmax Q under the learner's current models. `gridworld ceiling` searches exactly
 //! these episodes.
 
-use gridworld::task::{BatchEnv, BatchObs, EndReason, Split};
+use gridworld::task::{BatchEnv, BatchObs, Split};
+use obs::End;
 
 use crate::trainer::Trainers;
 
@@ -19,7 +20,7 @@ pub struct EvalResult {
 
 /// Runs `episodes` greedy episodes with the policy of `trainers` (`models::policy`, as actors
 /// act, without exploration; through the evaluation's cache of perspective shifts).
-pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
+pub fn evaluate(trainers: &Trainers, cfg: &config::RunConfig, episodes: usize) -> anyhow::Result<EvalResult> {
     let n = episodes.max(1);
     let mut env = BatchEnv::with_split(cfg.task, n, cfg.learner.eval_seed, Split::Eval)?;
     let mut obs = BatchObs::new(&cfg.task, n);
@@ -38,7 +39,7 @@ pub fn evaluate(trainers: &Trainers, cfg: &node::RunConfig, episodes: usize) -> 
             if !done[i] && obs.ended(i) {
                 done[i] = true;
                 returns[i] = obs.episode_return[i] as f64;
-                escorted[i] = obs.end[i] == EndReason::Escorted;
+                escorted[i] = obs.obs.end_of(i) == End::Escorted;
             }
         }
     }

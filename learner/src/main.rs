@@ -5,15 +5,15 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
+use config::RunConfig;
 use learner::run::{LearnerOptions, run};
-use node::RunConfig;
 use node::net::Join;
 
 #[derive(Parser, Debug)]
 #[command(about = "mindbridge learner: trains world model, bridge and DQN from actors' experience")]
 struct Args {
     #[command(flatten)]
-    run: node::cli::ConfigArgs,
+    run: config::cli::ConfigArgs,
     /// Run directory (default runs/<run_id>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -48,7 +48,7 @@ struct Args {
     /// Instead of training: publish a control command (stop, pause, resume) to the run's actors
     /// through --connect (or --zenoh-config), then exit.
     #[arg(long, value_name = "COMMAND")]
-    send_ctl: Option<String>,
+    send_ctl: Option<proto::ControlCommand>,
     /// Target of --send-ctl: `all` or an actor id.
     #[arg(long, default_value = "all")]
     ctl_target: String,
@@ -78,14 +78,8 @@ struct Args {
 }
 
 /// Publishes one control message and exits.
-fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
+fn send_ctl(cfg: &RunConfig, args: &Args, command: proto::ControlCommand) -> anyhow::Result<()> {
     use zenoh::Wait;
-    let command = match command {
-        "stop" => proto::ControlCommand::Stop,
-        "pause" => proto::ControlCommand::Pause,
-        "resume" => proto::ControlCommand::Resume,
-        other => anyhow::bail!("unknown control command {other:?}: use stop, pause or resume"),
-    };
     let join = match (&args.zenoh_config, &args.connect) {
         (Some(path), _) => Join::File(path.clone()),
         (None, Some(ep)) => Join::Connect(vec![ep.clone()]),
@@ -100,7 +94,7 @@ fn send_ctl(cfg: &RunConfig, args: &Args, command: &str) -> anyhow::Result<()> {
         credentials.as_deref(),
         &cfg.run_id,
         node::security::Role::Learner,
-        &join,
+        join.is_file(),
     )?;
     let session = node::net::open(&join, &security)?;
     let keys = proto::Keys::new(&cfg.run_id).map_err(|e| anyhow::anyhow!("run id: {e}"))?;
@@ -127,7 +121,7 @@ fn main() -> anyhow::Result<()> {
         print!("{}", cfg.to_toml());
         return Ok(());
     }
-    if let Some(command) = &args.send_ctl {
+    if let Some(command) = args.send_ctl {
         return send_ctl(&cfg, &args, command);
     }
     if let Some(dir) = &args.make_credentials {

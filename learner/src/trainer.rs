@@ -15,6 +15,7 @@ use models::belief::{BeliefProvider, Models};
 use std::cell::RefCell;
 use std::num::NonZeroUsize;
 
+use config::{Protocol, RunConfig};
 use models::bridge::{BridgeStats, BridgeTrainer};
 use models::cache::BeliefCache;
 use models::dqn::{Dqn, DqnBatch, DqnStats};
@@ -22,7 +23,6 @@ use models::policy::{Policy, stored_dqn_input};
 use models::tensors::{ObsTensors, world_model_batch};
 use models::weights::{self, WeightsMeta};
 use models::world_model::{WorldModelStats, WorldModelTrainer};
-use node::{Protocol, RunConfig};
 use obs::{Observations, Pairs};
 use proto::{ModelId, SCHEMA_VERSION, WeightsMessage};
 use tch::{Device, Kind, Tensor, nn};
@@ -48,7 +48,7 @@ impl Trainers {
             wm: WorldModelTrainer::new(&cfg.world_model, device)?,
             bridge: BridgeTrainer::new(&cfg.bridge, device)?,
             dqn: Dqn::new(cfg.dqn.clone(), device)?,
-            provider: cfg.belief.provider(),
+            provider: models::belief::provider(cfg.condition),
             eval_cache: NonZeroUsize::new(cfg.learner.eval_cache).map(|c| RefCell::new(BeliefCache::new(c))),
             cfg: cfg.clone(),
             device,
@@ -128,7 +128,7 @@ impl Trainers {
             (stored(&pairs.s)?, stored(&pairs.next)?)
         } else {
             let both_rows: Vec<usize> = pairs.s.iter().chain(&pairs.next).copied().collect(); // s then s'
-            let (both, _) = self.policy().features(&rows.gather(&both_rows))?; // [2B, D]
+            let (both, _) = self.policy().dqn_input_of(&rows.gather(&both_rows))?; // [2B, D]
             (both.narrow(0, 0, n as i64), both.narrow(0, n as i64, n as i64))
         };
         let _flush = FlushSubnormals::on();
@@ -178,10 +178,8 @@ impl Trainers {
 
     /// Loads the frozen world model and bridge of a pre-trained folder ([`crate::phase1`]).
     pub fn load_pretrained(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-        for (model, file) in
-            [(ModelId::WorldModel, crate::phase1::FILES[0]), (ModelId::Bridge, crate::phase1::FILES[1])]
-        {
-            self.load(model, &dir.join(file))?;
+        for model in models::weights::PRETRAINED {
+            self.load(model, &dir.join(models::weights::file_name(model)))?;
         }
         Ok(())
     }

@@ -14,89 +14,11 @@
 //!
 //! The features, the action choice and the exploration schedule live in [`crate::policy`].
 
-use rand::Rng;
-use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 
 use crate::flat_mlp::{FlatAdam, FlatParams};
+pub use config::DqnConfig;
 use tch::{Device, Kind, Reduction, Tensor};
-
-/// Every DQN hyperparameter, with its default (SPEC §5).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Feature size D of the input: [`crate::policy::feature_dim`] of the belief and `pose_features`
-    /// ([`DqnConfig::input_dim_for`]), 128 for the default N = K = 8 belief (136 with the ablation). The run
-    /// config derives it from the world model and `pose_features` unless a file or an override sets it.
-    pub input_dim: usize,
-    /// Ablation (SPEC §5, amended 2026-12-19): append the leader's observable pose features
-    /// ([`crate::tensors::pose_features`], 8 columns) to [b_0 | b̂]. Off: the paper's input, the beliefs only.
-    pub pose_features: bool,
-    /// Number of actions A the Q-network scores (the follower's action set).
-    pub n_actions: usize,
-    /// Hidden layer widths of the MLP, each followed by ReLU (SPEC §5: 2×256).
-    pub hidden: Vec<usize>,
-    /// Discount γ per environment step (0.9, as the predecessor); n-step batches pass γ^n themselves.
-    pub gamma: f64,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Huber loss threshold δ: quadratic inside |TD| ≤ δ, linear outside.
-    pub huber_delta: f64,
-    /// Hard target update period, in updates: Q_target ← Q_online after every this many `train_step`s (0 acts as 1).
-    /// Used when `target_tau` is 0.
-    pub target_period: u64,
-    /// Polyak averaging of the target after every update, Q_target ← τ·Q_online + (1 − τ)·Q_target
-    /// (0 = off: hard updates every `target_period`).
-    pub target_tau: f64,
-    /// The networks learn Q in units of `reward_scale` × reward: TD errors of the +100 escort bonus
-    /// then fall inside the Huber loss's quadratic zone. Greedy actions do not depend on it; the
-    /// reported `mean_q` is converted back to reward units.
-    pub reward_scale: f64,
-    /// Global L2 norm the gradients are clipped to before each Adam step.
-    pub grad_clip_norm: f64,
-    /// Ape-X base exploration rate ε (actor 0 uses ε itself).
-    pub explore_eps: f64,
-    /// Ape-X exponent spread α: the last actor uses ε^{1+α}.
-    pub explore_alpha: f64,
-}
-
-impl Default for DqnConfig {
-    fn default() -> Self {
-        Self {
-            input_dim: crate::policy::feature_dim(8, 8, false),
-            pose_features: false,
-            n_actions: 4,
-            hidden: vec![256, 256],
-            gamma: 0.9,
-            lr: 1e-3,
-            huber_delta: 1.0,
-            target_period: 500,
-            target_tau: 0.0,
-            reward_scale: 1.0,
-            grad_clip_norm: 10.0,
-            explore_eps: 0.4,
-            explore_alpha: 7.0,
-        }
-    }
-}
-
-impl DqnConfig {
-    /// The ε of actor `i` out of `num_actors` under this config's Ape-X schedule.
-    pub fn actor_epsilon(&self, i: usize, num_actors: usize) -> f64 {
-        crate::policy::apex_epsilon(i, num_actors, self.explore_eps, self.explore_alpha)
-    }
-
-    /// The input width D this config needs for an (N, K) belief ([`crate::policy::feature_dim`] under
-    /// `pose_features`): what `input_dim` must be.
-    pub fn input_dim_for(&self, n: usize, k: usize) -> usize {
-        crate::policy::feature_dim(n, k, self.pose_features)
-    }
-
-    /// The architecture string hashed into weight files.
-    pub fn arch(&self) -> String {
-        format!("dqn v1 D={} A={} hidden={:?}", self.input_dim, self.n_actions, self.hidden)
-    }
-}
 
 /// The Q-network: an MLP with ReLU between layers, scoring every action at once.
 #[derive(Debug)]
@@ -277,16 +199,10 @@ impl Dqn {
         tch::no_grad(|| self.online.forward(&self.to_input(obs)))
     }
 
-    /// Greedy actions argmax_a Q_online(s, a): `obs` [B, D] → [B] i64 (on this learner's device).
-    pub fn greedy(&self, obs: &Tensor) -> Tensor {
+    /// argmax_a Q_online(s, a): `obs` [B, D] → [B] i64 (on this learner's device). How the policy
+    /// acts on it (greedy or ε-greedy) is [`crate::policy`]'s.
+    pub fn argmax_q(&self, obs: &Tensor) -> Tensor {
         self.q_values(obs).argmax(1, false) // [B]
-    }
-
-    /// ε-greedy actions for a batch of observations, one ε for all of them.
-    pub fn act<R: Rng + ?Sized>(&self, obs: &Tensor, epsilon: f64, rng: &mut R) -> Vec<i64> {
-        let greedy = Vec::<i64>::try_from(self.greedy(obs).to_device(Device::Cpu))
-            .expect("argmax yields a 1-D i64 tensor");
-        crate::policy::epsilon_greedy(&greedy, epsilon, self.config.n_actions, rng)
     }
 
     /// The double-DQN target, without gradient (SPEC §5), in the networks' units (r scaled by
@@ -381,6 +297,7 @@ impl Dqn {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::Rng;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -465,7 +382,7 @@ mod tests {
             "max |Q − Q*| = {err} ≥ 5% of max |Q*| = {q_max}\nQ  = {q:?}\nQ* = {q_star:?}"
         );
         // The greedy policy is optimal wherever Q* separates the actions by more than twice the tolerance.
-        let greedy = Vec::<i64>::try_from(dqn.greedy(&eye)).unwrap();
+        let greedy = Vec::<i64>::try_from(dqn.argmax_q(&eye)).unwrap();
         for s in 0..S {
             let row = &q_star[s * A..(s + 1) * A];
             let best = (0..A).max_by(|&a, &b| row[a].total_cmp(&row[b])).unwrap();
@@ -509,7 +426,7 @@ mod tests {
         for (got, want) in y.iter().zip([1.0 + 0.9 * 7.0, 0.9 * 7.0]) {
             assert!((got - want as f32).abs() < 1e-4, "target {got}, want {want}");
         }
-        assert_eq!(Vec::<i64>::try_from(dqn.greedy(&obs)).unwrap(), vec![1, 1]);
+        assert_eq!(Vec::<i64>::try_from(dqn.argmax_q(&obs)).unwrap(), vec![1, 1]);
     }
 
     #[test]
@@ -727,9 +644,10 @@ mod tests {
         let dqn = Dqn::new(config.clone(), Device::Cpu).unwrap();
         let x = Tensor::rand([5, config.input_dim as i64], (Kind::Float, Device::Cpu));
         assert_eq!(dqn.q_values(&x).size(), vec![5, 4]);
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let greedy = Vec::<i64>::try_from(dqn.greedy(&x)).unwrap();
-        assert_eq!(dqn.act(&x, 0.0, &mut rng), greedy);
-        assert!(dqn.act(&x, 1.0, &mut rng).iter().all(|a| (0..4).contains(a)));
+        let best = Vec::<i64>::try_from(dqn.argmax_q(&x)).unwrap();
+        let q = Vec::<Vec<f32>>::try_from(dqn.q_values(&x)).unwrap();
+        for (row, a) in q.iter().zip(best) {
+            assert!(row.iter().all(|&v| v <= row[a as usize]), "{row:?} {a}");
+        }
     }
 }

@@ -8,7 +8,7 @@
 //! 2. [`dqn_input`]: the paper's input π_DQN(b_0, b̂) = [b_0 | b̂] and nothing else, for every
 //!    condition (SPEC §5, amended 2026-12-19): the conditions differ only in b̂, the one channel
 //!    through which the leader reaches the policy. The observable pose features are an ablation
-//!    (`dqn.pose_features`, default off), appended after the beliefs; [`feature_dim`] is the
+//!    (`dqn.pose_features`, default off), appended after the beliefs; [`dqn_input_dim`] is the
 //!    one rule for the width either way;
 //! 3. [`Policy::act`]: greedy actions of the Q-network, then [`epsilon_greedy`] with the actor's
 //!    Ape-X ε ([`apex_epsilon`]).
@@ -23,7 +23,8 @@ use tch::{Device, Kind, Tensor};
 use crate::belief::{BeliefProvider, Models, ProviderError};
 use crate::cache::BeliefCache;
 use crate::dqn::Dqn;
-use crate::tensors::{self, ObsTensors, POSE_DIM, pose_row};
+use crate::tensors::{self, ObsTensors, pose_row};
+pub use config::{apex_epsilon, belief_dim, dqn_input_dim, pose_dim};
 
 /// The beliefs of every row of `obs`, [B, 2NK] on `device` (b_0 flattened factor-major, then b̂),
 /// and the time the perspective shift (the provider's estimate) took. With a `cache` (valid for
@@ -51,7 +52,7 @@ pub fn beliefs(
 }
 
 /// The [`dqn_input`] of rows `rows` of `obs` from the beliefs they carry ([`flags::BELIEFS`]),
-/// [rows.len(), [`feature_dim`]] f32 on `device`; `None` unless each of those rows has them.
+/// [rows.len(), [`dqn_input_dim`]] f32 on `device`; `None` unless each of those rows has them.
 /// Written in one pass straight from `obs` (the replay's ring: no gathered copy of the rows first,
 /// only the belief columns, and the pose columns under `pose_features`, are read).
 pub fn stored_dqn_input(
@@ -75,7 +76,7 @@ pub fn stored_dqn_input(
     Some(Tensor::from_slice(&out).view([rows.len() as i64, width as i64]).to_device(device))
 }
 
-/// The DQN input of SPEC §5 (amended 2026-12-19), [B, [`feature_dim`]] f32 on `beliefs`' device:
+/// The DQN input of SPEC §5 (amended 2026-12-19), [B, [`dqn_input_dim`]] f32 on `beliefs`' device:
 /// the paper's π_DQN(b_0, b̂), the beliefs [B, 2NK] of [`beliefs`] and nothing else, for every
 /// condition. With `pose_features` (the `dqn.pose_features` ablation, off by default) the
 /// observable pose features of `obs` follow ([`tensors::pose_features`]: the leader's last-seen
@@ -104,7 +105,7 @@ pub fn dqn_input(beliefs: &Tensor, obs: &Observations, pose_features: bool) -> T
 
 /// The DQN input of every row of `obs` under the current models (see [`beliefs`] and
 /// [`dqn_input`]), and the perspective shift's time.
-pub fn features(
+pub fn dqn_input_of(
     models: &Models,
     provider: &dyn BeliefProvider,
     obs: &Observations,
@@ -115,9 +116,9 @@ pub fn features(
     Ok((dqn_input(&b, obs, pose_features), shift))
 }
 
-/// Greedy actions of `dqn` for features [B, D], as action codes.
-pub fn greedy(dqn: &Dqn, features: &Tensor) -> Vec<u8> {
-    let best = dqn.greedy(features).to_device(Device::Cpu).to_kind(Kind::Uint8);
+/// The greedy action of each row of a DQN input [B, D], as action codes.
+pub fn greedy_actions(dqn: &Dqn, input: &Tensor) -> Vec<u8> {
+    let best = dqn.argmax_q(input).to_device(Device::Cpu).to_kind(Kind::Uint8);
     Vec::<u8>::try_from(best).expect("greedy actions are a [B] tensor")
 }
 
@@ -142,9 +143,9 @@ pub struct Policy<'a> {
 }
 
 impl Policy<'_> {
-    /// The DQN input of `obs` (see [`features`]), uncached.
-    pub fn features(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
-        features(&self.models, self.provider, obs, self.pose_features(), self.device)
+    /// The DQN input of `obs` (see [`dqn_input_of`]), uncached.
+    pub fn dqn_input_of(&self, obs: &Observations) -> Result<(Tensor, Duration), ProviderError> {
+        dqn_input_of(&self.models, self.provider, obs, self.pose_features(), self.device)
     }
 
     /// Whether the DQN's input carries the pose ablation: the DQN's own config decides, so the
@@ -167,7 +168,7 @@ impl Policy<'_> {
     /// The greedy action of every row of `obs` (how evaluation acts).
     pub fn greedy(&self, obs: &Observations) -> Result<Vec<u8>, ProviderError> {
         let (b, _) = self.beliefs(obs)?;
-        Ok(greedy(self.dqn, &self.dqn_input(&b, obs)))
+        Ok(greedy_actions(self.dqn, &self.dqn_input(&b, obs)))
     }
 
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
@@ -182,39 +183,14 @@ impl Policy<'_> {
     ) -> Result<(Timing, Tensor), ProviderError> {
         let t0 = Instant::now();
         let (b, shift) = self.beliefs(obs)?;
-        let best: Vec<i64> = greedy(self.dqn, &self.dqn_input(&b, obs)).into_iter().map(i64::from).collect();
+        let best: Vec<i64> =
+            greedy_actions(self.dqn, &self.dqn_input(&b, obs)).into_iter().map(i64::from).collect();
         let chosen = epsilon_greedy(&best, epsilon, self.dqn.config().n_actions, rng);
         for (a, c) in actions.iter_mut().zip(chosen) {
             *a = c as u8;
         }
         Ok((Timing { inference: t0.elapsed(), shift }, b))
     }
-}
-
-/// Width of the [`beliefs`] part of a row for an (N, K) belief: 2·N·K.
-pub fn belief_dim(n: usize, k: usize) -> usize {
-    2 * n * k
-}
-
-/// Columns the pose ablation appends after the beliefs: [`POSE_DIM`] with `pose_features`, else 0.
-pub fn pose_dim(pose_features: bool) -> usize {
-    if pose_features { POSE_DIM as usize } else { 0 }
-}
-
-/// Width D of the [`dqn_input`] row for an (N, K) belief (SPEC §5): 2·N·K, the paper's
-/// [b_0 | b̂]; 2·N·K + 8 with the `pose_features` ablation. The one rule every input width
-/// follows ([`crate::dqn::DqnConfig::input_dim_for`], the run config's check).
-pub fn feature_dim(n: usize, k: usize, pose_features: bool) -> usize {
-    belief_dim(n, k) + pose_dim(pose_features)
-}
-
-/// Ape-X exploration rate of actor `i` of `num_actors`: ε^{1 + α·i/(N−1)}, and ε itself when N = 1
-/// (SPEC §5; defaults ε = 0.4, α = 7 in [`DqnConfig`]).
-pub fn apex_epsilon(i: usize, num_actors: usize, eps: f64, alpha: f64) -> f64 {
-    if num_actors <= 1 {
-        return eps;
-    }
-    eps.powf(1.0 + alpha * i as f64 / (num_actors - 1) as f64)
 }
 
 /// ε-greedy: each greedy action is replaced, with probability ε, by one drawn uniformly from 0..A
@@ -274,8 +250,8 @@ mod tests {
 
     #[test]
     fn feature_widths_follow_the_pose_flag() {
-        assert_eq!(feature_dim(3, 2, false), 2 * 6);
-        assert_eq!(feature_dim(3, 2, true), 2 * 6 + 8);
+        assert_eq!(dqn_input_dim(3, 2, false), 2 * 6);
+        assert_eq!(dqn_input_dim(3, 2, true), 2 * 6 + 8);
         let paper = DqnConfig::default();
         assert!(!paper.pose_features, "the paper's input is the default");
         assert_eq!(paper.input_dim, 2 * 8 * 8);
@@ -289,7 +265,7 @@ mod tests {
         let _rng = crate::pyref::torch_rng();
         let (obs, b) = two_rows();
         let f = dqn_input(&b, &obs, false);
-        assert_eq!(f.size(), vec![2, feature_dim(3, 2, false) as i64]);
+        assert_eq!(f.size(), vec![2, dqn_input_dim(3, 2, false) as i64]);
         assert_eq!(f.kind(), Kind::Float);
         assert!(f.equal(&b), "[b_0 | b̂] column for column, nothing else");
         // whatever the pose, the input does not change: the leader reaches it only through b̂
@@ -304,9 +280,9 @@ mod tests {
         let _rng = crate::pyref::torch_rng();
         let (obs, b) = two_rows();
         let f = dqn_input(&b, &obs, true);
-        assert_eq!(f.size(), vec![2, feature_dim(3, 2, true) as i64]);
+        assert_eq!(f.size(), vec![2, dqn_input_dim(3, 2, true) as i64]);
         assert!(f.narrow(1, 0, 12).equal(&b), "the beliefs first");
-        assert!(f.narrow(1, 12, POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
+        assert!(f.narrow(1, 12, config::POSE_DIM).equal(&tensors::pose_features(&obs)), "then the pose");
         let rows: Vec<Vec<f32>> = (0..2).map(|i| Vec::<f32>::try_from(f.get(i)).unwrap()).collect();
         #[rustfmt::skip]
         assert_eq!(rows[0][12..], [
@@ -359,7 +335,7 @@ mod tests {
         let r =
             crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 40, 3, 0.5);
         let obs = r.data.s.gather(&(0..40).collect::<Vec<_>>());
-        let provider = crate::belief::Condition::Reference.provider();
+        let provider = crate::belief::provider(crate::belief::Condition::Reference);
         for pose in [false, true] {
             let cfg = DqnConfig { pose_features: pose, ..DqnConfig::default() };
             let cfg = DqnConfig { input_dim: cfg.input_dim_for(8, 8), ..cfg };
@@ -372,12 +348,12 @@ mod tests {
                 cache: None,
             };
             assert_eq!(p.pose_features(), pose, "the DQN's config decides");
-            let (f, _) = p.features(&obs).unwrap();
-            assert_eq!(f.size(), vec![40, feature_dim(8, 8, pose) as i64]);
+            let (f, _) = p.dqn_input_of(&obs).unwrap();
+            assert_eq!(f.size(), vec![40, dqn_input_dim(8, 8, pose) as i64]);
             let mut rng = ChaCha8Rng::seed_from_u64(0);
             let mut a = vec![9u8; 40];
             let (_, b) = p.act(&obs, 0.0, &mut rng, &mut a).unwrap();
-            assert_eq!(a, greedy(&dqn, &f));
+            assert_eq!(a, greedy_actions(&dqn, &f));
             assert_eq!(b.size(), vec![40, belief_dim(8, 8) as i64], "act returns the beliefs alone");
             assert!(dqn_input(&b, &obs, pose).equal(&f), "act returns the beliefs it acted on");
             assert_eq!(p.greedy(&obs).unwrap(), a);

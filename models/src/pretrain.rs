@@ -7,6 +7,7 @@
 //! decoded leader view against the true leader view.
 
 use gridworld::task::PersonFollowingConfig;
+use proto::ModelId;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,53 +19,10 @@ use crate::diagnostics::{self, ChainReport};
 use crate::progress::Progress;
 use crate::rollouts::Rollouts;
 use crate::world_model::{WorldModelConfig, WorldModelEval, WorldModelTrainer};
+pub use config::PretrainSizes;
 
-/// How much data and training: `models pretrain`'s flags, and the `[pretrain]` section of a run
-/// config (phase 1 of the frozen protocol in the learner).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PretrainSizes {
-    /// Training and held-out exploration tuples (40 000 and 8 000).
-    pub tuples: usize,
-    pub held_out: usize,
-    /// Share of scripted-follower moves in the exploration mix (0.5; the rest uniformly random).
-    pub expert_frac: f64,
-    /// World-model updates (5 000) of `batch` tuples (256): as many tuples seen as the earlier
-    /// 20 000 of 64, at about 2.3× the tuples per second (docs/DECISIONS.md 101).
-    pub wm_steps: usize,
-    pub batch: usize,
-    /// Bridge updates (600) of `bridge_batch` tuples (64).
-    pub bridge_steps: usize,
-    pub bridge_batch: usize,
-    /// libtorch intra-op threads while phase 1 runs (0: one per core). Phase 1 runs before any
-    /// local actor starts, so it may use every core; the learner restores its own count after.
-    pub threads: usize,
-}
-
-impl Default for PretrainSizes {
-    fn default() -> Self {
-        PretrainSizes {
-            tuples: 40_000,
-            held_out: 8_000,
-            expert_frac: 0.5,
-            wm_steps: 5_000,
-            bridge_steps: 600,
-            batch: 256,
-            bridge_batch: 64,
-            threads: 0,
-        }
-    }
-}
-
-impl PretrainSizes {
-    /// `threads`, with 0 resolved to the number of cores.
-    pub fn resolved_threads(&self) -> usize {
-        match self.threads {
-            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-            n => n,
-        }
-    }
-}
+/// The quality report a pre-trained folder holds beside its weights ([`crate::weights::PRETRAINED`]).
+pub const REPORT_FILE: &str = "report.md";
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -329,17 +287,17 @@ impl PretrainReport {
             move |source| WeightsError::Io { action, path, source }
         };
         std::fs::create_dir_all(out).map_err(io("create", out))?;
-        let md = out.join("report.md");
+        let md = out.join(REPORT_FILE);
         crate::fsio::write_atomic(&md, self.table().as_bytes()).map_err(io("write", &md))?;
         let mut written = vec![md];
         for (name, vs, arch, step) in [
-            ("world_model", &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),
-            ("bridge", &self.bridge.vs, self.bridge.bridge.cfg.arch(), self.bridge.step),
+            (ModelId::WorldModel, &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),
+            (ModelId::Bridge, &self.bridge.vs, self.bridge.bridge.cfg.arch(), self.bridge.step),
         ] {
-            let mut meta = WeightsMeta::new(name, vs, &arch);
+            let mut meta = WeightsMeta::new(name.as_str(), vs, &arch);
             meta.step = step;
             meta.config = Some(arch.clone());
-            let path = out.join(format!("{name}.safetensors"));
+            let path = out.join(crate::weights::file_name(name));
             save_file(vs, &meta, &path)?;
             written.push(path);
         }

@@ -15,128 +15,11 @@ use tch::nn::{self, Module, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 use crate::entmax::entmax;
-use crate::gumbel::{TemperatureSchedule, gumbel_softmax, kl_to_uniform, one_hot_argmax};
+use crate::gumbel::{gumbel_softmax, kl_to_uniform, one_hot_argmax};
+pub use config::WorldModelConfig;
 
-/// Object classes per cell (MiniGrid ids 0..=10).
-pub const NUM_CLASSES: i64 = gridworld::object::NUM_KINDS as i64;
-
-/// Every world-model hyperparameter, with its default.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct WorldModelConfig {
-    /// Side of the (square) observation (5, the follower's view).
-    pub view_size: i64,
-    /// Observation factors C (16) with F classes each (8).
-    pub c: i64,
-    pub f: i64,
-    /// State factors N (8) with K classes each (8), as the predecessor.
-    pub n: i64,
-    pub k: i64,
-    /// Width of the encoder/decoder MLPs (256).
-    pub hidden: i64,
-    /// Width of the transition's attention (64) and of its output MLP (64; the mean-field kernels
-    /// evaluate it B·N·K times per step, so it stays small).
-    pub attn_dim: i64,
-    pub trans_hidden: i64,
-    /// α of the transition's entmax attention (1.5).
-    pub alpha: f64,
-    /// A per-factor skip term in Ṫ's logits, `logits_j += W_j·s_j` (true): each factor's next value
-    /// has a direct path from its own previous value, so the chain can remember (SPEC §3, amended;
-    /// without it the 8-step kernel products are rank one, docs/DECISIONS.md).
-    pub skip: bool,
-    /// W_j's initial value λ·I (2.0: at initialisation a factor stays with probability ≈ 0.5).
-    pub skip_init: f64,
-    /// Follower actions (4).
-    pub num_actions: i64,
-    /// Weight β of the KL of q(c|o) and q(s|c) to uniform priors (1e-3).
-    pub beta: f64,
-    /// Weight of the transition KL (1.0) and of the reconstruction of o_{t+1} from Ṫ (1.0).
-    pub trans_weight: f64,
-    pub next_recon_weight: f64,
-    /// Adam learning rate (1e-3).
-    pub lr: f64,
-    /// Cosine decay of the learning rate from `lr` to `lr_final` over the first `lr_decay_steps`
-    /// updates, constant after (0 = no decay: the online learner's default; `models pretrain`
-    /// decays over its whole run).
-    pub lr_decay_steps: u64,
-    pub lr_final: f64,
-    /// Power of the inverse class frequency weighting the reconstruction losses (0: unweighted;
-    /// 0.5 weighted by 1/√frequency learned less and collapsed more often, docs/DECISIONS.md).
-    pub class_weight_power: f64,
-    /// Straight-through (hard) one-hot samples in training (false).
-    pub hard: bool,
-    /// Gumbel noise in the training samples (false: the tempered softmax itself). With noise from
-    /// the first update the latents collapse to a constant code on this data (measured; see
-    /// docs/DECISIONS.md), so it is an option, not the default.
-    pub noise: bool,
-    /// Gumbel temperature τ, annealed 1.0 → 0.5.
-    pub tau: TemperatureSchedule,
-}
-
-impl Default for WorldModelConfig {
-    fn default() -> Self {
-        WorldModelConfig {
-            view_size: 5,
-            c: 16,
-            f: 8,
-            n: 8,
-            k: 8,
-            hidden: 256,
-            attn_dim: 64,
-            trans_hidden: 64,
-            alpha: 1.5,
-            skip: true,
-            skip_init: 2.0,
-            num_actions: 4,
-            beta: 1e-3,
-            trans_weight: 1.0,
-            next_recon_weight: 1.0,
-            lr: 1e-3,
-            lr_decay_steps: 0,
-            lr_final: 1e-4,
-            class_weight_power: 0.0,
-            hard: false,
-            noise: false,
-            tau: TemperatureSchedule::default(),
-        }
-    }
-}
-
-impl WorldModelConfig {
-    /// This configuration with each `KEY=VALUE` applied (keys are the field names, `tau.start`
-    /// for the nested schedule; values are read as TOML, else taken as a string). Unknown keys and
-    /// values of the wrong type are errors.
-    pub fn with_overrides(
-        self,
-        overrides: &[String],
-    ) -> Result<WorldModelConfig, crate::settings::OverrideError> {
-        crate::settings::with_overrides(&self, overrides)
-    }
-
-    /// Cells per observation.
-    pub fn cells(&self) -> i64 {
-        self.view_size * self.view_size
-    }
-
-    /// The architecture string hashed into weight files.
-    pub fn arch(&self) -> String {
-        format!(
-            "world_model v2 vs={} C={} F={} N={} K={} hidden={} attn={} trans_hidden={} alpha={} A={} skip={} tau_end={}",
-            self.view_size,
-            self.c,
-            self.f,
-            self.n,
-            self.k,
-            self.hidden,
-            self.attn_dim,
-            self.trans_hidden,
-            self.alpha,
-            self.num_actions,
-            self.skip,
-            self.tau.end
-        )
-    }
-}
+/// Object classes per cell (MiniGrid ids 0..=10), as a tensor dimension.
+const NUM_KINDS: i64 = obs::NUM_KINDS as i64;
 
 /// Two-hidden-layer ReLU MLP (variables `l1`, `l2`, `l3` under its path).
 #[derive(Debug)]
@@ -395,10 +278,10 @@ impl WorldModel {
         let cells = cfg.cells();
         WorldModel {
             cfg: cfg.clone(),
-            obs_encoder: mlp(p / "obs_encoder", cells * NUM_CLASSES, cfg.hidden, cfg.c * cfg.f),
+            obs_encoder: mlp(p / "obs_encoder", cells * NUM_KINDS, cfg.hidden, cfg.c * cfg.f),
             state_encoder: mlp(p / "state_encoder", cfg.c * cfg.f, cfg.hidden, cfg.n * cfg.k),
             state_decoder: mlp(p / "state_decoder", cfg.n * cfg.k, cfg.hidden, cfg.c * cfg.f),
-            obs_decoder: mlp(p / "obs_decoder", cfg.c * cfg.f, cfg.hidden, cells * NUM_CLASSES),
+            obs_decoder: mlp(p / "obs_decoder", cfg.c * cfg.f, cfg.hidden, cells * NUM_KINDS),
             transition: TransitionModel::new(p / "transition", cfg),
         }
     }
@@ -406,7 +289,7 @@ impl WorldModel {
     /// q(c|o) logits: [B, vs, vs] ids → [B, C, F].
     pub fn obs_logits(&self, ids: &Tensor) -> Tensor {
         let b = ids.size()[0];
-        let x = ids.reshape([b, -1]).one_hot(NUM_CLASSES).to_kind(Kind::Float).reshape([b, -1]);
+        let x = ids.reshape([b, -1]).one_hot(NUM_KINDS).to_kind(Kind::Float).reshape([b, -1]);
         bounded(&self.obs_encoder.forward(&x)).view([b, self.cfg.c, self.cfg.f])
     }
 
@@ -421,7 +304,7 @@ impl WorldModel {
         let b = s.size()[0];
         let c = self.state_decoder.forward(&s.reshape([b, -1])).view([b, self.cfg.c, self.cfg.f]);
         let c = c.softmax(-1, Kind::Float).reshape([b, -1]);
-        self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_CLASSES])
+        self.obs_decoder.forward(&c).view([b, self.cfg.cells(), NUM_KINDS])
     }
 
     /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities. It is
@@ -442,7 +325,7 @@ impl WorldModel {
 }
 
 /// One training batch of (o_t, a_t, o_{t+1}).
-pub struct ObsBatch {
+pub struct WorldModelBatch {
     /// [B, vs, vs] i64 object ids.
     pub obs: Tensor,
     /// [B] i64 follower actions.
@@ -476,10 +359,10 @@ pub struct WorldModelEval {
 /// plain cross-entropy).
 fn weighted_ce(logits: &Tensor, ids: &Tensor, power: f64) -> Tensor {
     let target = ids.reshape([-1]);
-    let counts = target.bincount::<Tensor>(None, NUM_CLASSES).to_kind(Kind::Float) + 1.0;
-    let w = (counts.sum(Kind::Float) / (&counts * NUM_CLASSES as f64)).pow_tensor_scalar(power);
+    let counts = target.bincount::<Tensor>(None, NUM_KINDS).to_kind(Kind::Float) + 1.0;
+    let w = (counts.sum(Kind::Float) / (&counts * NUM_KINDS as f64)).pow_tensor_scalar(power);
     let wt = w.index_select(0, &target); // [B*cells]
-    let logp = logits.reshape([-1, NUM_CLASSES]).log_softmax(-1, Kind::Float);
+    let logp = logits.reshape([-1, NUM_KINDS]).log_softmax(-1, Kind::Float);
     let nll = -logp.gather(1, &target.unsqueeze(1), false).squeeze_dim(1);
     (nll * &wt).sum(Kind::Float) / wt.sum(Kind::Float)
 }
@@ -526,7 +409,7 @@ impl WorldModelTrainer {
     }
 
     /// One update on (o_t, a_t, o_{t+1}) (SPEC §3 losses).
-    pub fn train_step(&mut self, batch: &ObsBatch) -> WorldModelStats {
+    pub fn train_step(&mut self, batch: &WorldModelBatch) -> WorldModelStats {
         let m = &self.model;
         let cfg = &m.cfg;
         let tau = cfg.tau.at(self.step);
@@ -571,7 +454,7 @@ impl WorldModelTrainer {
     }
 
     /// Reconstruction and next-step accuracy on a held-out batch.
-    pub fn evaluate(&self, batch: &ObsBatch) -> WorldModelEval {
+    pub fn evaluate(&self, batch: &WorldModelBatch) -> WorldModelEval {
         tch::no_grad(|| {
             let m = &self.model;
             let b = batch.obs.size()[0];

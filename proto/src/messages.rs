@@ -13,38 +13,10 @@
 use obs::{Observations, ObservationsView};
 use wincode::{SchemaRead, SchemaWrite};
 
-use crate::model::ModelId;
+use crate::model::{ModelId, PerModel};
 
-/// Versions of the three models an actor acted with (0 = no weights yet).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, SchemaWrite, SchemaRead)]
-pub struct WeightVersions {
-    /// Version of the world model's weights.
-    pub world_model: u64,
-    /// Version of the bridge's weights.
-    pub bridge: u64,
-    /// Version of the DQN's weights.
-    pub dqn: u64,
-}
-
-impl WeightVersions {
-    /// The version of `model`'s weights.
-    pub fn get(&self, model: ModelId) -> u64 {
-        match model {
-            ModelId::WorldModel => self.world_model,
-            ModelId::Bridge => self.bridge,
-            ModelId::Dqn => self.dqn,
-        }
-    }
-
-    /// The version of `model`'s weights, to update.
-    pub fn get_mut(&mut self, model: ModelId) -> &mut u64 {
-        match model {
-            ModelId::WorldModel => &mut self.world_model,
-            ModelId::Bridge => &mut self.bridge,
-            ModelId::Dqn => &mut self.dqn,
-        }
-    }
-}
+/// Versions of the three models an actor acted with (0 = no weights yet), by model.
+pub type WeightVersions = PerModel<u64>;
 
 /// k steps of E environment streams of one actor, struct-of-arrays. Each stream carries T+1 consecutive
 /// observations (T = `steps`) and the T actions taken between them, so every batch is self-contained:
@@ -231,10 +203,6 @@ pub struct WeightsMessage {
     pub safetensors: Vec<u8>,
 }
 
-/// Why an episode ended, as the `end` code of [`EpisodeSummary`] and of the observation record:
-/// `END_REASONS[end]` ([`obs::end`]; 0 `running` never ends an episode).
-pub const END_REASONS: [&str; 7] = obs::end::NAMES;
-
 /// One finished episode, as an actor saw it.
 #[derive(Clone, Copy, Debug, PartialEq, SchemaWrite, SchemaRead)]
 pub struct EpisodeSummary {
@@ -246,7 +214,7 @@ pub struct EpisodeSummary {
     pub episode_return: f32,
     /// Number of steps, >= 1.
     pub length: u32,
-    /// End reason code 1..=6 ([`obs::end`], names in [`END_REASONS`]).
+    /// Why it ended: an [`obs::End`] code other than `Running` (1..=6).
     pub end: u8,
     /// Weight versions in use when the episode ended.
     pub behaviour: WeightVersions,
@@ -267,8 +235,8 @@ pub enum ActorReport {
         pid: u32,
         /// Number of environment streams it steps, 1..=limits.max_envs.
         num_envs: u16,
-        /// Name of the belief provider it acts with (a short label).
-        belief: String,
+        /// The belief condition it acts under.
+        condition: crate::Condition,
         /// Its environment seed (base seed + index).
         seed: u64,
     },
@@ -318,8 +286,9 @@ impl ActorReport {
     }
 }
 
-/// What a [`Control`] message asks of its targets.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead)]
+/// What a [`Control`] message asks of its targets. A user sends the first three
+/// (`learner --send-ctl stop|pause|resume`); the rate limiter's two are the learner's own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead, clap::ValueEnum)]
 pub enum ControlCommand {
     /// Finish the current batch, send it, and exit.
     Stop,
@@ -329,8 +298,10 @@ pub enum ControlCommand {
     Resume,
     /// The learner's rate limiter: inserts run ahead of sampling, stop stepping until `Release`
     /// (independent of a user's `Pause`).
+    #[value(skip)]
     Hold,
     /// The learner's rate limiter: step again.
+    #[value(skip)]
     Release,
 }
 

@@ -8,7 +8,7 @@
 //! replay relies on to cut sequences at episode starts. The first broken rule is reported, naming
 //! the field.
 
-use obs::{Le, ObservationsView, PoseView, end, flags};
+use obs::{End, Le, ObservationsView, PoseView, flags};
 
 use crate::SCHEMA_VERSION;
 pub use crate::keys::run_id;
@@ -17,16 +17,12 @@ use crate::messages::{
     ActorReport, Control, EpisodeSummary, ExperienceBatch, ExperienceView, WeightsMessage,
 };
 use crate::reject::Reject;
-/// MiniGrid object types (`OBJECT_TO_IDX`): an image's object channel is below this.
-pub const NUM_OBJECTS: u8 = 11;
-/// MiniGrid colours (`COLOR_TO_IDX`): an image's colour channel is below this.
-pub const NUM_COLOURS: u8 = 6;
-/// MiniGrid door states (open, closed, locked): an image's state channel is below this.
-pub const NUM_STATES: u8 = 3;
-/// Directions (and relative headings): below this.
-pub const NUM_DIRECTIONS: u8 = 4;
-/// Follower actions (left, right, forward, stay): below this.
-pub const NUM_ACTIONS: u8 = 4;
+// The value tables of the record's columns ([`obs`]'s), as the byte values they bound.
+const NUM_KINDS: u8 = obs::NUM_KINDS as u8;
+const NUM_COLOURS: u8 = obs::NUM_COLOURS as u8;
+const NUM_STATES: u8 = obs::NUM_STATES as u8;
+const NUM_DIRECTIONS: u8 = obs::NUM_DIRECTIONS as u8;
+const NUM_ACTIONS: u8 = obs::NUM_ACTIONS as u8;
 
 /// Checks a schema version against [`SCHEMA_VERSION`].
 pub fn schema(got: u16) -> Result<(), Reject> {
@@ -79,7 +75,7 @@ const CELL_BOUNDS: [u8; 48] = {
     let mut t = [0u8; 48];
     let mut i = 0;
     while i < 48 {
-        t[i] = [NUM_OBJECTS, NUM_COLOURS, NUM_STATES][i % 3];
+        t[i] = [NUM_KINDS, NUM_COLOURS, NUM_STATES][i % 3];
         i += 1;
     }
     t
@@ -98,12 +94,12 @@ fn image(field: &'static str, pixels: &[u8]) -> Result<(), Reject> {
     if !any_bad {
         return Ok(());
     }
-    let bad = |c: &[u8]| c[0] >= NUM_OBJECTS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
+    let bad = |c: &[u8]| c[0] >= NUM_KINDS || c[1] >= NUM_COLOURS || c[2] >= NUM_STATES;
     match pixels.chunks_exact(3).position(bad) {
         Some(i) => Err(Reject::invalid(
             field,
             format!(
-                "cell {i} = {:?}, want object < {NUM_OBJECTS}, colour < {NUM_COLOURS}, state < {NUM_STATES}",
+                "cell {i} = {:?}, want object < {NUM_KINDS}, colour < {NUM_COLOURS}, state < {NUM_STATES}",
                 &pixels[3 * i..3 * i + 3]
             ),
         )),
@@ -203,7 +199,7 @@ fn values_hold(o: &ObservationsView<'_>, limits: &Limits) -> bool {
         .end
         .iter()
         .zip(o.flags)
-        .fold(false, |bad, (&e, &f)| bad | ((e != end::RUNNING) != (f & ended != 0)));
+        .fold(false, |bad, (&e, &f)| bad | ((e != End::Running.code()) != (f & ended != 0)));
     let belief = o.belief.iter().fold(false, |bad, p| bad | !(0.0..=1.0).contains(&p));
     let max_r = limits.max_abs_reward;
     let reward = o.reward.iter().fold(false, |bad, r| bad | !r.is_finite() | (r.abs() > max_r));
@@ -217,7 +213,7 @@ fn values_hold(o: &ObservationsView<'_>, limits: &Limits) -> bool {
     let far = |v: Le<'_, i16>| v.iter().fold(false, |bad, x| bad | ((x as i32).abs() > reach));
     let broken = [
         any & !flags::ALL != 0,
-        !end::is_valid(last_end),
+        End::from_code(last_end).is_none(),
         mismatch,
         o.belief_dim == 0 && any & flags::BELIEFS != 0,
         belief,
@@ -238,16 +234,17 @@ fn values(o: &ObservationsView<'_>, limits: &Limits) -> Result<(), Reject> {
         return Err(Reject::invalid("flags", format!("[{i}] = {:#04x} sets unknown bits", flags[i])));
     }
     let ended = flags::TERMINATED | flags::TRUNCATED;
-    if let Some(i) = ends.iter().position(|&e| !end::is_valid(e)) {
-        return Err(Reject::invalid("end", format!("[{i}] = {}, want < {}", ends[i], end::NAMES.len())));
+    if let Some(i) = ends.iter().position(|&e| End::from_code(e).is_none()) {
+        return Err(Reject::invalid("end", format!("[{i}] = {}, want < {}", ends[i], End::ALL.len())));
     }
-    if let Some(i) = ends.iter().zip(flags).position(|(&e, &f)| (e != end::RUNNING) != (f & ended != 0)) {
+    let code = End::Running.code();
+    if let Some(i) = ends.iter().zip(flags).position(|(&e, &f)| (e != code) != (f & ended != 0)) {
         return Err(Reject::invalid(
             "end",
             format!(
                 "[{i}] = {} ({}) but the flags say the episode {}",
                 ends[i],
-                end::NAMES[ends[i] as usize],
+                End::from_code(ends[i]).expect("checked above"),
                 if flags[i] & ended != 0 { "ended" } else { "goes on" }
             ),
         ));
@@ -410,10 +407,8 @@ pub fn report(r: &ActorReport, limits: &Limits) -> Result<(), Reject> {
     schema(r.schema())?;
     run_id(r.run_id())?;
     match r {
-        ActorReport::Hello { num_envs, belief, .. } => {
-            in_range("num_envs", *num_envs, 1, limits.max_envs)?;
-            label("belief", belief, limits)
-        }
+        // Its condition is typed: a variant index that is none is a decode error already.
+        ActorReport::Hello { num_envs, .. } => in_range("num_envs", *num_envs, 1, limits.max_envs),
         ActorReport::Stats { steps_per_second, finished, .. } => {
             finite("steps_per_second", Le::of(std::slice::from_ref(steps_per_second)))?;
             if *steps_per_second < 0.0 {
@@ -446,8 +441,8 @@ fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> 
             format!("[{i}] = 0, episodes last at least one step"),
         ));
     }
-    let codes = crate::messages::END_REASONS.len();
-    if s.end == obs::end::RUNNING || s.end as usize >= codes {
+    if !End::from_code(s.end).is_some_and(|e| e != End::Running) {
+        let codes = End::ALL.len();
         return Err(Reject::invalid("finished.end", format!("[{i}] = {}, want 1..{codes}", s.end)));
     }
     Ok(())

@@ -30,12 +30,16 @@ use serde::Serialize;
 use tch::{Device, Kind as TensorKind, Tensor};
 
 /// The world model and bridge of a `models pretrain` folder, loaded as the learner's phase 1 does
-/// (`learner::phase1::FILES`), into an actor's inference copies built from `cfg` (the config that
+/// (`models::weights::PRETRAINED`), into an actor's inference copies built from `cfg` (the config that
 /// made them). Nothing is written.
-pub fn load_pretrained(cfg: &node::RunConfig, dir: &Path, device: Device) -> anyhow::Result<actor::ModelSet> {
+pub fn load_pretrained(
+    cfg: &config::RunConfig,
+    dir: &Path,
+    device: Device,
+) -> anyhow::Result<actor::ModelSet> {
     let mut set = actor::ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)
         .context("building the world model and the bridge")?;
-    let [wm_file, bridge_file] = learner::phase1::FILES;
+    let [wm_file, bridge_file] = models::weights::PRETRAINED.map(models::weights::file_name);
     for (model, file, ours) in [
         (ModelId::WorldModel, wm_file, cfg.world_model.arch()),
         (ModelId::Bridge, bridge_file, cfg.bridge.arch()),
@@ -94,7 +98,7 @@ pub fn follow(task: PersonFollowingConfig, seed: u64, steps: u32) -> anyhow::Res
         if s.terminated || s.truncated {
             bail!(
                 "the episode of seed {seed} ended at step {t} ({}): pick --step below {t} or another --seed",
-                obs::end::NAMES[s.end.code() as usize]
+                s.end
             );
         }
     }
@@ -267,7 +271,7 @@ mod tests {
 
     /// A tiny, freshly initialised world model and bridge (no files needed).
     fn tiny() -> actor::ModelSet {
-        let cfg = node::RunConfig {
+        let cfg = config::RunConfig {
             world_model: WorldModelConfig {
                 hidden: 32,
                 attn_dim: 16,

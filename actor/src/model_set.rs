@@ -5,11 +5,12 @@
 //! one by one from the latest-weights query, and acts only once all the models its belief
 //! condition needs are loaded (uniformly random until then).
 
-use models::belief::{Condition, Models};
+use models::belief::Models;
 use models::bridge::{AmortizedBridge, BridgeConfig};
 use models::dqn::{Dqn, DqnConfig};
 use models::weights::{self, WeightsError, WeightsMeta};
 use models::world_model::{WorldModel, WorldModelConfig};
+use proto::Condition;
 use proto::{ModelId, PerModel, WeightVersions, WeightsMessage};
 use tch::{Device, nn};
 

@@ -9,7 +9,7 @@
 //! dashed reference line, and panels of them side by side in one image ([`band_figure`]).
 //!
 //! A chart is returned as the bytes of its file ([`Format`]: PNG or SVG); the caller stores them (the
-//! processes replace their files atomically with `models::fsio::write_atomic`, so a viewer that
+//! processes replace their files atomically with `fsio::write_atomic`, so a viewer that
 //! reloads one mid-run never sees half a file). PNGs are encoded with the `png` crate from plotters'
 //! RGB buffer (plotters' own encoder would pull in `image`). Text needs a TrueType font ([`FONT_PATH`],
 //! [`text_family`]); without one the charts are still drawn, without any text, after one warning.

@@ -375,7 +375,7 @@ impl Summary {
             }
         }
         let bytes = w.into_inner().context("encoding summary.csv")?;
-        models::fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+        fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
     }
 
     /// The final point of `condition`'s curve, if it has one.
@@ -426,7 +426,7 @@ impl Summary {
         ];
         let y_label = "greedy return (median over seeds, 95 % CI)";
         let bytes = band_figure(Format::of(path), y_label, &panels, &references, 1600, 560)?;
-        models::fsio::write_atomic(path, &bytes)
+        fsio::write_atomic(path, &bytes)
     }
 
     /// The final point of each condition as a markdown table.

@@ -11,7 +11,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use models::fsio;
 use serde::{Deserialize, Serialize};
 
 use std::collections::BTreeMap;

@@ -243,7 +243,7 @@ fn open_csv<Row: Serialize + DeserializeOwned>(
                 w.serialize(row)?;
             }
             let bytes = w.into_inner().context("encoding rows")?;
-            models::fsio::write_atomic(path, &bytes)
+            fsio::write_atomic(path, &bytes)
                 .with_context(|| format!("rewriting {} in column order {header}", path.display()))?;
             tracing::warn!(file = %path.display(), "rewrote the file with its columns in the usual order");
             size = bytes.len() as u64;
@@ -419,8 +419,7 @@ impl Records {
             let chart =
                 line_chart(Format::of(&path), &self.title, "environment steps", "return", &series, 900, 520)
                     .with_context(|| format!("drawing {}", path.display()))?;
-            models::fsio::write_atomic(&path, &chart)
-                .with_context(|| format!("writing {}", path.display()))?;
+            fsio::write_atomic(&path, &chart).with_context(|| format!("writing {}", path.display()))?;
         }
         Ok(())
     }

@@ -733,7 +733,7 @@ pub const SUMMARY_FILE: &str = "summary.json";
 fn write_summary(run_dir: &std::path::Path, summary: &RunSummary) -> anyhow::Result<()> {
     let path = run_dir.join(SUMMARY_FILE);
     let text = serde_json::to_string_pretty(summary)?;
-    models::fsio::write_atomic(&path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
+    fsio::write_atomic(&path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Accepts one experience message; a rejection is counted by [`Learner::accept`] and logged once

@@ -9,7 +9,7 @@
 //! The exact bridge is no provider: it needs the unknown b_n. It teaches the amortized bridge and
 //! is its latency anchor.
 
-pub use proto::Condition;
+use proto::Condition;
 use tch::{Kind, Tensor};
 
 use crate::bridge::{AmortizedBridge, perspective_shift, reference_rollout};

@@ -158,10 +158,11 @@ fn key(obs: &Observations, i: usize) -> Box<[u8]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::belief::{Condition, Models, provider};
+    use crate::belief::{Models, provider};
     use crate::bridge::{BridgeConfig, BridgeTrainer};
     use crate::world_model::{WorldModelConfig, WorldModelTrainer};
     use gridworld::task::{BatchEnv, BatchObs, PersonFollowingConfig};
+    use proto::Condition;
 
     /// The observations of `b` default environments after `steps` steps of fixed actions.
     fn observations(b: usize, steps: usize) -> Observations {

@@ -18,8 +18,6 @@ pub mod diagnostics;
 pub mod dqn;
 pub mod entmax;
 pub mod flat_mlp;
-/// Atomic file replacement lives in its own crate (the node writes credentials with it too).
-pub use ::fsio;
 pub mod gumbel;
 pub mod policy;
 pub mod pretrain;

@@ -335,7 +335,7 @@ mod tests {
         let r =
             crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 40, 3, 0.5);
         let obs = r.data.s.gather(&(0..40).collect::<Vec<_>>());
-        let provider = crate::belief::provider(crate::belief::Condition::Reference);
+        let provider = crate::belief::provider(proto::Condition::Reference);
         for pose in [false, true] {
             let cfg = DqnConfig { pose_features: pose, ..DqnConfig::default() };
             let cfg = DqnConfig { input_dim: cfg.input_dim_for(8, 8), ..cfg };

@@ -288,7 +288,7 @@ impl PretrainReport {
         };
         std::fs::create_dir_all(out).map_err(io("create", out))?;
         let md = out.join(REPORT_FILE);
-        crate::fsio::write_atomic(&md, self.table().as_bytes()).map_err(io("write", &md))?;
+        fsio::write_atomic(&md, self.table().as_bytes()).map_err(io("write", &md))?;
         let mut written = vec![md];
         for (name, vs, arch, step) in [
             (ModelId::WorldModel, &self.wm.vs, self.wm.model.cfg.arch(), self.wm.step),

@@ -250,11 +250,11 @@ pub fn from_bytes(
     Ok(parsed.meta)
 }
 
-/// Writes [`to_bytes`] to `path` with [`crate::fsio::write_atomic`], so a reader never sees half a file.
+/// Writes [`to_bytes`] to `path` with [`fsio::write_atomic`], so a reader never sees half a file.
 pub fn save_file(vs: &nn::VarStore, meta: &WeightsMeta, path: impl AsRef<Path>) -> Result<(), WeightsError> {
     let path = path.as_ref();
     let bytes = to_bytes(vs, meta).map_err(|e| in_file(path, e))?;
-    crate::fsio::write_atomic(path, &bytes).map_err(|source| WeightsError::Io {
+    fsio::write_atomic(path, &bytes).map_err(|source| WeightsError::Io {
         action: "write",
         path: path.into(),
         source,

@@ -8,7 +8,7 @@ use actor::ActorCore;
 use anyhow::Context;
 use config::Protocol;
 use learner::trainer::Trainers;
-use models::belief::Condition;
+use proto::Condition;
 use serde_json::json;
 use tch::Device;
 

@@ -160,7 +160,7 @@ fn soak_plot(samples: &std::path::Path, out: &std::path::Path, title: &str) -> a
     let chart =
         charts::line_chart(charts::Format::of(out), title, "minutes", "RSS (MiB)", &series, 1000, 600)
             .with_context(|| format!("drawing {}", out.display()))?;
-    models::fsio::write_atomic(out, &chart).with_context(|| format!("writing {}", out.display()))?;
+    fsio::write_atomic(out, &chart).with_context(|| format!("writing {}", out.display()))?;
     eprintln!("wrote {}", out.display());
     Ok(())
 }
@@ -194,7 +194,7 @@ fn main() -> anyhow::Result<()> {
             let numbers = scene.numbers();
             let sidecar = out.with_extension("json");
             let json = serde_json::to_string_pretty(&numbers)? + "\n";
-            models::fsio::write_atomic(&sidecar, json.as_bytes())
+            fsio::write_atomic(&sidecar, json.as_bytes())
                 .with_context(|| format!("writing {}", sidecar.display()))?;
             println!("{}", serde_json::to_string(&numbers)?);
             eprintln!("wrote {} and {}", out.display(), sidecar.display());

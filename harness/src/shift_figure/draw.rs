@@ -64,7 +64,7 @@ pub fn draw(scene: &Scene, path: &Path) -> anyhow::Result<(u32, u32)> {
         root.present().map_err(|e| anyhow::anyhow!("drawing Fig. 2(a): {e}"))?;
     }
     let png = frame.encode_png().context("encoding Fig. 2(a)")?;
-    models::fsio::write_atomic(path, &png).with_context(|| format!("writing {}", path.display()))?;
+    fsio::write_atomic(path, &png).with_context(|| format!("writing {}", path.display()))?;
     Ok((WIDTH, HEIGHT))
 }
 

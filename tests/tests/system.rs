@@ -250,6 +250,16 @@ fn learner_and_two_actors_train_over_zenoh() {
         (n > 5).then_some(n)
     });
     assert!(rows.is_some(), "returns.csv stayed empty");
+    // the loop's stage seconds are exported while it runs (every learner.progress_every_s)
+    let update = "stage=\"update\"";
+    wait_metric(
+        &l.metrics,
+        "mindbridge_learner_loop_seconds_total",
+        update,
+        f64::MIN_POSITIVE,
+        STARTUP,
+        &l.proc,
+    );
     // graceful stop: the learner stops its actors and exits 0 with a final checkpoint
     let status = l.proc.terminate(Duration::from_secs(30)).expect("learner did not stop on SIGTERM");
     assert!(status.success(), "learner exit {status:?}:\n{}", tail(&l.proc.output(), 30));
@@ -275,10 +285,6 @@ fn learner_and_two_actors_train_over_zenoh() {
     assert!(
         stages["update"].as_f64().unwrap() > 0.0 && charged >= loop_s * 0.99,
         "stages {charged} s of a {loop_s} s loop"
-    );
-    assert!(
-        metric(&text, "mindbridge_learner_loop_seconds_total", "stage=\"update\"").is_some_and(|s| s > 0.0),
-        "the loop's stage seconds are not exported"
     );
     tensorboard_reads_every_scalar(&dir);
     let pid0 = actor_pid(&dir, 0);

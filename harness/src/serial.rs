@@ -42,7 +42,8 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
     let device = tch::Device::Cpu;
     let mut learner = Learner::new(cfg, device)?;
     learner.prepare_models(run_dir)?;
-    let mut records = Records::open(run_dir, &format!("{} - belief {} (serial)", cfg.run_id, cfg.condition))?;
+    let mut records =
+        Records::open(run_dir, &format!("{} - condition {} (serial)", cfg.run_id, cfg.condition))?;
     let mut actors: Vec<ActorCore> = (0..num_actors.max(1) as u32)
         .map(|i| ActorCore::new(cfg, i, num_actors.max(1), device))
         .collect::<anyhow::Result<_>>()?;

@@ -18,7 +18,7 @@ use super::{Bench, loaded_actor, stand_in_weights};
 /// One configuration of the actor table.
 struct ActorRow {
     protocol: Protocol,
-    belief: Condition,
+    condition: Condition,
     b: usize,
     /// "cold": the window starts with an empty shift cache; "warm": after `WARM_ENV_STEPS`.
     cache: &'static str,
@@ -49,25 +49,28 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
     let (secs, warm_env_steps) = (bench.secs, if bench.quick { 2_000 } else { WARM_ENV_STEPS });
     let mut rows = Vec::new();
     for protocol in [Protocol::Frozen, Protocol::Joint] {
-        for belief in [Condition::Sb, Condition::NoBelief] {
+        for condition in [Condition::Sb, Condition::NoBelief] {
             let mut cfg = bench.config(protocol);
-            cfg.condition = belief;
+            cfg.condition = condition;
             cfg.actor.send_every = 16;
             let weights = stand_in_weights(&Trainers::new(&cfg, Device::Cpu)?)?;
             for b in ACTOR_B {
-                eprintln!("[mbbench] 2. actor: protocol {}, belief {belief}, B = {b}", protocol.as_str());
+                eprintln!(
+                    "[mbbench] 2. actor: protocol {}, condition {condition}, B = {b}",
+                    protocol.as_str()
+                );
                 cfg.actor.num_envs = b;
                 let mut core = loaded_actor(&cfg, &weights)?;
                 for _ in 0..2 {
                     core.step()?; // first libtorch calls allocate
                 }
-                rows.push(time_actor(&mut core, protocol, belief, b, "cold", secs)?);
+                rows.push(time_actor(&mut core, protocol, condition, b, "cold", secs)?);
                 if b == ACTOR_B[ACTOR_B.len() - 1] {
                     eprintln!("[mbbench] 2. actor: warming the shift cache for {warm_env_steps} env steps");
                     while core.env_steps < warm_env_steps {
                         core.step()?;
                     }
-                    rows.push(time_actor(&mut core, protocol, belief, b, "warm", secs)?);
+                    rows.push(time_actor(&mut core, protocol, condition, b, "warm", secs)?);
                 }
             }
         }
@@ -87,7 +90,7 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
             rep,
             "| {} | {} | {} | {} | {hits} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} |",
             r.protocol.as_str(),
-            r.belief,
+            r.condition,
             r.b,
             r.cache,
             r.steps,
@@ -98,7 +101,7 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
             per_step(r.shift)
         );
         rep.record(json!({
-            "part": "actor", "protocol": r.protocol.as_str(), "belief": r.belief.as_str(), "b": r.b,
+            "part": "actor", "protocol": r.protocol.as_str(), "belief": r.condition.as_str(), "b": r.b,
             "cache": r.cache, "cache_hit_rate": if r.hit_rate.is_nan() { None } else { Some(r.hit_rate) },
             "batched_steps": r.steps, "batches": r.batches, "batched_steps_per_s": r.steps as f64 / r.seconds,
             "env_steps_per_s": r.env_steps_per_s(), "inference_ms": per_step(r.inference),
@@ -109,9 +112,11 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
     let b = ACTOR_B[ACTOR_B.len() - 1];
     for protocol in [Protocol::Frozen, Protocol::Joint] {
         for cache in ["cold", "warm"] {
-            let rate = |belief| {
+            let rate = |condition| {
                 rows.iter()
-                    .find(|r| r.protocol == protocol && r.belief == belief && r.b == b && r.cache == cache)
+                    .find(|r| {
+                        r.protocol == protocol && r.condition == condition && r.b == b && r.cache == cache
+                    })
                     .map_or(f64::NAN, ActorRow::env_steps_per_s)
             };
             let ratio = rate(Condition::Sb) / rate(Condition::NoBelief);
@@ -135,7 +140,7 @@ pub fn run(rep: &mut Report, bench: &Bench) -> anyhow::Result<()> {
 fn time_actor(
     core: &mut ActorCore,
     protocol: Protocol,
-    belief: Condition,
+    condition: Condition,
     b: usize,
     cache: &'static str,
     secs: f64,
@@ -143,7 +148,7 @@ fn time_actor(
     let before = core.cache_stats().unwrap_or_default();
     let mut row = ActorRow {
         protocol,
-        belief,
+        condition,
         b,
         cache,
         hit_rate: f64::NAN,

@@ -16,6 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use config::{Protocol, RunConfig};
 use learner::run::{RunSummary, SUMMARY_FILE};
+use proto::Condition;
 use serde_json::json;
 
 use super::report::{Report, say};
@@ -29,7 +30,7 @@ pub struct PeerArgs {
     /// `--peer-pretrained`: a `models pretrain` output (default: stand-ins made here).
     pub pretrained: Option<PathBuf>,
     /// `--peer-beliefs`: our belief conditions, in order.
-    pub beliefs: Vec<String>,
+    pub conditions: Vec<Condition>,
 }
 
 /// Part 5: our main job's phase 2 against Stable-Baselines3's DQN at the same replay ratio, one
@@ -52,9 +53,9 @@ pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<(
         steps,
         scratch: scratch.path(),
     };
-    for belief in &args.beliefs {
-        eprintln!("peer: our phase 2 ({belief}, 2 local actors), {steps} env steps ...");
-        rows.push(mindbridge(&phase2, belief, free_port()?)?);
+    for &condition in &args.conditions {
+        eprintln!("peer: our phase 2 ({condition}, 2 local actors), {steps} env steps ...");
+        rows.push(mindbridge(&phase2, condition, free_port()?)?);
     }
     let models =
         if args.pretrained.is_some() { "the given pre-trained models" } else { "untrained stand-in models" };
@@ -82,7 +83,7 @@ pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<(
     say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
     let base = rows[0].env_steps_per_s();
     for r in &rows {
-        let belief = r.belief.clone().unwrap_or_else(|| "—".into());
+        let belief = r.condition.map_or("—", Condition::as_str);
         let loop_rate = r.loop_seconds.map_or("—".into(), |l| format!("{:.0}", r.updates as f64 / l));
         say!(
             rep,
@@ -101,8 +102,8 @@ pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<(
             "env_steps": r.env_steps, "updates": r.updates, "seconds": r.seconds,
             "env_steps_per_s": r.env_steps_per_s(), "updates_per_s": r.updates_per_s(),
         });
-        if let Some(b) = &r.belief {
-            v["belief"] = json!(b);
+        if let Some(c) = r.condition {
+            v["belief"] = json!(c.as_str());
             v["loop_seconds"] = json!(r.loop_seconds);
             v["stages_s"] = json!(r.stages.iter().cloned().collect::<std::collections::BTreeMap<_, _>>());
         }
@@ -111,8 +112,13 @@ pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<(
     say!(rep);
     for r in &rows[1..] {
         let ratio = r.env_steps_per_s() / base;
-        say!(rep, "`{}`: {:.2}× SB3's env steps/s (goal ≥ 5×).", r.belief.as_deref().unwrap_or("?"), ratio);
-        rep.record(json!({"part": "ratio", "name": "system_over_sb3_env_steps", "belief": r.belief, "value": ratio, "goal": 5.0}))?;
+        say!(
+            rep,
+            "`{}`: {:.2}× SB3's env steps/s (goal ≥ 5×).",
+            r.condition.map_or("?", Condition::as_str),
+            ratio
+        );
+        rep.record(json!({"part": "ratio", "name": "system_over_sb3_env_steps", "belief": r.condition.map(Condition::as_str), "value": ratio, "goal": 5.0}))?;
     }
     say!(rep, "\nWhere our learner's wall time went (seconds, `summary.json`'s stages):\n");
     let names: Vec<String> =
@@ -121,7 +127,7 @@ pub fn run(rep: &mut Report, bench: &Bench, args: &PeerArgs) -> anyhow::Result<(
     say!(rep, "|---|{}", "---:|".repeat(names.len()));
     for r in &rows[1..] {
         let cells: Vec<String> = r.stages.iter().map(|(_, v)| format!("{v:.2}")).collect();
-        say!(rep, "| {} | {} |", r.belief.as_deref().unwrap_or("?"), cells.join(" | "));
+        say!(rep, "| {} | {} |", r.condition.map_or("?", Condition::as_str), cells.join(" | "));
     }
     say!(rep);
     Ok(())
@@ -133,7 +139,7 @@ pub struct PeerRow {
     /// `sb3-dqn` or `mindbridge`.
     pub system: &'static str,
     /// Our belief condition (`None` for the peer).
-    pub belief: Option<String>,
+    pub condition: Option<Condition>,
     pub env_steps: u64,
     pub updates: u64,
     /// Wall seconds, start-up included.
@@ -200,7 +206,7 @@ pub fn sb3(cfg: &RunConfig, steps: u64, threads: usize) -> anyhow::Result<PeerRo
     let num = |k: &str| v[k].as_f64().with_context(|| format!("{} printed no {k:?}", script.display()));
     Ok(PeerRow {
         system: "sb3-dqn",
-        belief: None,
+        condition: None,
         env_steps: num("env_steps")? as u64,
         updates: num("updates")? as u64,
         seconds: num("seconds")?,
@@ -252,13 +258,13 @@ pub struct Phase2<'a> {
 
 /// Runs the main job's phase 2: the `learner` binary with `p.actors` local actors for `p.steps`
 /// env steps, belief `belief`, on loopback port `port`.
-pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow> {
+pub fn mindbridge(p: &Phase2, condition: Condition, port: u16) -> anyhow::Result<PeerRow> {
     let Phase2 { bin_dir, pretrained, task, actors, steps, scratch } = p.clone();
-    let run_dir = scratch.join(format!("phase2-{belief}"));
+    let run_dir = scratch.join(format!("phase2-{condition}"));
     let learner = bin_dir.join("learner");
     let sets = [
-        format!("run_id=\"bench-{belief}\""),
-        format!("condition=\"{belief}\""),
+        format!("run_id=\"bench-{condition}\""),
+        format!("condition=\"{condition}\""),
         format!("task=\"{task}\""),
         format!("learner.pretrained={:?}", pretrained.display().to_string()),
         format!("learner.max_env_steps={steps}"),
@@ -270,7 +276,7 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     for s in &sets {
         cmd.arg("--set").arg(s);
     }
-    let log_path = scratch.join(format!("phase2-{belief}.log"));
+    let log_path = scratch.join(format!("phase2-{condition}.log"));
     let log = std::fs::File::create(&log_path)?;
     let t0 = Instant::now();
     let status =
@@ -286,7 +292,7 @@ pub fn mindbridge(p: &Phase2, belief: &str, port: u16) -> anyhow::Result<PeerRow
     let s: RunSummary = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     Ok(PeerRow {
         system: "mindbridge",
-        belief: Some(s.condition.to_string()),
+        condition: Some(s.condition),
         env_steps: s.env_steps,
         updates: s.dqn_updates,
         seconds,

@@ -38,7 +38,7 @@ struct Args {
     peer_pretrained: Option<PathBuf>,
     /// Peer: our belief conditions, in order.
     #[arg(long, value_delimiter = ',', default_value = "none,sb")]
-    peer_beliefs: Vec<String>,
+    peer_beliefs: Vec<proto::Condition>,
     /// Also write one JSON object per measurement per line to PATH (`-`: the JSON lines to
     /// stdout and the tables to stderr).
     #[arg(long, value_name = "PATH")]
@@ -74,8 +74,11 @@ fn main() -> anyhow::Result<()> {
         bench::memory::run(&mut rep, &bench, learner_rss)?;
     }
     if part("peer") {
-        let peer =
-            PeerArgs { steps: args.peer_steps, pretrained: args.peer_pretrained, beliefs: args.peer_beliefs };
+        let peer = PeerArgs {
+            steps: args.peer_steps,
+            pretrained: args.peer_pretrained,
+            conditions: args.peer_beliefs,
+        };
         bench::peer::run(&mut rep, &bench, &peer)?;
     }
     bench::end(&mut rep)?;

@@ -91,8 +91,8 @@ enum Command {
         #[arg(long, default_value_t = 4)]
         step: u32,
         /// Whose b̂_t to draw: sb (the bridge) or reference (the rollout without it).
-        #[arg(long, default_value_t = Condition::Sb)]
-        belief: Condition,
+        #[arg(long, visible_alias = "belief", default_value_t = Condition::Sb)]
+        condition: Condition,
         /// The PNG to write.
         #[arg(long, default_value = "fig2a.png")]
         out: PathBuf,
@@ -185,11 +185,11 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Summarize { experiment_dir } => harness::experiment::summarize_and_report(&experiment_dir)?,
         Command::SummarizeRun { run_dir } => print!("{}", harness::run_tables::tables(&run_dir)?),
-        Command::Shift { pretrained, seed, step, belief, out, config, set } => {
+        Command::Shift { pretrained, seed, step, condition, out, config, set } => {
             let cfg = config::RunConfig::load(config.as_deref(), &set).context("reading the run config")?;
             let device = tch::Device::Cpu;
             let models = shift_figure::load_pretrained(&cfg, &pretrained, device)?;
-            let scene = shift_figure::scene(&models.models(), cfg.task, seed, step, belief, device)?;
+            let scene = shift_figure::scene(&models.models(), cfg.task, seed, step, condition, device)?;
             shift_figure::draw(&scene, &out)?;
             let numbers = scene.numbers();
             let sidecar = out.with_extension("json");

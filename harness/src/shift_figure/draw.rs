@@ -82,14 +82,14 @@ impl<DB: DrawingBackend> Canvas<'_, DB> {
         let opts = RenderOptions { tile: TILE };
         let env = &s.env;
         let vs = env.config().view_size;
-        let estimate = match s.belief {
+        let estimate = match s.condition {
             Condition::Sb => "b̂ₙ = Φ_SB(b₀, x̂, a₀…aₙ₋₁, Ṫ)",
             _ => "b̂ₙ = b₀ · K₀ ⋯ Kₙ₋₁, the reference rollout",
         };
         self.text(
             &format!(
-                "Fig. 2(a): one perspective shift, belief {} (seed {}, step {}): {estimate}",
-                s.belief, s.seed, s.step
+                "Fig. 2(a): one perspective shift, condition {} (seed {}, step {}): {estimate}",
+                s.condition, s.seed, s.step
             ),
             (MARGIN, 12),
             22,
@@ -176,7 +176,7 @@ impl<DB: DrawingBackend> Canvas<'_, DB> {
 
         // b̂_t over t, and the target
         let row = top + world.height as i32 + 30;
-        let what = match s.belief {
+        let what = match s.condition {
             Condition::Sb => "b̂ₜ = b̂ₜ₋₁ · T̄ₜ, the Doob-tilted kernels of Φ_SB",
             _ => "bₜ = bₜ₋₁ · Kₜ, the reference rollout over Ṫ",
         };

@@ -75,16 +75,16 @@ pub fn scene(
     task: PersonFollowingConfig,
     seed: u64,
     steps: u32,
-    belief: Condition,
+    condition: Condition,
     device: Device,
 ) -> anyhow::Result<Scene> {
-    drawable(belief)?;
-    shift(models, follow(task, seed, steps)?, seed, belief, device)
+    drawable(condition)?;
+    shift(models, follow(task, seed, steps)?, seed, condition, device)
 }
 
-fn drawable(belief: Condition) -> anyhow::Result<()> {
-    if !DRAWABLE.contains(&belief) {
-        bail!("--belief {belief} is no path b̂_1..b̂_n to draw: use sb or reference");
+fn drawable(condition: Condition) -> anyhow::Result<()> {
+    if !DRAWABLE.contains(&condition) {
+        bail!("--condition {condition} is no path b̂_1..b̂_n to draw: use sb or reference");
     }
     Ok(())
 }
@@ -112,7 +112,7 @@ pub struct Scene {
     /// Steps taken since the reset.
     pub step: u32,
     /// The belief condition whose b̂_t are drawn (`sb` or `reference`).
-    pub belief: Condition,
+    pub condition: Condition,
     /// The task at the decision.
     pub env: PersonFollowing,
     /// State factors N and classes K.
@@ -136,16 +136,16 @@ pub fn shift(
     models: &Models,
     env: PersonFollowing,
     seed: u64,
-    belief: Condition,
+    condition: Condition,
     device: Device,
 ) -> anyhow::Result<Scene> {
-    drawable(belief)?;
+    drawable(condition)?;
     let task = *env.config();
     let mut row = Observations::zeroed(1, task.view_size, task.horizon);
     write_observation(&mut row, 0, &env, 0, env.step_count() == 0);
     let x = ObsTensors::new(&row, device);
     let wm = models.world_model;
-    let (marginals, gate) = match belief {
+    let (marginals, gate) = match condition {
         Condition::Sb => {
             let bridge = models.bridge.context("the sb shift needs the bridge's weights")?;
             let trace = perspective_shift_trace(wm, bridge, &x.ego, &x.plan, &x.pose);
@@ -166,7 +166,7 @@ pub fn shift(
     Ok(Scene {
         seed,
         step: env.step_count(),
-        belief,
+        condition,
         n: wm.cfg.n as usize,
         k: wm.cfg.k as usize,
         b0: flat(&marginals[0].get(0)),
@@ -183,7 +183,7 @@ pub fn shift(
 pub struct Numbers {
     pub seed: u64,
     pub step: u32,
-    pub belief: Condition,
+    pub condition: Condition,
     /// Follower and leader poses (x, y, dir) and the goal cell.
     pub follower: [i32; 3],
     pub leader: [i32; 3],
@@ -236,7 +236,7 @@ impl Scene {
         Numbers {
             seed: self.seed,
             step: self.step,
-            belief: self.belief,
+            condition: self.condition,
             follower: pose(self.env.follower()),
             leader: pose(self.env.leader()),
             goal: [goal.0, goal.1],

@@ -74,10 +74,11 @@ pub fn run(cfg: &RunConfig, run_dir: &Path, num_actors: usize) -> anyhow::Result
                 let wire = proto::encode(&batch);
                 learner.accept(&wire, Some(a.id)).map_err(|e| anyhow::anyhow!("own batch rejected: {e}"))?;
             }
-            for e in a.take_finished() {
+            let finished = a.take_finished();
+            for e in &finished {
                 return_sum += e.episode_return as f64;
-                learner.record_episode(&mut records, wall_s, a.id, &e)?;
             }
+            learner.record_episodes(&mut records, wall_s, a.id, &finished)?;
         }
         let it = learner.iterate()?;
         if it.broadcast {

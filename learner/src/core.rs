@@ -321,18 +321,21 @@ impl Learner {
         }
     }
 
-    /// Counts and records one episode actor `actor` finished: the one place episodes are counted.
-    pub fn record_episode(
+    /// Counts and records the episodes actor `actor` reported finished: the one place episodes are
+    /// counted.
+    pub fn record_episodes(
         &mut self,
         records: &mut Records,
         wall_s: f64,
         actor: u32,
-        e: &EpisodeSummary,
+        finished: &[EpisodeSummary],
     ) -> anyhow::Result<()> {
-        self.counters.episodes += 1;
-        self.metrics.episodes.inc();
-        self.metrics.episode_return.observe(e.episode_return as f64);
-        records.episode(wall_s, self.counters.env_steps, actor, e)
+        for e in finished {
+            self.counters.episodes += 1;
+            self.metrics.episodes.inc();
+            self.metrics.episode_return.observe(e.episode_return as f64);
+        }
+        records.episodes_reported(wall_s, self.counters.env_steps, actor, finished)
     }
 
     /// Whether the world model has had its warm-up updates (the bridge and the DQN train, and

@@ -313,25 +313,44 @@ impl Records {
         actor: u32,
         e: &EpisodeSummary,
     ) -> anyhow::Result<()> {
-        self.returns.serialize(ReturnRow {
-            wall_s,
-            env_steps,
-            actor,
-            env: e.env,
-            episode: e.episode,
-            episode_return: e.episode_return,
-            length: e.length,
-            end: End::from_code(e.end).context("an episode summary's end code (validated on arrival)")?,
-            dqn_version: e.behaviour[proto::ModelId::Dqn],
-        })?;
-        self.returns.flush()?;
-        self.curve.push(env_steps as f64, e.episode_return as f64);
-        self.episodes += 1;
-        self.recent.push_back((e.episode_return as f64, e.end == End::Escorted.code()));
-        if self.recent.len() > 100 {
-            self.recent.pop_front();
+        self.episodes_reported(wall_s, env_steps, actor, std::slice::from_ref(e))
+    }
+
+    /// Records the episodes of one actor report: their rows, then one flush of `returns.csv` and
+    /// one TensorBoard batch for all of them (not one write per episode).
+    pub fn episodes_reported(
+        &mut self,
+        wall_s: f64,
+        env_steps: u64,
+        actor: u32,
+        finished: &[EpisodeSummary],
+    ) -> anyhow::Result<()> {
+        if finished.is_empty() {
+            return Ok(());
         }
-        self.tb.write(env_steps, &[(Tag::TrainReturn, e.episode_return as f64)]);
+        for e in finished {
+            self.returns.serialize(ReturnRow {
+                wall_s,
+                env_steps,
+                actor,
+                env: e.env,
+                episode: e.episode,
+                episode_return: e.episode_return,
+                length: e.length,
+                end: End::from_code(e.end).context("an episode summary's end code (validated on arrival)")?,
+                dqn_version: e.behaviour[proto::ModelId::Dqn],
+            })?;
+            self.curve.push(env_steps as f64, e.episode_return as f64);
+            self.episodes += 1;
+            self.recent.push_back((e.episode_return as f64, e.end == End::Escorted.code()));
+            if self.recent.len() > 100 {
+                self.recent.pop_front();
+            }
+        }
+        self.returns.flush()?;
+        let returns: Vec<(Tag, f64)> =
+            finished.iter().map(|e| (Tag::TrainReturn, e.episode_return as f64)).collect();
+        self.tb.write(env_steps, &returns);
         Ok(())
     }
 

@@ -476,9 +476,7 @@ impl Training {
                     if run_id == wires.run_id =>
                 {
                     learner.actor_versions(actor_id, &weights);
-                    for e in &finished {
-                        learner.record_episode(records, self.wall(), actor_id, e)?;
-                    }
+                    learner.record_episodes(records, self.wall(), actor_id, &finished)?;
                 }
                 Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
                     tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");

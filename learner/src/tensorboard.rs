@@ -3,8 +3,8 @@
 //! them beside other runs. The x axis of every tag is the environment steps the learner had
 //! accepted, as in `returns.csv` and `eval.csv`.
 //!
-//! Three batches, each one event written and flushed at once (`tblog`'s flush rule): an episode
-//! an actor reported (`train/return`), a greedy evaluation (`eval/*`), and every
+//! Three batches, each one event written and flushed at once (`tblog`'s flush rule): the episodes
+//! of one actor report (`train/return`, one value each), a greedy evaluation (`eval/*`), and every
 //! `learner.progress_every_s` of wall time and at the end, the training scalars ([`Tag`]'s
 //! others). A resumed learner starts a new event file in the same directory; TensorBoard merges
 //! them.
@@ -17,78 +17,62 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use proto::{ModelId, PerModel};
+use strum::VariantArray;
 use tblog::EventWriter;
 
 /// The run directory's folder of event files.
 pub const DIR: &str = "tb";
 
-/// Every scalar the learner writes: the tag TensorBoard shows, grouped by its part before `/`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Every scalar the learner writes: the tag TensorBoard shows (its strum name), grouped by its
+/// part before `/`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, strum::VariantArray, strum::IntoStaticStr)]
 pub enum Tag {
     /// An episode's return, as an actor reported it (every episode).
+    #[strum(serialize = "train/return")]
     TrainReturn,
     /// Median return of the last 100 reported episodes.
+    #[strum(serialize = "train/median_return")]
     TrainMedianReturn,
     /// Fraction of the last 100 reported episodes that ended escorted.
+    #[strum(serialize = "train/escort_rate")]
     TrainEscortRate,
     /// A greedy evaluation's mean return on the held-out episodes.
+    #[strum(serialize = "eval/mean_return")]
     EvalMeanReturn,
     /// Its median return.
+    #[strum(serialize = "eval/median_return")]
     EvalMedianReturn,
     /// Its fraction of escorted episodes.
+    #[strum(serialize = "eval/escort_rate")]
     EvalEscortRate,
     /// The DQN's Huber TD loss, mean over the updates since the last training scalars.
+    #[strum(serialize = "loss/td")]
     LossTd,
     /// The world model's loss, likewise (only when it trains: the joint protocol).
+    #[strum(serialize = "loss/world_model")]
     LossWorldModel,
     /// The bridge's loss, likewise (only when it trains: the joint protocol).
+    #[strum(serialize = "loss/bridge")]
     LossBridge,
     /// Environment steps accepted per second of wall time since the last training scalars.
+    #[strum(serialize = "rate/env_steps_per_s")]
     EnvStepsPerS,
     /// DQN updates per second, likewise.
+    #[strum(serialize = "rate/dqn_updates_per_s")]
     DqnUpdatesPerS,
     /// The weights version broadcast last.
+    #[strum(serialize = "weights/version")]
     WeightsVersion,
     /// Mean policy lag of the batches accepted since the last training scalars: the learner's
     /// DQN version minus the batch's behaviour version.
+    #[strum(serialize = "actors/policy_lag")]
     PolicyLag,
 }
 
 impl Tag {
-    /// Every tag, in the order of the enum.
-    pub const ALL: [Tag; 13] = [
-        Tag::TrainReturn,
-        Tag::TrainMedianReturn,
-        Tag::TrainEscortRate,
-        Tag::EvalMeanReturn,
-        Tag::EvalMedianReturn,
-        Tag::EvalEscortRate,
-        Tag::LossTd,
-        Tag::LossWorldModel,
-        Tag::LossBridge,
-        Tag::EnvStepsPerS,
-        Tag::DqnUpdatesPerS,
-        Tag::WeightsVersion,
-        Tag::PolicyLag,
-    ];
-
     /// The tag's name in the event files.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Tag::TrainReturn => "train/return",
-            Tag::TrainMedianReturn => "train/median_return",
-            Tag::TrainEscortRate => "train/escort_rate",
-            Tag::EvalMeanReturn => "eval/mean_return",
-            Tag::EvalMedianReturn => "eval/median_return",
-            Tag::EvalEscortRate => "eval/escort_rate",
-            Tag::LossTd => "loss/td",
-            Tag::LossWorldModel => "loss/world_model",
-            Tag::LossBridge => "loss/bridge",
-            Tag::EnvStepsPerS => "rate/env_steps_per_s",
-            Tag::DqnUpdatesPerS => "rate/dqn_updates_per_s",
-            Tag::WeightsVersion => "weights/version",
-            Tag::PolicyLag => "actors/policy_lag",
-        }
+        self.into()
     }
 
     /// The loss tag of `model`.
@@ -178,7 +162,7 @@ pub type LossSums = PerModel<(f64, u64)>;
 /// The training scalars between the marks `before` and `now`: losses, rates, version, lag. A rate
 /// needs time to have passed, a mean something to average; what has neither is left out.
 pub fn training_scalars(before: &Mark, now: &Mark, version: u64, losses: &LossSums) -> Vec<(Tag, f64)> {
-    let mut out = Vec::with_capacity(Tag::ALL.len());
+    let mut out = Vec::with_capacity(Tag::VARIANTS.len());
     for (model, &(sum, n)) in losses.iter() {
         if n > 0 {
             out.push((Tag::loss(model), sum / n as f64));
@@ -203,8 +187,8 @@ mod tests {
 
     #[test]
     fn tags_are_unique_and_grouped() {
-        let names: std::collections::BTreeSet<&str> = Tag::ALL.iter().map(|t| t.as_str()).collect();
-        assert_eq!(names.len(), Tag::ALL.len());
+        let names: std::collections::BTreeSet<&str> = Tag::VARIANTS.iter().map(|t| t.as_str()).collect();
+        assert_eq!(names.len(), Tag::VARIANTS.len());
         assert!(names.iter().all(|n| n.split_once('/').is_some_and(|(g, t)| !g.is_empty() && !t.is_empty())));
     }
 

@@ -118,12 +118,6 @@ async fn metrics(State(set): State<MetricSet>) -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], set.render())
 }
 
-/// Resident set size of this process in bytes (procfs), 0 where unknown. The endpoint exports
-/// it as `process_resident_memory_bytes`; this is for tools that measure in-process.
-pub fn rss_bytes() -> u64 {
-    procfs::process::Process::myself().and_then(|p| p.statm()).map_or(0, |m| m.resident * procfs::page_size())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

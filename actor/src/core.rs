@@ -204,6 +204,11 @@ impl ActorCore {
         self.batch.seq = next;
     }
 
+    /// The sequence number the next batch carries.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
     /// Seals the full batch and starts the next one with its last observation.
     fn finish_batch(&mut self) -> ExperienceBatch {
         let mut next = empty_batch(&self.cfg, self.id, self.seq + 1);

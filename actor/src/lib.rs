@@ -7,6 +7,7 @@
 pub mod core;
 pub mod ledger;
 pub mod model_set;
+pub mod outbox;
 pub mod run;
 
 pub use core::ActorCore;

@@ -21,13 +21,14 @@ use node::metrics::{MetricSet, latency_buckets, return_buckets};
 use node::net::Join;
 use node::shutdown::Stop;
 use proto::{
-    ActorReport, ControlCommand, Keys, Limits, PerModel, RejectReason, SCHEMA_VERSION, WeightsMessage,
+    Ack, ActorReport, ControlCommand, Keys, Limits, PerModel, RejectReason, SCHEMA_VERSION, WeightsMessage,
 };
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
 use crate::core::ActorCore;
 use crate::ledger::Ledger;
+use crate::outbox::Outbox;
 
 /// Options of one actor process beyond the run config.
 #[derive(Clone, Debug)]
@@ -43,7 +44,9 @@ pub struct ActorOptions {
     pub max_steps: u64,
     /// Where to write the bound metrics address (the launching learner reads it).
     pub metrics_file: Option<std::path::PathBuf>,
-    /// The sequence ledger ([`crate::ledger`]); without one a restarted actor starts at 0.
+    /// The sequence ledger ([`crate::ledger`]); without one a restarted actor starts at 0. The
+    /// outbox ([`crate::outbox`]) lives beside it, in `<ledger>.outbox/`; without a ledger, in
+    /// memory only.
     pub seq_file: Option<std::path::PathBuf>,
 }
 
@@ -55,6 +58,10 @@ struct ActorMetrics {
     episode_return: prometheus::Histogram,
     sent: prometheus::IntCounter,
     batches: prometheus::IntCounter,
+    resent: prometheus::IntCounter,
+    dropped: prometheus::IntCounter,
+    outbox: prometheus::IntGaugeVec,
+    outbox_errors: prometheus::IntCounter,
     batch_bytes: prometheus::Histogram,
     inference: prometheus::Histogram,
     shift: prometheus::Histogram,
@@ -72,7 +79,24 @@ impl ActorMetrics {
             episodes: set.counter("episodes_total", "Episodes finished"),
             episode_return: set.histogram("episode_return", "Return of finished episodes", return_buckets()),
             sent: set.counter("experience_sent_total", "Experience tuples sent to the learner"),
-            batches: set.counter("batches_sent_total", "Experience batches sent"),
+            batches: set.counter("batches_sent_total", "Experience batches sent (each once: re-sends are counted apart)"),
+            resent: set.counter(
+                "batches_resent_total",
+                "Experience batches sent again because the learner had not acknowledged them",
+            ),
+            dropped: set.counter(
+                "batches_dropped_total",
+                "Experience batches dropped unacknowledged because the outbox was full (actor.outbox_mib)",
+            ),
+            outbox: set.gauge_vec(
+                "outbox",
+                "Batches (unit=batches) and bytes (unit=bytes) sent and not yet acknowledged",
+                &["unit"],
+            ),
+            outbox_errors: set.counter(
+                "outbox_disk_errors_total",
+                "Outbox files that could not be written or removed (the batch stays in memory)",
+            ),
             batch_bytes: set.histogram(
                 "batch_bytes",
                 "Encoded size of experience batches, bytes",
@@ -108,6 +132,9 @@ impl ActorMetrics {
     }
 }
 
+/// The latest acknowledgement, written by the Zenoh callback, taken by the stepping loop.
+type AckSlot = Arc<Mutex<Option<Ack>>>;
+
 /// Latest weights per model, written by Zenoh callbacks, taken by the stepping loop.
 type Slots = Arc<Mutex<PerModel<Option<WeightsMessage>>>>;
 
@@ -136,10 +163,11 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     let mut core = ActorCore::new(&cfg, opts.id, opts.num_actors, device).context("building the actor")?;
-    let ledger = open_ledger(&mut core, &opts)?;
+    let (ledger, outbox) = open_ledger(&mut core, &cfg, &opts)?;
     let wires = Wires::open(&cfg, &opts, &metrics, &stop)?;
-    wires.hello(&cfg, opts.id);
-    let mut stepper = Stepper { cfg: &cfg, opts: &opts, core, metrics, ledger, wires, stats_seq: 0 };
+    wires.hello(&cfg, opts.id, core.next_seq());
+    let mut stepper =
+        Stepper { cfg: &cfg, opts: &opts, core, metrics, ledger, outbox, learner: None, wires, stats_seq: 0 };
     stepper.run(&stop)?;
     let Stepper { core, wires, .. } = stepper;
     let hit_rate = core.cache_stats().map(|c| c.hit_rate());
@@ -154,15 +182,33 @@ pub fn run(cfg: RunConfig, opts: ActorOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The sequence ledger of `--seq-file`, if given; the core continues the sequence it holds.
-fn open_ledger(core: &mut ActorCore, opts: &ActorOptions) -> anyhow::Result<Option<Ledger>> {
-    let Some(path) = &opts.seq_file else { return Ok(None) };
+/// The sequence ledger of `--seq-file`, if given (the core continues the sequence it holds), and
+/// the outbox, beside the ledger or in memory only.
+fn open_ledger(
+    core: &mut ActorCore,
+    cfg: &RunConfig,
+    opts: &ActorOptions,
+) -> anyhow::Result<(Option<Ledger>, Outbox)> {
+    let max_bytes = cfg.actor.outbox_mib << 20;
+    let Some(path) = &opts.seq_file else {
+        return Ok((None, Outbox::open(None, max_bytes, opts.id, 0)?.0));
+    };
     let (ledger, next) = Ledger::open(path)?;
     if next > 0 {
         tracing::info!(actor = opts.id, next, "continuing the experience sequence of the ledger");
     }
     core.continue_sequence(next);
-    Ok(Some(ledger))
+    let (outbox, loaded) = Outbox::open(Some(&path.with_extension("outbox")), max_bytes, opts.id, next)?;
+    if loaded.batches > 0 || loaded.discarded > 0 {
+        tracing::info!(
+            actor = opts.id,
+            batches = loaded.batches,
+            discarded = loaded.discarded,
+            from = outbox.floor(),
+            "unacknowledged batches of the last run kept for sending again"
+        );
+    }
+    Ok((Some(ledger), outbox))
 }
 
 /// The actor's Zenoh side: its token, publishers, and the weights and control subscribers, whose
@@ -175,7 +221,9 @@ struct Wires {
     experience: zenoh::pubsub::Publisher<'static>,
     stats: zenoh::pubsub::Publisher<'static>,
     slots: Slots,
+    ack: AckSlot,
     _weights_sub: zenoh::pubsub::Subscriber<()>,
+    _ack_sub: zenoh::pubsub::Subscriber<()>,
     _ctl_sub: zenoh::pubsub::Subscriber<()>,
     /// A user's `Pause` (until `Resume`).
     paused: Arc<AtomicBool>,
@@ -228,6 +276,19 @@ impl Wires {
                 .wait()
                 .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))?
         };
+        let ack: AckSlot = Arc::new(Mutex::new(None));
+        let _ack_sub = {
+            let (slot, run, me) = (ack.clone(), cfg.run_id.clone(), opts.id);
+            session
+                .declare_subscriber(keys.ack(opts.id))
+                .callback(move |sample| match proto::decode_ack(&sample.payload().to_bytes(), &limits) {
+                    Ok(a) if a.run_id == run && a.actor_id == me => *slot.lock().unwrap() = Some(a),
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!("refused an acknowledgement: {e}"),
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to acknowledgements: {e}"))?
+        };
         let paused = Arc::new(AtomicBool::new(false));
         // the learner's rate limiter holds the actors while inserts run ahead of its sampling; a
         // new actor starts held until the learner's first pacing message (sent at its start, on
@@ -274,7 +335,9 @@ impl Wires {
             experience,
             stats,
             slots,
+            ack,
             _weights_sub,
+            _ack_sub,
             _ctl_sub,
             paused,
             held,
@@ -282,7 +345,7 @@ impl Wires {
     }
 
     /// Says hello on `stats/<actor>`: who this actor is and how it acts.
-    fn hello(&self, cfg: &RunConfig, id: u32) {
+    fn hello(&self, cfg: &RunConfig, id: u32, next_seq: u64) {
         let hello = ActorReport::Hello {
             schema: SCHEMA_VERSION,
             run_id: cfg.run_id.clone(),
@@ -291,6 +354,7 @@ impl Wires {
             num_envs: cfg.actor.num_envs as u16,
             condition: cfg.condition,
             seed: cfg.seed + id as u64,
+            next_seq,
         };
         let _ = self.stats.put(proto::encode(&hello)).wait();
     }
@@ -314,6 +378,9 @@ struct Stepper<'a> {
     core: ActorCore,
     metrics: ActorMetrics,
     ledger: Option<Ledger>,
+    outbox: Outbox,
+    /// The learner process whose acknowledgement came last (`Ack::learner`).
+    learner: Option<u64>,
     wires: Wires,
     stats_seq: u64,
 }
@@ -339,6 +406,7 @@ impl Stepper<'_> {
                 last_query = Some(Instant::now());
             }
             self.apply_weights();
+            self.deliver();
             if self.wires.waiting() {
                 std::thread::park_timeout(Duration::from_millis(50)); // a control message unparks it
                 continue;
@@ -396,14 +464,28 @@ impl Stepper<'_> {
         }
     }
 
-    /// Sends one experience batch, its sequence in the ledger first. The encoded buffer moves
-    /// into the put (no copy); Block: never drop experience.
+    /// Sends one experience batch: into the outbox (until acknowledged), its sequence into the
+    /// ledger, then the put. Block: never drop experience.
     fn send(&mut self, batch: &proto::ExperienceBatch) -> anyhow::Result<()> {
         let bytes = proto::encode(batch);
         self.metrics.batch_bytes.observe(bytes.len() as f64);
+        // the outbox before the ledger: a kill between the two leaves a file the restarted actor
+        // discards (its ledger does not name it; it makes a new batch under that number), never a
+        // batch the ledger names that nobody holds
+        let dropped = self.outbox.push(batch.seq, &bytes, Instant::now());
         if let Some(ledger) = &self.ledger {
             ledger.record(batch.seq)?;
         }
+        if dropped > 0 {
+            self.metrics.dropped.inc_by(dropped);
+            if self.metrics.dropped.get() == dropped {
+                tracing::warn!(
+                    bound_mib = self.cfg.actor.outbox_mib,
+                    "the outbox is full: dropping its oldest unacknowledged batches (counted)"
+                );
+            }
+        }
+        self.export_outbox();
         match self.wires.experience.put(bytes).wait() {
             Ok(()) => {
                 self.metrics.batches.inc();
@@ -412,6 +494,36 @@ impl Stepper<'_> {
             Err(e) => tracing::warn!("sending an experience batch: {e}"),
         }
         Ok(())
+    }
+
+    /// Takes in the learner's latest acknowledgement: forgets what it holds, and sends again what
+    /// it lacks: at once to a learner heard from for the first time (it may have just come back
+    /// from a crash), else what has waited `actor.resend_after_s` unacknowledged.
+    fn deliver(&mut self) {
+        let Some(ack) = self.wires.ack.lock().unwrap().take() else { return };
+        self.outbox.acknowledge(ack.next);
+        let new_learner = self.learner != Some(ack.learner);
+        if new_learner && self.learner.is_some() {
+            tracing::info!(from = ack.next, held = self.outbox.len(), "a new learner: sending what it lacks");
+        }
+        self.learner = Some(ack.learner);
+        let after = Duration::from_secs_f64(self.cfg.actor.resend_after_s);
+        // a batch sent within the last second may still be on its way to the new learner
+        let after = if new_learner { after.min(Duration::from_secs(1)) } else { after };
+        for (_, bytes) in self.outbox.due(ack.next, after, Instant::now()) {
+            match self.wires.experience.put(bytes).wait() {
+                Ok(()) => self.metrics.resent.inc(),
+                Err(e) => tracing::warn!("sending an experience batch again: {e}"),
+            }
+        }
+        self.export_outbox();
+    }
+
+    fn export_outbox(&self) {
+        let m = &self.metrics;
+        m.outbox.with_label_values(&["batches"]).set(self.outbox.len() as i64);
+        m.outbox.with_label_values(&["bytes"]).set(self.outbox.bytes() as i64);
+        m.outbox_errors.inc_by(self.outbox.disk_errors.saturating_sub(m.outbox_errors.get()));
     }
 
     /// Reports the episodes finished since the last report, the counters and the throughput.
@@ -431,6 +543,7 @@ impl Stepper<'_> {
             weights: self.core.versions(),
             steps_per_second,
             finished,
+            resend_from: self.outbox.floor(),
         };
         let _ = self.wires.stats.put(proto::encode(&report)).wait();
         if let Some(c) = self.core.cache_stats() {

@@ -108,6 +108,14 @@ pub struct ActorConfig {
     pub threads: usize,
     /// `cpu`, `cuda`, `cuda:N` or `auto`.
     pub device: String,
+    /// Bound of the outbox, MiB (256): the encoded batches sent but not yet acknowledged by the
+    /// learner, kept in memory and (with a sequence ledger) in the ledger's folder, and re-sent
+    /// when a learner comes back. Full, it drops its oldest batch, counted by both sides (0: no
+    /// outbox, fire and forget).
+    pub outbox_mib: usize,
+    /// Seconds after which an unacknowledged batch is sent again while a learner acknowledges
+    /// others (5); a learner that (re)started gets the whole outbox at once.
+    pub resend_after_s: f64,
 }
 
 impl Default for ActorConfig {
@@ -121,6 +129,8 @@ impl Default for ActorConfig {
             weights_query_every_s: 2.0,
             threads: 1,
             device: "cpu".into(),
+            outbox_mib: 256,
+            resend_after_s: 5.0,
         }
     }
 }
@@ -189,6 +199,14 @@ pub struct LearnerConfig {
     pub threads: usize,
     /// `cpu`, `cuda`, `cuda:N` or `auto`.
     pub device: String,
+    /// Keep the replay durable (true): every accepted batch is appended to `RUN/replay/` before
+    /// it is acknowledged, and a resumed learner loads the replay it had (`learner::replay_log`).
+    pub replay_log: bool,
+    /// Size at which the replay log starts a new segment file, MiB (64); whole segments are
+    /// deleted once the ring no longer holds any of their rows.
+    pub replay_log_segment_mib: usize,
+    /// Seconds between the acknowledgements sent to each actor (0.25).
+    pub ack_every_s: f64,
 }
 
 impl Default for LearnerConfig {
@@ -220,6 +238,9 @@ impl Default for LearnerConfig {
             max_actor_id: 1023,
             threads: 1,
             device: "cpu".into(),
+            replay_log: true,
+            replay_log_segment_mib: 64,
+            ack_every_s: 0.25,
         }
     }
 }
@@ -317,6 +338,12 @@ impl RunConfig {
         if a.num_envs == 0 || a.num_envs > 1024 || a.send_every == 0 || a.send_every > 1024 {
             return bad("actor.num_envs and actor.send_every must be in 1..=1024".into());
         }
+        if !(a.resend_after_s.is_finite() && a.resend_after_s > 0.0) || a.outbox_mib > 1 << 20 {
+            return bad(format!(
+                "actor.resend_after_s = {} must be > 0 and actor.outbox_mib = {} at most 1048576",
+                a.resend_after_s, a.outbox_mib
+            ));
+        }
         let l = &self.learner;
         if l.batch_size == 0 || l.replay_capacity < l.batch_size || l.min_replay > l.replay_capacity {
             return bad(
@@ -329,11 +356,12 @@ impl RunConfig {
             || l.broadcast_every == 0
             || l.queue == 0
             || l.checkpoints_kept == 0
+            || l.replay_log_segment_mib == 0
+            || !(l.ack_every_s.is_finite() && l.ack_every_s > 0.0)
         {
-            return bad(
-                "learner: the *_every ratios, broadcast_every, queue and checkpoints_kept must be >= 1"
-                    .into(),
-            );
+            return bad("learner: the *_every ratios, broadcast_every, queue, checkpoints_kept and \
+                 replay_log_segment_mib must be >= 1, ack_every_s > 0"
+                .into());
         }
         if self.world_model.view_size as usize != self.task.view_size
             || self.bridge.horizon as usize != self.task.horizon

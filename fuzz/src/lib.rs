@@ -3,7 +3,7 @@
 //! decoder accepts it too.
 
 use proto::{
-    Limits, Message, Reject, decode_control, decode_experience, decode_report, decode_weights, encode,
+    Limits, Message, Reject, decode_ack, decode_control, decode_experience, decode_report, decode_weights, encode,
     parse_experience,
 };
 
@@ -17,6 +17,7 @@ pub fn check<T: Message>(data: &[u8], decode: fn(&[u8], &Limits) -> Result<T, Re
             decode_weights(data, &limits).is_ok(),
             decode_report(data, &limits).is_ok(),
             decode_control(data, &limits).is_ok(),
+            decode_ack(data, &limits).is_ok(),
         ];
         assert_eq!(accepted.iter().filter(|&&ok| ok).count(), 1, "one input decoded as two message types");
     }

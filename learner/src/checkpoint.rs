@@ -5,8 +5,9 @@
 //! git revision), and `RUN/checkpoints/LATEST` naming the newest one.
 //! A checkpoint is written into a temporary folder and renamed into place; LATEST is replaced
 //! atomically after that, so a crash at any moment leaves the previous checkpoint intact. The replay
-//! is not saved (it refills in seconds); optimiser moments are not saved either (documented in
-//! docs/DECISIONS.md), so Adam restarts its averages after a resume.
+//! is not in the checkpoint: it lives in the replay log (`crate::replay_log`), whose position the
+//! counters record; optimiser moments are not saved (documented in docs/DECISIONS.md), so Adam
+//! restarts its averages after a resume.
 
 use std::path::{Path, PathBuf};
 
@@ -17,6 +18,7 @@ use std::collections::BTreeMap;
 
 use config::RunConfig;
 
+use crate::delivery::Sequence;
 use crate::trainer::Trainers;
 
 /// Counters that survive a restart (the checkpoint sidecar).
@@ -41,12 +43,41 @@ pub struct Counters {
     pub drawn: u64,
     /// Tuples inserted (the rate limiter's clock).
     pub inserted: u64,
-    /// Sequence number of the last batch accepted from each actor: saved with the rest, so that
-    /// after a resume the batches the lost learner received since its checkpoint, and those in
-    /// flight when it died, count as a gap (`batches_lost`), and sent − received = lost holds
-    /// exactly across crashes (actors keep their sequence in a ledger, `actor::ledger`).
+    /// What the learner holds of each actor's batch sequence ([`crate::delivery`]), at the
+    /// checkpoint; a resume continues it with the replay log's later records, so that every
+    /// (actor, sequence) is taken once across crashes and sent = received + dropped + lost +
+    /// missing holds exactly (actors keep their sequence in a ledger, `actor::ledger`).
     #[serde(default)]
+    pub sequences: BTreeMap<u32, Sequence>,
+    /// Checkpoints before acknowledged delivery: the last sequence number accepted per actor
+    /// (read, never written: [`Counters::migrate`] turns it into `sequences`).
+    #[serde(default, skip_serializing)]
     pub last_seq: BTreeMap<u32, u64>,
+    /// Batches an actor dropped unacknowledged, its outbox full (`Stats::resend_from` passed them).
+    #[serde(default)]
+    pub batches_dropped: u64,
+    /// Batches received again that the learner already held (re-sends), not inserted.
+    #[serde(default)]
+    pub duplicates: u64,
+    /// Index of the replay log's next record when the checkpoint was written
+    /// ([`crate::replay_log`]): the records from it on came after the checkpoint.
+    #[serde(default)]
+    pub replay_log_next: u64,
+}
+
+impl Counters {
+    /// Reads a checkpoint written before acknowledged delivery: its last sequence numbers become
+    /// sequences held up to them.
+    pub fn migrate(&mut self) {
+        for (actor, last) in std::mem::take(&mut self.last_seq) {
+            self.sequences.entry(actor).or_insert(Sequence { next: last + 1, ..Sequence::default() });
+        }
+    }
+
+    /// Batches missing from the actors' sequences now.
+    pub fn missing(&self) -> u64 {
+        self.sequences.values().map(Sequence::missing).sum()
+    }
 }
 
 /// The sidecar.
@@ -123,8 +154,9 @@ pub fn latest(run_dir: &Path) -> Option<PathBuf> {
 pub fn restore(trainers: &mut Trainers, run_id: &str, dir: &Path) -> anyhow::Result<State> {
     let text = std::fs::read_to_string(dir.join("state.json"))
         .with_context(|| format!("reading {}", dir.join("state.json").display()))?;
-    let state: State = serde_json::from_str(&text)
+    let mut state: State = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}", dir.join("state.json").display()))?;
+    state.counters.migrate();
     if state.run_id != run_id {
         anyhow::bail!("checkpoint {} belongs to run {:?}, not {:?}", dir.display(), state.run_id, run_id);
     }

@@ -15,10 +15,12 @@ use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
 use crate::checkpoint::{self, Counters};
+use crate::delivery::Arrival;
 use crate::eval::{EvalResult, evaluate};
 use crate::metrics::LearnerMetrics;
 use crate::records::Records;
 use crate::replay::{RateLimiter, Replay};
+use crate::replay_log::{self, ReplayLog};
 use crate::tensorboard::{LossSums, Mark, training_scalars};
 use crate::trainer::Trainers;
 
@@ -39,6 +41,24 @@ pub struct Learner {
     /// Frozen protocol: whether this process has broadcast the frozen world model and bridge
     /// (once; later broadcasts carry the DQN only, the latest-weights queryable keeps the rest).
     frozen_sent: bool,
+    /// The replay log, when the distributed driver opened one ([`Learner::open_replay_log`]).
+    log: Option<ReplayLog>,
+    /// Without a replay log: each actor's sequence as of the last checkpoint, the most a crash
+    /// keeps, and so the most the acknowledgements may claim.
+    checkpointed: std::collections::BTreeMap<u32, u64>,
+    /// When the last replay-log write failure was logged.
+    log_warned: Option<Instant>,
+}
+
+/// What [`Learner::open_replay_log`] found.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LogLoad {
+    /// Records read, and of them those after the checkpoint (taken in as new arrivals).
+    pub records: u64,
+    pub after_checkpoint: u64,
+    pub bytes: u64,
+    /// Records skipped: a bad frame or CRC, or a payload that is no valid batch.
+    pub corrupt: u64,
 }
 
 /// When the schedule last did each of its things.
@@ -91,6 +111,9 @@ impl Learner {
             loss_sums: LossSums::default(),
             schedule: Schedule::default(),
             frozen_sent: false,
+            log: None,
+            checkpointed: Default::default(),
+            log_warned: None,
             cfg: cfg.clone(),
         })
     }
@@ -128,33 +151,72 @@ impl Learner {
         // read where it lies: validated, then its rows copied once into the replay
         let batch =
             proto::parse_experience(bytes, &proto::Limits::default()).inspect_err(|e| self.reject(e))?;
-        self.insert_view(&batch, key_actor)
+        self.insert_view(&batch, key_actor, Some(bytes))
     }
 
     /// Checks a decoded batch against the run and inserts it.
     pub fn insert(&mut self, batch: ExperienceBatch, key_actor: Option<u32>) -> Result<usize, Reject> {
-        self.insert_view(&batch.view(), key_actor)
+        self.insert_view(&batch.view(), key_actor, None)
     }
 
-    /// Checks a validated batch against the run and inserts it.
-    fn insert_view(&mut self, batch: &ExperienceView<'_>, key_actor: Option<u32>) -> Result<usize, Reject> {
+    /// Checks a validated batch against the run and takes it in once: a batch already held (a
+    /// re-send) is counted as a duplicate and dropped; a new one goes to the replay log first
+    /// (`encoded`: the batch as it arrived, else encoded here), then into the replay. Returns the
+    /// tuples inserted (0 for a duplicate, or when the log could not be written: the batch is then
+    /// not acknowledged, and its actor sends it again).
+    fn insert_view(
+        &mut self,
+        batch: &ExperienceView<'_>,
+        key_actor: Option<u32>,
+        encoded: Option<&[u8]>,
+    ) -> Result<usize, Reject> {
         self.check(batch, key_actor).inspect_err(|e| self.reject(e))?;
-        // sequence numbers (from 0 per actor): count gaps; an actor without a ledger starts again
-        // from 0 when restarted
-        let gap = match self.counters.last_seq.get(&batch.actor_id) {
-            Some(&last) if batch.seq > last => batch.seq - last - 1,
-            Some(_) => {
-                tracing::info!(actor = batch.actor_id, seq = batch.seq, "actor restarted its sequence");
-                0
-            }
-            // the first batch this learner's lineage sees from the actor: everything before it is lost
-            None => batch.seq,
-        };
-        if gap > 0 {
-            self.counters.batches_lost += gap;
-            self.metrics.lost.inc_by(gap);
+        if self.counters.sequences.get(&batch.actor_id).is_some_and(|s| s.holds(batch.seq)) {
+            self.counters.duplicates += 1;
+            self.metrics.duplicates.inc();
+            return Ok(0);
         }
-        self.counters.last_seq.insert(batch.actor_id, batch.seq);
+        if let Some(log) = &mut self.log {
+            let owned;
+            let bytes = match encoded {
+                Some(b) => b,
+                None => {
+                    owned = proto::encode(&batch.to_owned());
+                    &owned
+                }
+            };
+            if let Err(e) = log.append(bytes) {
+                self.metrics.replay_log.with_label_values(&["write_failed"]).inc();
+                if self.log_warned.is_none_or(|t| t.elapsed().as_secs() >= 60) {
+                    tracing::error!(
+                        "the replay log cannot be written; batches are not acknowledged until it can: {e:#}"
+                    );
+                    self.log_warned = Some(Instant::now());
+                }
+                return Ok(0);
+            }
+            self.metrics.replay_log.with_label_values(&["written"]).inc();
+        }
+        let n = self.take_in(batch);
+        if let Some(log) = &mut self.log {
+            log.inserted(self.replay.written());
+            log.retire(self.replay.live_rows_from(), self.counters.replay_log_next);
+            self.metrics.replay_log_bytes.set(log.bytes() as i64);
+        }
+        Ok(n)
+    }
+
+    /// Notes a new batch's sequence number and inserts its tuples; returns how many.
+    fn take_in(&mut self, batch: &ExperienceView<'_>) -> usize {
+        let seq = self.counters.sequences.entry(batch.actor_id).or_default();
+        if let Arrival::New { lost } = seq.arrive(batch.seq)
+            && lost > 0
+        {
+            tracing::warn!(actor = batch.actor_id, lost, "a gap never filled: given up as lost");
+            self.counters.batches_lost += lost;
+            self.metrics.lost.inc_by(lost);
+        }
+        self.metrics.missing.set(self.counters.missing() as i64);
         if batch.behaviour[ModelId::Dqn] > 0 {
             self.metrics
                 .policy_lag
@@ -168,7 +230,100 @@ impl Learner {
         self.metrics.env_steps.inc_by(n as u64);
         self.metrics.batches.inc();
         self.metrics.replay_size.set(self.replay.len() as i64);
-        Ok(n)
+        n
+    }
+
+    /// Actor `actor` will send nothing below `resend_from` again (`Stats::resend_from`): what is
+    /// missing below it is counted dropped.
+    pub fn actor_floor(&mut self, actor: u32, resend_from: u64) {
+        if actor > self.cfg.learner.max_actor_id {
+            return;
+        }
+        let given = self.counters.sequences.entry(actor).or_default().give_up_below(resend_from);
+        if given.dropped > 0 {
+            tracing::warn!(
+                actor,
+                dropped = given.dropped,
+                "an actor dropped unacknowledged batches (its outbox was full)"
+            );
+            self.counters.batches_dropped += given.dropped;
+            self.metrics.dropped.inc_by(given.dropped);
+            self.metrics.missing.set(self.counters.missing() as i64);
+        }
+    }
+
+    /// Actor `actor` (re)started and its next new batch is `next_seq` (`Hello::next_seq`): if that
+    /// is below what the learner holds, it lost its ledger, and what is missing is lost.
+    pub fn actor_started(&mut self, actor: u32, next_seq: u64) {
+        let Some(given) = self.counters.sequences.get_mut(&actor).and_then(|s| s.actor_started(next_seq))
+        else {
+            return;
+        };
+        tracing::info!(actor, next_seq, lost = given.lost, "actor started its sequence again (no ledger)");
+        self.counters.batches_lost += given.lost;
+        self.metrics.lost.inc_by(given.lost);
+        self.metrics.missing.set(self.counters.missing() as i64);
+    }
+
+    /// What to acknowledge to each actor: every batch below the number is held durably (in the
+    /// replay log; without one, in the last checkpoint).
+    pub fn acknowledgements(&self) -> Vec<(u32, u64)> {
+        if self.log.is_some() {
+            self.counters.sequences.iter().map(|(&a, s)| (a, s.next)).collect()
+        } else {
+            self.counters
+                .sequences
+                .keys()
+                .map(|&a| (a, self.checkpointed.get(&a).copied().unwrap_or(0)))
+                .collect()
+        }
+    }
+
+    /// Opens the replay log in `run_dir/replay/` (`learner.replay_log`) and loads it: the records
+    /// before the checkpoint's mark refill the ring, the later ones are taken in as arrivals (the
+    /// learner that wrote them had acknowledged them). Call after [`Learner::resume`], if any.
+    pub fn open_replay_log(&mut self, run_dir: &Path) -> anyhow::Result<LogLoad> {
+        if !self.cfg.learner.replay_log {
+            return Ok(LogLoad::default());
+        }
+        let mark = self.counters.replay_log_next;
+        let mut load = LogLoad::default();
+        let mut past_mark = false;
+        let limits = proto::Limits::default();
+        let segment = (self.cfg.learner.replay_log_segment_mib as u64) << 20;
+        let (log, loaded) = ReplayLog::open(&run_dir.join(replay_log::DIR), segment, |index, bytes| {
+            let Ok(batch) = proto::parse_experience(bytes, &limits) else {
+                load.corrupt += 1;
+                return Ok(self.replay.written());
+            };
+            if self.check(&batch, Some(batch.actor_id)).is_err() {
+                load.corrupt += 1;
+            } else if index < mark {
+                self.replay.insert_batch(&batch);
+            } else {
+                if !past_mark {
+                    // the checkpoint's clock already counts the refill
+                    self.replay.inserted = self.counters.inserted;
+                    past_mark = true;
+                }
+                if !self.counters.sequences.get(&batch.actor_id).is_some_and(|s| s.holds(batch.seq)) {
+                    self.take_in(&batch);
+                    load.after_checkpoint += 1;
+                }
+            }
+            Ok(self.replay.written())
+        })?;
+        if !past_mark {
+            self.replay.inserted = self.counters.inserted;
+        }
+        (load.records, load.bytes) = (loaded.records, loaded.bytes);
+        load.corrupt += loaded.corrupt;
+        let m = &self.metrics;
+        m.replay_log.with_label_values(&["corrupt"]).inc_by(load.corrupt);
+        m.replay_log_bytes.set(log.bytes() as i64);
+        m.replay_size.set(self.replay.len() as i64);
+        self.log = Some(log);
+        Ok(load)
     }
 
     /// What `proto` cannot check: the batch is this run's, from the actor whose key it came on,
@@ -381,14 +536,21 @@ impl Learner {
     /// A checkpoint under `run_dir`, keeping the newest `learner.checkpoints_kept`.
     pub fn checkpoint(&mut self, run_dir: &Path, wall_s: f64) -> anyhow::Result<PathBuf> {
         self.schedule.checkpoint_s = wall_s;
-        checkpoint::save(
+        if let Some(log) = &self.log {
+            // what the checkpoint's mark names is on disk before the checkpoint is
+            log.sync()?;
+            self.counters.replay_log_next = log.next_index();
+        }
+        let dir = checkpoint::save(
             &self.trainers,
             &self.counters,
             &self.cfg,
             run_dir,
             wall_s,
             self.cfg.learner.checkpoints_kept,
-        )
+        )?;
+        self.checkpointed = self.counters.sequences.iter().map(|(&a, s)| (a, s.next)).collect();
+        Ok(dir)
     }
 
     /// Does whatever the schedule says is due at wall time `wall_s` (seconds of the whole run,
@@ -478,12 +640,16 @@ impl Learner {
         m.env_steps.inc_by(counters.env_steps);
         m.batches.inc_by(counters.batches);
         m.lost.inc_by(counters.batches_lost);
+        m.dropped.inc_by(counters.batches_dropped);
+        m.duplicates.inc_by(counters.duplicates);
+        m.missing.set(counters.missing() as i64);
         m.episodes.inc_by(counters.episodes);
         for (label, n) in &counters.rejected {
             if let Some(reason) = proto::RejectReason::parse(label) {
                 m.rejected.with_label_values(&[reason.label()]).inc_by(*n);
             }
         }
+        self.checkpointed = counters.sequences.iter().map(|(&a, s)| (a, s.next)).collect();
         self.counters = counters;
     }
 }

@@ -8,12 +8,14 @@
 
 pub mod checkpoint;
 pub mod core;
+pub mod delivery;
 pub mod eval;
 pub mod launch;
 pub mod metrics;
 pub mod phase1;
 pub mod records;
 pub mod replay;
+pub mod replay_log;
 pub mod run;
 pub mod tensorboard;
 pub mod trainer;

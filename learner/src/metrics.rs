@@ -10,6 +10,16 @@ pub struct LearnerMetrics {
     pub batches: IntCounter,
     pub rejected: IntCounterVec,
     pub lost: IntCounter,
+    /// Batches an actor dropped unacknowledged (its outbox bound reached).
+    pub dropped: IntCounter,
+    /// Batches received again that the learner already held (re-sends), not inserted.
+    pub duplicates: IntCounter,
+    /// Batches missing from the sequences now, that a re-send may still fill.
+    pub missing: IntGauge,
+    /// Records of the replay log: written, and those that failed to write or load.
+    pub replay_log: IntCounterVec,
+    /// Bytes of the replay log on disk.
+    pub replay_log_bytes: IntGauge,
     pub batch_bytes: Histogram,
     /// Experience messages taken from the subscriber queue in one drain (≤ learner.queue + those
     /// that arrive during the drain): the queue's depth as the loop finds it.
@@ -49,7 +59,28 @@ impl LearnerMetrics {
                 "Experience messages rejected, by reason",
                 &["reason"],
             ),
-            lost: set.counter("batches_lost_total", "Experience batches missing from the sequence numbers"),
+            lost: set.counter(
+                "batches_lost_total",
+                "Experience batches that will never come and that no actor said it dropped (an actor that lost its ledger)",
+            ),
+            dropped: set.counter(
+                "batches_dropped_total",
+                "Experience batches an actor dropped unacknowledged because its outbox was full",
+            ),
+            duplicates: set.counter(
+                "batches_duplicate_total",
+                "Experience batches received again (re-sent) that the learner already held",
+            ),
+            missing: set.gauge(
+                "batches_missing",
+                "Experience batches missing from the actors' sequences now, awaiting a re-send",
+            ),
+            replay_log: set.counter_vec(
+                "replay_log_records_total",
+                "Replay-log records: written, write_failed (not acknowledged, the actor re-sends), corrupt (skipped at load)",
+                &["outcome"],
+            ),
+            replay_log_bytes: set.gauge("replay_log_bytes", "Bytes of the replay log on disk"),
             batch_bytes: set.histogram(
                 "batch_bytes",
                 "Size of received experience messages, bytes",
@@ -105,6 +136,9 @@ impl LearnerMetrics {
         };
         for reason in proto::RejectReason::ALL {
             m.rejected.with_label_values(&[reason.label()]).inc_by(0);
+        }
+        for outcome in ["written", "write_failed", "corrupt"] {
+            m.replay_log.with_label_values(&[outcome]).inc_by(0);
         }
         for model in proto::ModelId::ALL {
             m.updates.with_label_values(&[model.as_str()]).inc_by(0);

@@ -178,6 +178,17 @@ impl Replay {
     pub fn rows(&self) -> &Observations {
         &self.rows
     }
+
+    /// Rows written since the start (the replay log's clock, `crate::replay_log`).
+    pub fn written(&self) -> u64 {
+        self.written
+    }
+
+    /// The oldest row the ring still holds, counted since the start: every row before it is
+    /// overwritten, so no tuple refers to it.
+    pub fn live_rows_from(&self) -> u64 {
+        self.written.saturating_sub(self.rows.len() as u64)
+    }
 }
 
 /// Reverb's `SampleToInsertRatio` limiter, both ways: sampling waits until the replay holds

@@ -150,7 +150,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     );
 
     let t0 = Instant::now();
-    let mut train = Training::new(&learner, &run_dir, wall_before);
+    let mut train = Training::new(&learner, &run_dir, wall_before, started);
     let reason = train.run(&mut learner, &mut records, &wires, launcher.as_mut(), &stop)?;
     tracing::info!(reason, "learner stopping");
     // the local actors stop first and their last batches are taken in, so that the final
@@ -182,23 +182,52 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Resumes from the run directory's latest checkpoint (unless `fresh`); returns the wall seconds
-/// the run had spent before. A new run clears the local actors' sequence ledgers, so that their
-/// sequences start again with its counters.
+/// Resumes from the run directory's latest checkpoint and its replay log (unless `fresh`);
+/// returns the wall seconds the run had spent before. A learner killed before its first
+/// checkpoint resumes from its replay log alone. A new run clears the local actors' sequence
+/// ledgers and outboxes and the replay log, so that sequences start again with its counters.
 fn resume_or_start(learner: &mut Learner, run_dir: &Path, fresh: bool) -> anyhow::Result<f64> {
-    let Some(dir) = checkpoint::latest(run_dir).filter(|_| !fresh) else {
-        let ledgers = run_dir.join(crate::launch::LEDGERS);
-        if ledgers.exists() {
-            std::fs::remove_dir_all(&ledgers).with_context(|| format!("clearing {}", ledgers.display()))?;
+    let log_dir = run_dir.join(crate::replay_log::DIR);
+    let checkpoint = checkpoint::latest(run_dir).filter(|_| !fresh);
+    let log_left = !fresh
+        && learner.cfg.learner.replay_log
+        && std::fs::read_dir(&log_dir).is_ok_and(|mut d| d.next().is_some());
+    if checkpoint.is_none() && !log_left {
+        for dir in [run_dir.join(crate::launch::LEDGERS), log_dir] {
+            if dir.exists() {
+                std::fs::remove_dir_all(&dir).with_context(|| format!("clearing {}", dir.display()))?;
+            }
         }
+        learner.open_replay_log(run_dir)?;
         return Ok(0.0);
+    }
+    let wall_before = match &checkpoint {
+        Some(dir) => learner.resume(dir)?,
+        None => 0.0,
     };
-    let wall_before = learner.resume(&dir)?;
-    tracing::info!(checkpoint = %dir.display(), version = learner.counters.version,
-        env_steps = learner.counters.env_steps, "resumed");
-    let checkpoint = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
-    let env_steps = learner.counters.env_steps;
-    node::status::append(run_dir, node::status::Event::Resumed { checkpoint, env_steps });
+    let t0 = Instant::now();
+    let load = learner.open_replay_log(run_dir)?;
+    let c = &learner.counters;
+    tracing::info!(
+        checkpoint = %checkpoint.as_deref().map_or("none".into(), |d| d.display().to_string()),
+        version = c.version,
+        env_steps = c.env_steps,
+        replay = learner.replay.len(),
+        log_records = load.records,
+        after_checkpoint = load.after_checkpoint,
+        corrupt = load.corrupt,
+        load_seconds = t0.elapsed().as_secs_f64(),
+        "resumed"
+    );
+    let name = checkpoint.as_deref().and_then(Path::file_name).unwrap_or_default();
+    node::status::append(
+        run_dir,
+        node::status::Event::Resumed {
+            checkpoint: name.to_string_lossy().into_owned(),
+            env_steps: c.env_steps,
+            replay: learner.replay.len() as u64,
+        },
+    );
     Ok(wall_before)
 }
 
@@ -244,6 +273,8 @@ struct Wires {
     /// The latest encoded weights message per model, served to new actors by `_queryable`.
     latest: Arc<Mutex<PerModel<Option<Vec<u8>>>>>,
     _queryable: zenoh::query::Queryable<()>,
+    /// This process's random id in its acknowledgements (`Ack::learner`).
+    boot: u64,
 }
 
 impl Wires {
@@ -304,7 +335,24 @@ impl Wires {
                 .map_err(|e| anyhow::anyhow!("declaring the latest-weights queryable: {e}"))?
         };
         let (keys, run_id) = (keys.clone(), cfg.run_id.clone());
-        Ok(Wires { session, keys, run_id, experience, stats, alive, weights, ctl, latest, _queryable })
+        let boot = rand::random();
+        Ok(Wires { session, keys, run_id, experience, stats, alive, weights, ctl, latest, _queryable, boot })
+    }
+
+    /// Tells every actor the learner knows how far it holds the actor's batches durably.
+    fn acknowledge(&self, learner: &Learner) {
+        for (actor, next) in learner.acknowledgements() {
+            let ack = proto::Ack {
+                schema: proto::SCHEMA_VERSION,
+                run_id: self.run_id.clone(),
+                actor_id: actor,
+                learner: self.boot,
+                next,
+            };
+            if let Err(e) = self.session.put(self.keys.ack(actor), proto::encode(&ack)).wait() {
+                tracing::debug!(actor, "acknowledging: {e}");
+            }
+        }
     }
 
     /// Publishes the learner's due weights messages and keeps them for the queryable.
@@ -335,6 +383,7 @@ impl Wires {
     /// Stops the local actors and takes in the batches they send while they go (until 300 ms
     /// pass without one, 5 s at most).
     fn drain_stopping(&self, mut launcher: Launcher, learner: &mut Learner) {
+        self.acknowledge(learner);
         launcher.stop(Duration::from_secs(5));
         let quiet = Duration::from_millis(300);
         let (t_stop, mut last) = (Instant::now(), Instant::now());
@@ -365,10 +414,14 @@ struct Training {
     warned: BTreeSet<(proto::RejectReason, u32)>,
     last_progress: Instant,
     steps_at_progress: u64,
+    last_ack: Instant,
+    /// The process's start, and its DQN updates then: for the first-update status line.
+    started: Instant,
+    first_update: Option<u64>,
 }
 
 impl Training {
-    fn new(learner: &Learner, run_dir: &Path, wall_before: f64) -> Training {
+    fn new(learner: &Learner, run_dir: &Path, wall_before: f64, started: Instant) -> Training {
         Training {
             run_dir: run_dir.to_path_buf(),
             t0: Instant::now(),
@@ -382,6 +435,9 @@ impl Training {
             warned: BTreeSet::new(),
             last_progress: Instant::now(),
             steps_at_progress: learner.counters.env_steps,
+            last_ack: Instant::now(),
+            started,
+            first_update: Some(learner.counters.dqn_updates),
         }
     }
 
@@ -441,6 +497,14 @@ impl Training {
             self.clock.lap(Stage::Pace);
             // 4. training
             let it = learner.iterate()?;
+            if let Some(at_start) = self.first_update
+                && learner.counters.dqn_updates > at_start
+            {
+                let (seconds, replay) = (self.started.elapsed().as_secs_f64(), learner.replay.len() as u64);
+                tracing::info!(seconds, replay, "first DQN update of this process");
+                node::status::append(&self.run_dir, node::status::Event::FirstUpdate { seconds, replay });
+                self.first_update = None;
+            }
             self.clock.lap(Stage::Update);
             if it.broadcast {
                 wires.broadcast(learner)?;
@@ -461,6 +525,10 @@ impl Training {
                 }
             }
             // 5. bookkeeping
+            if self.last_ack.elapsed().as_secs_f64() >= l.ack_every_s {
+                wires.acknowledge(learner);
+                self.last_ack = Instant::now();
+            }
             if self.last_progress.elapsed().as_secs_f64() >= l.progress_every_s {
                 self.progress(learner, records);
             }
@@ -471,15 +539,23 @@ impl Training {
     fn reports(&mut self, learner: &mut Learner, records: &mut Records, wires: &Wires) -> anyhow::Result<()> {
         let limits = Limits::default();
         while let Ok(Some(sample)) = wires.stats.try_recv() {
+            // an actor speaks for its own sequence only (the key it may publish on, SPEC §6)
+            let key_actor = proto::actor_from_key(sample.key_expr().as_str());
             match proto::decode_report(&sample.payload().to_bytes(), &limits) {
-                Ok(ActorReport::Stats { run_id, actor_id, finished, weights, .. })
+                Ok(ActorReport::Stats { run_id, actor_id, finished, weights, resend_from, .. })
                     if run_id == wires.run_id =>
                 {
                     learner.actor_versions(actor_id, &weights);
                     learner.record_episodes(records, self.wall(), actor_id, &finished)?;
+                    if key_actor == Some(actor_id) {
+                        learner.actor_floor(actor_id, resend_from);
+                    }
                 }
-                Ok(ActorReport::Hello { actor_id, pid, condition, .. }) => {
-                    tracing::info!(actor = actor_id, pid, condition = %condition, "actor joined");
+                Ok(ActorReport::Hello { run_id, actor_id, pid, condition, next_seq, .. }) => {
+                    tracing::info!(actor = actor_id, pid, condition = %condition, next_seq, "actor joined");
+                    if run_id == wires.run_id && key_actor == Some(actor_id) {
+                        learner.actor_started(actor_id, next_seq);
+                    }
                     // a new actor starts held: tell it the limiter's state now, not at the next
                     // 2-s repeat (which cost every run ~2 s of idle start-up)
                     self.pace_now = true;

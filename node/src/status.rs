@@ -21,8 +21,16 @@ pub const FILE: &str = "status.jsonl";
 pub enum Event {
     /// The learner serves its metrics (`http://METRICS/metrics`).
     Started { metrics: String },
-    /// The learner continued from a checkpoint (its folder name, e.g. `v00000575-i0000057249`).
-    Resumed { checkpoint: String, env_steps: u64 },
+    /// The learner continued from a checkpoint (its folder name, e.g. `v00000575-i0000057249`),
+    /// with `replay` tuples in its replay after loading the replay log (0 without one).
+    Resumed {
+        checkpoint: String,
+        env_steps: u64,
+        #[serde(default)]
+        replay: u64,
+    },
+    /// This learner process made its first DQN update, `seconds` after it started.
+    FirstUpdate { seconds: f64, replay: u64 },
     /// The learner's counters, every `learner.progress_every_s`.
     Progress { env_steps: u64, dqn_updates: u64, episodes: usize, version: u64 },
     /// The learner started local actor `actor` as process `actor_pid`.
@@ -100,7 +108,7 @@ mod tests {
     fn lines_round_trip_and_a_torn_line_is_skipped() {
         let dir = tempfile::tempdir().unwrap();
         append(dir.path(), Event::Started { metrics: "127.0.0.1:9000".into() });
-        append(dir.path(), Event::Resumed { checkpoint: "v1-i2".into(), env_steps: 7 });
+        append(dir.path(), Event::Resumed { checkpoint: "v1-i2".into(), env_steps: 7, replay: 9 });
         append(dir.path(), Event::ActorStarted { actor: 1, actor_pid: 42 });
         let mut f = std::fs::OpenOptions::new().append(true).open(path(dir.path())).unwrap();
         f.write_all(b"{\"t\":1,\"pid\":3,\"event\":\"progr").unwrap();
@@ -110,7 +118,7 @@ mod tests {
             events,
             [
                 Event::Started { metrics: "127.0.0.1:9000".into() },
-                Event::Resumed { checkpoint: "v1-i2".into(), env_steps: 7 },
+                Event::Resumed { checkpoint: "v1-i2".into(), env_steps: 7, replay: 9 },
                 Event::ActorStarted { actor: 1, actor_pid: 42 },
             ]
         );

@@ -33,7 +33,7 @@ use wincode::{SchemaRead, SchemaWrite};
 use crate::PerModel;
 pub use crate::limits::Limits;
 use crate::messages::{
-    ActorReport, Control, ExperienceBatch, ExperienceView, WeightVersions, WeightsMessage,
+    Ack, ActorReport, Control, ExperienceBatch, ExperienceView, WeightVersions, WeightsMessage,
 };
 pub use crate::reject::Reject;
 use crate::validate;
@@ -92,6 +92,7 @@ message!(ExperienceBatch);
 message!(WeightsMessage);
 message!(ActorReport);
 message!(Control);
+message!(Ack);
 
 /// Encodes a message into a new buffer of exactly its length.
 pub fn encode<T: Message>(msg: &T) -> Vec<u8> {
@@ -216,6 +217,13 @@ pub fn decode_control(bytes: &[u8], limits: &Limits) -> Result<Control, Reject> 
     let c: Control = decode_bounded(bytes, limits.max_message_bytes, 0)?;
     validate::control(&c, limits)?;
     Ok(c)
+}
+
+/// Decodes and validates an acknowledgement (cap: `limits.max_message_bytes`).
+pub fn decode_ack(bytes: &[u8], limits: &Limits) -> Result<Ack, Reject> {
+    let a: Ack = decode_bounded(bytes, limits.max_message_bytes, 0)?;
+    validate::ack(&a, limits)?;
+    Ok(a)
 }
 
 /// Steps 1–4 of the module doc; `schema_at` is the byte offset of the `u16` schema version.

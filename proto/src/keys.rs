@@ -142,6 +142,16 @@ impl Keys {
         self.key(format_args!("stats/*"))
     }
 
+    /// `…/ack/<actor>`: where the learner acknowledges actor `actor`'s batches ([`crate::Ack`]).
+    pub fn ack(&self, actor: u32) -> String {
+        self.key(format_args!("ack/{actor}"))
+    }
+
+    /// `…/ack/*`: every actor's acknowledgements (for tools; an actor subscribes to its own).
+    pub fn ack_all(&self) -> String {
+        self.key(format_args!("ack/*"))
+    }
+
     /// `…/ctl/<target>`: control for `target` (`all` or an actor id in decimal).
     pub fn ctl(&self, target: CtlTarget) -> String {
         self.key(format_args!("ctl/{target}"))
@@ -167,10 +177,11 @@ fn kind_and_rest(key: &str) -> Option<(&str, &str)> {
     (root == KEY_ROOT).then_some((kind, rest))
 }
 
-/// The actor id of a `…/experience/<actor>`, `…/stats/<actor>` or `…/actors/<actor>` key.
+/// The actor id of a `…/experience/<actor>`, `…/stats/<actor>`, `…/actors/<actor>` or
+/// `…/ack/<actor>` key.
 pub fn actor_from_key(key: &str) -> Option<u32> {
     let (kind, rest) = kind_and_rest(key)?;
-    if matches!(kind, "experience" | "stats" | "actors") { canonical_id(rest) } else { None }
+    if matches!(kind, "experience" | "stats" | "actors" | "ack") { canonical_id(rest) } else { None }
 }
 
 /// The model of a `mindbridge/<run>/weights/<model>[/latest]` key (None for a model this build
@@ -205,6 +216,9 @@ mod tests {
         assert_eq!(k.actors_all(), "mindbridge/run-1/actors/*");
         assert_eq!(k.stats(0), "mindbridge/run-1/stats/0");
         assert_eq!(k.stats_all(), "mindbridge/run-1/stats/*");
+        assert_eq!(k.ack(3), "mindbridge/run-1/ack/3");
+        assert_eq!(k.ack_all(), "mindbridge/run-1/ack/*");
+        assert_eq!(actor_from_key(&k.ack(3)), Some(3));
         assert_eq!(k.ctl(CtlTarget::All), "mindbridge/run-1/ctl/all");
         assert_eq!(k.ctl(CtlTarget::Actor(12)), "mindbridge/run-1/ctl/12");
         assert_eq!(k.ctl_all(), "mindbridge/run-1/ctl/**");

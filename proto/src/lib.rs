@@ -3,7 +3,7 @@
 //! through this crate, so one place decides what travels and what a receiver accepts.
 //!
 //! * [`messages`]: the data types ([`ExperienceBatch`], [`WeightsMessage`], [`ActorReport`],
-//!   [`Control`]).
+//!   [`Control`], [`Ack`]).
 //! * [`codec`]: bincode-format encoding with wincode, and bounded, validating decoders that turn
 //!   any input into a value or a [`Reject`], never a panic or an oversized allocation.
 //! * [`validate`]: each message's contract (shapes, value tables, finite numbers, schema version).
@@ -27,13 +27,13 @@ pub mod sample;
 pub mod validate;
 
 pub use codec::{
-    Message, decode_control, decode_experience, decode_report, decode_weights, encode, encode_into,
-    encoded_len, parse_experience,
+    Message, decode_ack, decode_control, decode_experience, decode_report, decode_weights, encode,
+    encode_into, encoded_len, parse_experience,
 };
 pub use keys::{CTL_ALL, CtlTarget, Keys, actor_from_key, ctl_target_from_key, model_from_key};
 pub use limits::Limits;
 pub use messages::{
-    ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, ExperienceView,
+    Ack, ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, ExperienceView,
     WeightVersions, WeightsMessage,
 };
 pub use model::{Condition, ModelId, PerModel, UnknownCondition};
@@ -44,5 +44,6 @@ pub use reject::{Reject, RejectReason};
 /// receivers reject every other version ([`Reject::WrongSchema`]). 2: `WeightsMessage::model` is a
 /// [`ModelId`] variant index instead of a string. 3: observations carry an `end` code column and
 /// optional per-row beliefs (`belief_dim`, `belief`). 4: an actor's `Hello` carries its
-/// [`Condition`] typed (a variant index) instead of a free label.
-pub const SCHEMA_VERSION: u16 = 4;
+/// [`Condition`] typed (a variant index) instead of a free label. 5: acknowledged delivery: the
+/// learner's [`Ack`], `Hello::next_seq` and `Stats::resend_from`.
+pub const SCHEMA_VERSION: u16 = 5;

@@ -239,6 +239,9 @@ pub enum ActorReport {
         condition: crate::Condition,
         /// Its environment seed (base seed + index).
         seed: u64,
+        /// The sequence number its next new batch carries: below what the learner holds from this
+        /// actor, the actor lost its ledger and started its sequence again.
+        next_seq: u64,
     },
     /// Periodic counters and the episodes finished since the last report.
     Stats {
@@ -260,6 +263,11 @@ pub enum ActorReport {
         steps_per_second: f32,
         /// Episodes finished since the previous report (at most limits.max_finished).
         finished: Vec<EpisodeSummary>,
+        /// The oldest sequence number it may still send (re-send) a batch under: its outbox's
+        /// oldest unacknowledged batch, or its next new one when the outbox is empty. A batch
+        /// below it that the learner does not hold will never come: the actor dropped it (its
+        /// outbox bound reached) before the learner acknowledged it.
+        resend_from: u64,
     },
 }
 
@@ -284,6 +292,25 @@ impl ActorReport {
             ActorReport::Hello { actor_id, .. } | ActorReport::Stats { actor_id, .. } => *actor_id,
         }
     }
+}
+
+/// Learner → actor on `ack/<actor>`: how far the learner holds the actor's experience durably
+/// (written to its replay log, which survives a `kill -9`), so the actor may forget those batches
+/// and re-send the rest. Sent every few hundred milliseconds to every actor the learner knows.
+#[derive(Clone, Debug, PartialEq, SchemaWrite, SchemaRead)]
+pub struct Ack {
+    /// Wire schema version, [`crate::SCHEMA_VERSION`].
+    pub schema: u16,
+    /// Run id.
+    pub run_id: String,
+    /// The acknowledged actor (equal to the id in the key expression).
+    pub actor_id: u32,
+    /// A random number per learner process: a new one tells the actor that a learner (re)started,
+    /// and it re-sends what it holds at once.
+    pub learner: u64,
+    /// Every batch of the actor with a sequence number below this one is held durably (or was
+    /// given up: see `ActorReport::Stats::resend_from`).
+    pub next: u64,
 }
 
 /// What a [`Control`] message asks of its targets. A user sends the first three

@@ -6,7 +6,7 @@ use obs::flags;
 
 use crate::SCHEMA_VERSION;
 use crate::messages::{
-    ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, WeightVersions,
+    Ack, ActorReport, BatchShape, Control, ControlCommand, EpisodeSummary, ExperienceBatch, WeightVersions,
     WeightsMessage,
 };
 use crate::model::ModelId;
@@ -166,6 +166,7 @@ pub fn hello(seed: u64) -> ActorReport {
         num_envs: 16,
         condition: crate::Condition::Sb,
         seed: rng.next(),
+        next_seq: rng.below(1 << 30),
     }
 }
 
@@ -192,6 +193,19 @@ pub fn stats(finished: usize, seed: u64) -> ActorReport {
         weights: versions(&mut rng),
         steps_per_second: 1000.0 * (1.0 + rng.unit()),
         finished,
+        resend_from: rng.below(1 << 30),
+    }
+}
+
+/// An acknowledgement.
+pub fn ack(seed: u64) -> Ack {
+    let mut rng = Mix(seed);
+    Ack {
+        schema: SCHEMA_VERSION,
+        run_id: RUN.to_owned(),
+        actor_id: ACTOR,
+        learner: rng.next(),
+        next: rng.below(1 << 30),
     }
 }
 

@@ -14,7 +14,7 @@ use crate::SCHEMA_VERSION;
 pub use crate::keys::run_id;
 use crate::limits::Limits;
 use crate::messages::{
-    ActorReport, Control, EpisodeSummary, ExperienceBatch, ExperienceView, WeightsMessage,
+    Ack, ActorReport, Control, EpisodeSummary, ExperienceBatch, ExperienceView, WeightsMessage,
 };
 use crate::reject::Reject;
 // The value tables of the record's columns ([`obs`]'s), as the byte values they bound.
@@ -452,6 +452,12 @@ fn summary(i: usize, s: &EpisodeSummary, limits: &Limits) -> Result<(), Reject> 
 pub fn control(c: &Control, _limits: &Limits) -> Result<(), Reject> {
     schema(c.schema)?;
     run_id(&c.run_id)
+}
+
+/// Checks an acknowledgement (its numbers are any `u64`).
+pub fn ack(a: &Ack, _limits: &Limits) -> Result<(), Reject> {
+    schema(a.schema)?;
+    run_id(&a.run_id)
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use std::cell::Cell;
 use std::time::Instant;
 
 use proto::{
-    ActorReport, BatchShape, ControlCommand, Limits, Message, ModelId, Reject, WeightsMessage,
+    ActorReport, BatchShape, ControlCommand, Limits, Message, ModelId, Reject, WeightsMessage, decode_ack,
     decode_control, decode_experience, decode_report, decode_weights, encode, parse_experience, sample,
 };
 use rand::{Rng, RngCore, SeedableRng};
@@ -127,6 +127,7 @@ impl Fuzz {
             check_one(input, |b| decode_weights(b, &l)),
             check_one(input, |b| decode_report(b, &l)),
             check_one(input, |b| decode_control(b, &l)),
+            check_one(input, |b| decode_ack(b, &l)),
         ];
         assert!(ok.iter().filter(|&&k| k).count() <= 1, "one input decoded as two message types");
         parse_agrees(input, &l);
@@ -255,6 +256,8 @@ fn corpus() -> Corpus {
     }
     prefixes.push((messages.len(), 2));
     messages.push(encode(&sample::control(ControlCommand::Resume)));
+    prefixes.push((messages.len(), 2));
+    messages.push(encode(&sample::ack(6)));
     Corpus { messages, prefixes }
 }
 

@@ -399,13 +399,32 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
         p.sort();
         p
     });
+    // what the learner holds when it dies: its replay log keeps it all, checkpoint or not
+    let replay_before = scrape(&l.metrics, "mindbridge_replay_size", "").unwrap();
+    let batches_before = scrape(&l.metrics, "mindbridge_batches_received_total", "").unwrap();
     l.proc.kill9();
     let saved = state(&dir);
     let gone = wait_for(Duration::from_secs(20), || actor_processes(&dir).is_empty().then_some(()));
     assert!(gone.is_some(), "the killed learner's actors outlived it: {:?}", actor_processes(&dir));
 
-    // the same command again resumes from the checkpoint with exactly its 2 actors
+    // the same command again resumes from the checkpoint with exactly its 2 actors, on the replay
+    // it had and counting what it had received after the checkpoint
     let mut l2 = start_learner(&dir, port, 2, "systest-faults", false);
+    let status_events = |event: &str| -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(dir.join("status.jsonl")).unwrap_or_default();
+        let records = text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok());
+        records.filter(|r| r["event"] == event && r["pid"] == l2.proc.pid()).collect()
+    };
+    let resumed = wait_for(STARTUP, || status_events("resumed").pop()).expect("a resumed status line");
+    assert!(
+        resumed["replay"].as_f64().unwrap() >= replay_before,
+        "replay after the resume {resumed} < {replay_before} before the kill"
+    );
+    assert!(scrape(&l2.metrics, "mindbridge_batches_received_total", "").unwrap() >= batches_before);
+    let first =
+        wait_for(STARTUP, || status_events("first_update").pop()).expect("a first_update status line");
+    assert!(first["replay"].as_f64().unwrap() >= replay_before, "first update on {first}");
+    eprintln!("[faults] replay {replay_before} before the kill, after the resume {resumed}; {first}");
     let saved_version = saved["counters"]["version"].as_f64().unwrap();
     let saved_steps = saved["counters"]["env_steps"].as_f64().unwrap();
     let saved_dqn = saved["counters"]["dqn_updates"].as_f64().unwrap();
@@ -451,9 +470,20 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
             text.trim().parse::<u64>().unwrap() + 1
         })
         .sum();
-    let (received, lost) = (c["batches"].as_u64().unwrap(), c["batches_lost"].as_u64().unwrap());
-    assert_eq!(sent, received + lost, "sent {sent} batches, received {received}, counted lost {lost}");
-    eprintln!("[faults] sent {sent} batches, received {received}, counted lost {lost}");
+    let count = |key: &str| c[key].as_u64().unwrap_or_else(|| panic!("counters.{key} in {c}"));
+    let (received, lost, dropped) = (count("batches"), count("batches_lost"), count("batches_dropped"));
+    // acknowledged delivery: the batches in flight at both kills were sent again, none is missing
+    let missing: u64 = c["sequences"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|s| s["ahead"].as_array().map_or(0, |a| a.len() as u64))
+        .sum();
+    eprintln!(
+        "[faults] sent {sent} batches, received {received}, lost {lost}, dropped {dropped}, held out of order {missing}, duplicates {}",
+        count("duplicates")
+    );
+    assert_eq!((sent, lost, dropped, missing), (received, 0, 0, 0), "every batch sent arrived once: {c}");
 }
 
 fn logins(run_dir: &Path) -> std::collections::BTreeMap<String, String> {

@@ -67,6 +67,14 @@ pub fn acl(keys: &Keys, actors: u32) -> Value {
             &["put"],
             vec![keys.experience(id), keys.stats(id)],
         ));
+        // ... and hears the learner's acknowledgements of its own batches only
+        rules.push(rule(
+            format!("actor-{id}-ack-subscribe"),
+            &["ingress"],
+            &["declare_subscriber"],
+            vec![keys.ack(id)],
+        ));
+        rules.push(rule(format!("actor-{id}-ack"), &["egress"], &["put"], vec![keys.ack(id)]));
         rules.push(rule(
             format!("actor-{id}-token"),
             &["ingress"],
@@ -76,7 +84,12 @@ pub fn acl(keys: &Keys, actors: u32) -> Value {
         subjects.push(json!({ "id": format!("actor-{id}"), "usernames": [actor_user(id)] }));
         policies.push(json!({
             "id": format!("actor-{id}"),
-            "rules": [format!("actor-{id}-put"), format!("actor-{id}-token")],
+            "rules": [
+                format!("actor-{id}-put"),
+                format!("actor-{id}-ack-subscribe"),
+                format!("actor-{id}-ack"),
+                format!("actor-{id}-token"),
+            ],
             "subjects": [format!("actor-{id}")],
         }));
     }

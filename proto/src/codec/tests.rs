@@ -60,7 +60,7 @@ fn layout_is_bincode_legacy() {
     let c = Control { schema: SCHEMA_VERSION, run_id: "ab".into(), command: ControlCommand::Resume };
     #[rustfmt::skip]
     let want = [
-        0x04, 0x00,                                     // schema: u16 4
+        0x05, 0x00,                                     // schema: u16 5
         0x02, 0, 0, 0, 0, 0, 0, 0, b'a', b'b',          // run_id: u64 length 2, bytes
         0x02, 0x00, 0x00, 0x00,                         // command: u32 variant 2 (Resume)
     ];
@@ -83,9 +83,10 @@ fn layout_is_bincode_legacy() {
             end: 4,
             behaviour: PerModel([1, 2, 3]),
         }],
+        resend_from: 11,
     };
     let mut want = vec![1, 0, 0, 0]; // variant 1 (Stats)
-    want.extend([4, 0]); // schema
+    want.extend([5, 0]); // schema
     want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
     want.extend([4, 3, 2, 1]); // actor_id
     for v in [5u64, 6, 7, 8, 9, 10] {
@@ -100,6 +101,7 @@ fn layout_is_bincode_legacy() {
     for v in [1u64, 2, 3] {
         want.extend(v.to_le_bytes()); // behaviour
     }
+    want.extend(11u64.to_le_bytes()); // resend_from
     assert_eq!(encode(&r), want);
     assert_eq!(decode_report(&want, &limits()), Ok(r));
 
@@ -111,13 +113,24 @@ fn layout_is_bincode_legacy() {
         num_envs: 4,
         condition: crate::Condition::NoBelief,
         seed: 5,
+        next_seq: 6,
     };
-    let mut want = vec![0, 0, 0, 0, 4, 0]; // variant 0 (Hello), schema
+    let mut want = vec![0, 0, 0, 0, 5, 0]; // variant 0 (Hello), schema
     want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
     want.extend([2, 0, 0, 0, 3, 0, 0, 0, 4, 0]); // actor_id, pid, num_envs
     want.extend([2, 0, 0, 0]); // condition: u32 variant 2 (none)
     want.extend(5u64.to_le_bytes()); // seed
+    want.extend(6u64.to_le_bytes()); // next_seq
     assert_eq!(encode(&h), want);
+
+    let a = Ack { schema: SCHEMA_VERSION, run_id: "r".into(), actor_id: 2, learner: 7, next: 8 };
+    let mut want = vec![5, 0]; // schema
+    want.extend([1, 0, 0, 0, 0, 0, 0, 0, b'r']); // run_id
+    want.extend([2, 0, 0, 0]); // actor_id
+    want.extend(7u64.to_le_bytes()); // learner
+    want.extend(8u64.to_le_bytes()); // next
+    assert_eq!(encode(&a), want);
+    assert_eq!(decode_ack(&want, &limits()), Ok(a));
 }
 
 /// Fixed-size elements let wincode check that the whole vector is present before it allocates;
@@ -208,16 +221,16 @@ fn a_bad_variant_tag_or_bad_utf8_is_malformed() {
     bytes[..4].copy_from_slice(&2u32.to_le_bytes());
     assert!(matches!(decode_report(&bytes, &limits()), Err(Reject::Malformed(_))));
 
-    // A hello's condition is typed: its u32 variant index sits before the u64 seed.
+    // A hello's condition is typed: its u32 variant index sits before the u64 seed and next_seq.
     let mut bytes = encode(&sample::hello(0));
-    let n = bytes.len();
-    assert_eq!(bytes[n - 12..n - 8], 0u32.to_le_bytes(), "the sample acts under sb");
-    bytes[n - 12..n - 8].copy_from_slice(&3u32.to_le_bytes());
+    let at = bytes.len() - 20;
+    assert_eq!(bytes[at..at + 4], 0u32.to_le_bytes(), "the sample acts under sb");
+    bytes[at..at + 4].copy_from_slice(&3u32.to_le_bytes());
     assert!(matches!(
         decode_report(&bytes, &limits()),
         Ok(ActorReport::Hello { condition: crate::Condition::Reference, .. })
     ));
-    bytes[n - 12..n - 8].copy_from_slice(&4u32.to_le_bytes());
+    bytes[at..at + 4].copy_from_slice(&4u32.to_le_bytes());
     assert!(matches!(decode_report(&bytes, &limits()), Err(Reject::Malformed(_))));
 
     let mut bytes = encode(&sample::control(ControlCommand::Stop));

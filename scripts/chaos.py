@@ -13,8 +13,13 @@ Sampled every second: the learner's counters and every actor's weights version a
   * no actor's weights version ever went down;
   * every kept checkpoint loads (`learner --check-checkpoints`), and every restarted learner resumed
     (its `resumed` line in RUN/status.jsonl);
-  * lost experience is counted exactly: batches sent by the actors (their sequence ledgers) −
-    batches received by the learner (the final checkpoint) = the learner's sequence-gap count.
+  * nothing is lost (issue 22: acknowledged delivery and the replay log): batches sent by the
+    actors (their sequence ledgers) = batches received by the learner (the final checkpoint), with
+    none lost, dropped by a full outbox, or missing from a sequence; and the books balance exactly
+    (sent = received + lost + dropped + missing) whatever happened;
+  * every restarted learner resumed on the replay it had (its replay right after the resume is at
+    least what it held at the last sample before the kill) and made its first DQN update within
+    --first-update-goal seconds of its start.
 Writes OUT/chaos.md (the tables), OUT/faults.csv, OUT/samples.csv; exits 1 if a check failed.
 Reads only what the processes write for tools (scripts/mbproc.py), never a log line.
 """
@@ -47,6 +52,8 @@ def main():
     ap.add_argument("--pretrained", help="a `models pretrain` output (frozen protocol); without it --joint")
     ap.add_argument("--min-gap", type=float, default=12.0, help="least seconds between two faults")
     ap.add_argument("--recovery-timeout", type=float, default=120.0)
+    ap.add_argument("--first-update-goal", type=float, default=10.0,
+                    help="most seconds from a restarted learner's start to its first DQN update")
     ap.add_argument("learner_args", nargs="*", help="extra learner flags")
     a = ap.parse_args()
 
@@ -100,6 +107,10 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
                "dqn_updates": mbproc.value(m, "mindbridge_updates_total", **DQN),
                "batches": mbproc.value(m, "mindbridge_batches_received_total"),
                "lost": mbproc.value(m, "mindbridge_batches_lost_total"),
+               "dropped": mbproc.value(m, "mindbridge_batches_dropped_total"),
+               "missing": mbproc.value(m, "mindbridge_batches_missing"),
+               "duplicates": mbproc.value(m, "mindbridge_batches_duplicate_total"),
+               "replay": mbproc.value(m, "mindbridge_replay_size"),
                "alive": mbproc.value(m, "mindbridge_actors_alive"),
                "version": mbproc.value(m, "mindbridge_weights_version", **DQN),
                "actor_procs": len(mbproc.actor_pids(run_dir))}
@@ -151,10 +162,11 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
               # a learner is killed only once it has a checkpoint to resume from
               and (schedule[next_fault][1] != "learner" or (run_dir / "checkpoints" / "LATEST").exists())):
             target = schedule[next_fault][1]
-            f = {"n": next_fault + 1, "t": row["t"], "target": target, "lost_before": row["lost"],
+            f = {"n": next_fault + 1, "t": row["t"], "target": target, "lost_before": gone_total(row),
                  "scheduled_t": round(schedule[next_fault][0], 1)}
             if target == "learner":
                 f["old_pid"] = learner.proc.pid
+                f["replay_before"] = row["replay"]
                 learner.kill9()
                 learner.addr = None
                 gone = wait_until(20, lambda: not mbproc.actor_pids(run_dir))
@@ -162,6 +174,7 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
                 if not gone:
                     problems.append(f"#{f['n']}: actors outlived the killed learner: {mbproc.actor_pids(run_dir)}")
                 learner.start()
+                f["new_pid"] = learner.proc.pid
                 restarts_seen += 1
                 if len(mbproc.events(run_dir, "resumed")) < restarts_seen:
                     problems.append(f"#{f['n']}: the restarted learner did not resume from a checkpoint")
@@ -191,11 +204,31 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
     ledgers = {i: mbproc.read(run_dir / "ledger" / f"actor-{i}.seq") for i in range(n)}
     sent = sum(int(v) + 1 for v in ledgers.values() if v is not None)
     received = c["batches"] + sum(c.get("rejected", {}).values())
-    lost = c["batches_lost"]
-    exact = sent == received + lost
+    lost, dropped = c["batches_lost"], c.get("batches_dropped", 0)
+    missing = sum(s["ahead"][-1] + 1 - s["next"] - len(s["ahead"])
+                  for s in c.get("sequences", {}).values() if s.get("ahead"))
+    gone = lost + dropped + missing
+    exact = sent == received + gone
     if not exact:
-        problems.append(f"sent {sent} batches, received {received}, counted lost {lost}: "
-                        f"{sent - received - lost:+d} unaccounted")
+        problems.append(f"sent {sent} batches, received {received}, counted lost {lost}, dropped {dropped}, "
+                        f"missing {missing}: {sent - received - gone:+d} unaccounted")
+    if gone:
+        problems.append(f"experience lost: {lost} batches lost, {dropped} dropped by a full outbox, {missing} missing")
+    # each learner resume: the replay it came back with, and its first DQN update
+    resumed = {r["pid"]: r for r in mbproc.events(run_dir, "resumed")}
+    first = {r["pid"]: r for r in mbproc.events(run_dir, "first_update")}
+    for f in faults:
+        if f["target"] != "learner":
+            continue
+        r, u = resumed.get(f.get("new_pid")), first.get(f.get("new_pid"))
+        f["replay_after"] = r.get("replay") if r else None
+        f["first_update_s"] = round(u["seconds"], 2) if u else None
+        if f["replay_after"] is None or f.get("replay_before") is None or f["replay_after"] < f["replay_before"]:
+            problems.append(f"#{f['n']}: replay {f.get('replay_after')} after the resume, "
+                            f"{f.get('replay_before')} before the kill")
+        if f["first_update_s"] is None or f["first_update_s"] > a.first_update_goal:
+            problems.append(f"#{f['n']}: first DQN update {f['first_update_s']} s after the restart "
+                            f"(goal ≤ {a.first_update_goal:g} s)")
     check = subprocess.run([str(Path(a.bin) / "learner"), "--check-checkpoints", "--run-dir", str(run_dir),
                             "--config", str(run_dir / "config.toml")], capture_output=True, text=True)
     if check.returncode != 0:
@@ -203,7 +236,7 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
 
     # loss per fault: what the learner counted lost between this fault and the next (or the stop)
     for k, f in enumerate(faults):
-        after = faults[k + 1]["lost_before"] if k + 1 < len(faults) else c["batches_lost"]
+        after = faults[k + 1]["lost_before"] if k + 1 < len(faults) else gone
         f["lost_batches"] = None if after is None or f["lost_before"] is None else int(after - f["lost_before"])
     per_minute = minute_table(samples, duration)
     for m in per_minute:
@@ -214,10 +247,18 @@ def chaos(a, learner, run_dir, out, schedule, n, duration):
     mbproc.write_csv(out / "faults.csv", faults)
     actor_cfg = mbproc.config(run_dir)["actor"]
     tuples = actor_cfg["num_envs"] * actor_cfg["send_every"]
-    md = report(a, faults, per_minute, sent, received, lost, exact, c, check.stdout, problems, tuples)
+    books = {"sent": sent, "received": received, "lost": lost, "dropped": dropped, "missing": missing,
+             "exact": exact, "duplicates": c.get("duplicates", 0)}
+    md = report(a, faults, per_minute, books, c, check.stdout, problems, tuples)
     (out / "chaos.md").write_text(md)
     print(md)
     sys.exit(1 if problems else 0)
+
+
+def gone_total(row):
+    """Batches the learner has given up or still misses (lost + dropped + missing), None before a scrape."""
+    parts = [row.get(k) for k in ("lost", "dropped", "missing")]
+    return None if any(v is None for v in parts) else sum(parts)
 
 
 def wait_until(seconds, f):
@@ -247,22 +288,31 @@ def minute_table(samples, duration):
     return rows
 
 
-def report(a, faults, per_minute, sent, received, lost, exact, c, checkpoints, problems, tuples):
+def report(a, faults, per_minute, books, c, checkpoints, problems, tuples):
     lines = [f"# Chaos: {len(faults)} kill -9 in {a.minutes:g} minutes, {a.actors} actors (seed {a.seed})", "",
              f"Protocol: {'frozen, --pretrained ' + a.pretrained if a.pretrained else 'joint'}; "
              f"extra learner flags: {' '.join(a.learner_args) or 'none'}.", "",
              "Recovered: for an actor, its replacement sends experience on the learner's weights with all "
              f"{a.actors} actors alive; for the learner, the same command serves again with exactly {a.actors} "
              "actor processes, all alive and sending, and trains past its checkpoint. Lost: batches the learner "
-             "counted lost (sequence gaps) from this fault to the next.", "",
-             "| # | at (s) | killed | pid | recovery (s) | batches lost | tuples lost |",
-             "|---|---|---|---|---|---|---|"]
+             "gave up (lost, or dropped by a full outbox) or still missed, from this fault to the next. Replay: "
+             "tuples in the learner's replay at the last sample before the kill and right after the resume "
+             "(the replay log loaded); first update: seconds from the restarted learner's start to its first "
+             "DQN update.", "",
+             "| # | at (s) | killed | pid | recovery (s) | batches lost | tuples lost | replay before kill | "
+             "replay after resume | first DQN update (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    opt = lambda v, fmt="{}": "—" if v is None else fmt.format(v)  # noqa: E731
     for f in faults:
         rec = "no recovery" if f.get("recovery_s") is None else f"{f['recovery_s']:.1f}"
         lb = f.get("lost_batches")
         tl = "?" if lb is None or tuples is None else str(lb * tuples)
+        learner = f["target"] == "learner"
         lines.append(f"| {f['n']} | {f['t']:.0f} | {f['target']} | {f['old_pid']} | {rec} | "
-                     f"{'?' if lb is None else lb} | {tl} |")
+                     f"{'?' if lb is None else lb} | {tl} | "
+                     f"{opt(f.get('replay_before'), '{:.0f}') if learner else ''} | "
+                     f"{opt(f.get('replay_after')) if learner else ''} | "
+                     f"{opt(f.get('first_update_s')) if learner else ''} |")
     by = {}
     for f in faults:
         kind = "learner" if f["target"] == "learner" else "actor"
@@ -275,10 +325,14 @@ def report(a, faults, per_minute, sent, received, lost, exact, c, checkpoints, p
                      f"{sum(f.get('lost_batches') or 0 for f in fs)} |")
     lines += ["", "| minute | env steps | DQN updates |", "|---|---|---|"]
     lines += [f"| {m['minute']} | {m['env_steps']} | {m['dqn_updates']} |" for m in per_minute]
-    lines += ["", f"Experience: sent {sent} batches (actors' ledgers), received {received} (final checkpoint: "
-              f"{c['batches']} accepted + {sum(c.get('rejected', {}).values())} rejected), counted lost {lost} "
-              f"(sequence gaps): sent − received − lost = {sent - received - lost} "
-              f"({'exact' if exact else 'NOT exact'}).",
+    b = books
+    gone = b["lost"] + b["dropped"] + b["missing"]
+    lines += ["", f"Experience: sent {b['sent']} batches (actors' ledgers), received {b['received']} (final "
+              f"checkpoint: {c['batches']} accepted + {sum(c.get('rejected', {}).values())} rejected); lost "
+              f"{b['lost']}, dropped by a full outbox {b['dropped']}, missing {b['missing']}: sent − received − "
+              f"lost − dropped − missing = {b['sent'] - b['received'] - gone} "
+              f"({'exact' if b['exact'] else 'NOT exact'}); {gone * (tuples or 0)} tuples lost. Re-sent batches "
+              f"the learner already held (dropped as duplicates): {b['duplicates']}.",
               f"Final counters: {c['env_steps']} env steps, {c['dqn_updates']} DQN updates, version {c['version']}.",
               "", "Checkpoints (`learner --check-checkpoints`):", "", "```", checkpoints.strip(), "```", ""]
     lines.append("Problems: none." if not problems else "Problems:\n" + "\n".join(f"- {p}" for p in problems))

@@ -187,8 +187,14 @@ pub fn check_all(cfg: &config::RunConfig, run_dir: &Path) -> anyhow::Result<()> 
         match restore(&mut trainers, &cfg.run_id, &root.join(name)) {
             Ok(State { counters: c, wall_seconds: wall, .. }) => {
                 println!(
-                    "ok   {name}: version {} env steps {} batches {} lost {} dqn updates {} wall {wall:.0} s",
-                    c.version, c.env_steps, c.batches, c.batches_lost, c.dqn_updates
+                    "ok   {name}: version {} env steps {} batches {} lost {} dropped {} dqn updates {} replay log at {} wall {wall:.0} s",
+                    c.version,
+                    c.env_steps,
+                    c.batches,
+                    c.batches_lost,
+                    c.batches_dropped,
+                    c.dqn_updates,
+                    c.replay_log_next
                 );
             }
             Err(e) => {

@@ -666,6 +666,73 @@ mod tests {
         .unwrap()
     }
 
+    /// A batch shaped for `cfg`'s task and protocol, from actor `actor` with sequence number `seq`.
+    fn batch(cfg: &config::RunConfig, actor: u32, seq: u64) -> Vec<u8> {
+        let t = cfg.task;
+        let shape = proto::BatchShape {
+            num_envs: 4,
+            steps: 4,
+            view_size: t.view_size as u8,
+            horizon: t.horizon as u8,
+            belief_dim: cfg.belief_dim() as u16,
+        };
+        let mut b = proto::sample::experience(shape, seq * 31 + actor as u64);
+        (b.run_id, b.actor_id, b.seq) = (cfg.run_id.clone(), actor, seq);
+        proto::encode(&b)
+    }
+
+    /// Every tuple the replay holds, oldest first.
+    fn tuples(l: &Learner) -> obs::Tuples {
+        l.replay.pairs(&(0..l.replay.len()).collect::<Vec<_>>()).gather(l.replay.rows())
+    }
+
+    #[test]
+    fn a_killed_learner_resumes_on_its_replay_and_takes_each_batch_once() {
+        let mut cfg = small_models();
+        cfg.learner.replay_capacity = 100; // the ring wraps
+        cfg.learner.replay_log_segment_mib = 1;
+        let dir = tempfile::tempdir().unwrap();
+        let mut a = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        a.open_replay_log(dir.path()).unwrap();
+        for seq in 0..10 {
+            assert!(a.accept(&batch(&cfg, 1, seq), Some(1)).unwrap() > 0);
+        }
+        a.checkpoint(dir.path(), 1.0).unwrap();
+        // after the checkpoint: batch 11 before 10 (a gap, then its re-send), and a duplicate
+        a.accept(&batch(&cfg, 1, 11), Some(1)).unwrap();
+        assert_eq!(a.counters.missing(), 1);
+        a.accept(&batch(&cfg, 1, 10), Some(1)).unwrap();
+        assert_eq!(a.accept(&batch(&cfg, 1, 4), Some(1)).unwrap(), 0, "a duplicate inserts nothing");
+        a.accept(&batch(&cfg, 2, 0), Some(2)).unwrap();
+        assert_eq!(a.acknowledgements(), [(1, 12), (2, 1)]);
+        let (held, counters) = (tuples(&a), a.counters.clone());
+        drop(a); // as if killed: nothing written after the checkpoint but the log
+
+        let mut b = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        b.resume(&checkpoint::latest(dir.path()).unwrap()).unwrap();
+        assert_eq!(b.counters.batches, 10, "the checkpoint's count");
+        let load = b.open_replay_log(dir.path()).unwrap();
+        assert_eq!((load.after_checkpoint, load.corrupt), (3, 0));
+        assert_eq!(tuples(&b), held, "the same tuples, oldest first");
+        let c = &b.counters;
+        assert_eq!(
+            (c.batches, c.env_steps, c.inserted, &c.sequences),
+            (counters.batches, counters.env_steps, counters.inserted, &counters.sequences)
+        );
+        assert_eq!(c.duplicates, counters.duplicates - 1, "the duplicate was never logged");
+        assert_eq!(b.acknowledgements(), [(1, 12), (2, 1)]);
+        // the actor's re-sends after the restart are taken once
+        assert_eq!(b.accept(&batch(&cfg, 1, 11), Some(1)).unwrap(), 0);
+        assert!(b.accept(&batch(&cfg, 1, 12), Some(1)).unwrap() > 0);
+        // a floor past a gap counts it dropped; a ledger-less restart counts it lost
+        b.accept(&batch(&cfg, 2, 2), Some(2)).unwrap();
+        b.actor_floor(2, 2);
+        b.accept(&batch(&cfg, 1, 14), Some(1)).unwrap();
+        b.actor_started(1, 0);
+        let c = &b.counters;
+        assert_eq!((c.batches_dropped, c.batches_lost, c.missing()), (1, 1, 0));
+    }
+
     #[test]
     fn save_then_restore_gives_the_same_weights_and_counters() {
         let cfg = small_models();

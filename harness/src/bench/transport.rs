@@ -376,14 +376,15 @@ pub fn run(rep: &mut Report, bench: &Bench, insecure: bool, empty_replay: bool) 
     say!(
         rep,
         "| protocol | batch E×T | bytes/message | encode_into | parse + validate (in place) | of which validate \
-        | owned decode + validate (before) | replay insert | `Learner::accept` (all) | accept ceiling (messages/s) |"
+        | owned decode + validate (before) | replay insert | `Learner::accept` (all) | accept ceiling (messages/s) \
+        | `accept` with the replay log | of which the log | replay log on disk after a checkpoint (MB) |"
     );
-    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    say!(rep, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (protocol, e, t, len, c) in &costs {
         let us = |x: f64| format!("{:.1} µs", x * 1e6);
         say!(
             rep,
-            "| {} | {e}×{t} | {len} | {} | {} | {} | {} | {} | {} | {:.0} |",
+            "| {} | {e}×{t} | {len} | {} | {} | {} | {} | {} | {} | {:.0} | {} | {} | {:.0} |",
             protocol.as_str(),
             us(c.encode),
             us(c.parse),
@@ -391,14 +392,18 @@ pub fn run(rep: &mut Report, bench: &Bench, insecure: bool, empty_replay: bool) 
             us(c.decode),
             us(c.insert),
             us(c.accept),
-            1.0 / c.accept
+            1.0 / c.accept,
+            us(c.accept_logged),
+            us(c.accept_logged - c.accept),
+            c.log_bytes as f64 / 1e6
         );
         rep.record(json!({
             "part": "codec", "protocol": protocol.as_str(), "batch": format!("{e}x{t}"),
             "bytes_per_message": len, "encode_us": c.encode * 1e6, "parse_us": c.parse * 1e6,
             "decode_us": c.decode * 1e6,
             "validate_us": c.validate * 1e6, "insert_us": c.insert * 1e6, "accept_us": c.accept * 1e6,
-            "accept_per_s": 1.0 / c.accept,
+            "accept_per_s": 1.0 / c.accept, "accept_logged_us": c.accept_logged * 1e6,
+            "replay_log_bytes": c.log_bytes,
         }))?;
     }
     say!(rep);
@@ -419,6 +424,10 @@ struct Costs {
     insert: f64,
     /// `Learner::accept`: all of the above and the bookkeeping.
     accept: f64,
+    /// `Learner::accept` with the replay log: the above and the append.
+    accept_logged: f64,
+    /// The replay log on disk at the end, its ring full, after a checkpoint.
+    log_bytes: u64,
 }
 
 /// Inserts `batch` until every row of `replay`'s ring has been written once, so that later inserts
@@ -438,12 +447,27 @@ fn codec_cost(
     secs: f64,
     seq: &mut u64,
 ) -> anyhow::Result<Costs> {
-    let (cfg, limits) = (&learner.cfg, proto::Limits::default());
+    let (cfg, limits) = (learner.cfg.clone(), proto::Limits::default());
     let (vs, h, d) = (cfg.task.view_size, cfg.task.horizon, cfg.belief_dim());
     let mut replay = Replay::new(cfg.learner.replay_capacity, vs, h, d);
     fill(&mut replay, &batches[0]);
-    let (mut sum, mut n) = (Costs::default(), 0u32);
+    // the same learner with its replay log (`learner::replay_log`) in a scratch folder, its ring
+    // filled through `accept` so that the log is a ring's worth and retires segments as it cycles;
+    // `learner` takes the same batches, so that neither sees a gap in the sequence
+    let scratch = tempfile::tempdir()?;
+    let mut logged = Learner::new(&cfg, Device::Cpu)?;
+    logged.open_replay_log(scratch.path())?;
     let mut buf = Vec::new();
+    while logged.replay.inserted < 2 * logged.replay.capacity() as u64 {
+        let b = &mut batches[*seq as usize % DISTINCT_BATCHES];
+        b.seq = *seq;
+        *seq += 1;
+        proto::encode_into(b, &mut buf);
+        for l in [&mut *learner, &mut logged] {
+            l.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected while filling: {why}"))?;
+        }
+    }
+    let (mut sum, mut n) = (Costs::default(), 0u32);
     let time = |acc: &mut f64, t: Instant| *acc += t.elapsed().as_secs_f64();
     let t0 = Instant::now();
     while n < 3 || t0.elapsed().as_secs_f64() < secs {
@@ -467,10 +491,33 @@ fn codec_cost(
         let t = Instant::now();
         replay.insert_batch(&view);
         time(&mut sum.insert, t);
-        let t = Instant::now();
-        learner.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
-        time(&mut sum.accept, t);
+        // the two learners in turn, first one then the other, so that neither always finds the
+        // batch in the cache
+        for k in 0..2 {
+            let t = Instant::now();
+            if (k + n) % 2 == 0 {
+                learner.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
+                time(&mut sum.accept, t);
+            } else {
+                logged.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected (logged): {why}"))?;
+                time(&mut sum.accept_logged, t);
+            }
+        }
         n += 1;
+    }
+    // a checkpoint moves the log's mark past its records; the next batch retires the segments
+    // whose rows the ring overwrote: what stays on disk is the steady state, about one ring
+    logged.checkpoint(scratch.path(), 0.0)?;
+    let b = &mut batches[*seq as usize % DISTINCT_BATCHES];
+    b.seq = *seq;
+    *seq += 1;
+    proto::encode_into(b, &mut buf);
+    for l in [&mut *learner, &mut logged] {
+        l.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
+    }
+    let written = logged.metrics.replay_log.with_label_values(&["written"]).get();
+    if written != logged.counters.batches {
+        bail!("the replay log wrote {written} records for {} batches", logged.counters.batches);
     }
     let n = n as f64;
     Ok(Costs {
@@ -480,5 +527,7 @@ fn codec_cost(
         validate: sum.validate / n,
         insert: sum.insert / n,
         accept: sum.accept / n,
+        accept_logged: sum.accept_logged / n,
+        log_bytes: logged.metrics.replay_log_bytes.get() as u64,
     })
 }

@@ -8,6 +8,9 @@
 //! * The actor never waits for the learner: before any weights it acts uniformly at random, when
 //!   the learner is gone it keeps acting on its last weights (puts to nobody are dropped by Zenoh,
 //!   not queued), and the client session reconnects by itself when the learner is back.
+//! * Nothing it sends is lost with a learner: every batch stays in the outbox ([`crate::outbox`])
+//!   until the learner acknowledges it as durable, and goes again to a learner that lacks it
+//!   (`deliver`, between two steps, also while held).
 //! * Experience goes out with `CongestionControl::Block`: a large batch dropped under pressure is
 //!   worse than a short stall (SPEC §8: Drop loses most large messages).
 

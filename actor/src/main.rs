@@ -28,7 +28,8 @@ struct Args {
     zenoh_config: Option<String>,
     /// The run's credentials file (SPEC §6): this actor logs in as `actor-<id>`. Default: the
     /// credentials.toml beside --config (the learner writes RUN_DIR/credentials.toml), if there is one.
-    /// In a cluster: actors/actor-<id>.toml or actors.toml from `learner --make-credentials`.
+    /// In a cluster: actors/actor-<id>.toml from `learner --make-credentials`, this actor's login
+    /// only (a file with other actors' logins and not the learner's is refused).
     #[arg(long, value_name = "FILE")]
     credentials: Option<PathBuf>,
     /// Join without a login: only for a learner or router that runs open (--insecure there too).

@@ -64,7 +64,7 @@ struct Args {
     #[arg(long)]
     insecure: bool,
     /// Instead of training: write a cluster's logins for run_id and net.max_actors actor ids into DIR
-    /// (credentials.toml with all, learner.toml, actors.toml, actors/actor-<id>.toml, the router's
+    /// (credentials.toml with all, learner.toml, actors/actor-<id>.toml (one each), the router's
     /// zenoh-users.txt; with --router-template also router.json5 with the access-control list), then exit.
     #[arg(long, value_name = "DIR")]
     make_credentials: Option<PathBuf>,
@@ -137,11 +137,10 @@ fn main() -> anyhow::Result<()> {
         }
         println!(
             "keep them private (mode 0600) and give each host only its own with --credentials: the learner \
-             {}, an actor {}/actor-<id>.toml (or {}, shared by replicas), the router {} and router.json5; \
+             {}, actor <id> {}/actor-<id>.toml, the router {} and router.json5; \
              {} holds every login (one host running the learner and its actors)",
             node::security::LEARNER_FILE,
             node::security::ACTORS_DIR,
-            node::security::ACTORS_FILE,
             node::security::DICTIONARY_FILE,
             node::security::CREDENTIALS_FILE
         );

@@ -8,7 +8,7 @@ use proto::Keys;
 
 use super::acl::acl;
 use super::credentials::{
-    ACTORS_DIR, ACTORS_FILE, CREDENTIALS_FILE, Credentials, LEARNER_FILE, actor_user, write_private,
+    ACTORS_DIR, CREDENTIALS_FILE, Credentials, LEARNER_FILE, actor_user, write_private,
 };
 
 /// The placeholder a router template uses for the directory `learner --make-credentials` writes.
@@ -16,8 +16,8 @@ pub const SECRETS_DIR: &str = "SECRETS_DIR";
 
 /// What `learner --make-credentials DIR` writes for a cluster, every file mode 0600:
 /// `DIR/credentials.toml` (every login: for one host that runs the learner and its actors),
-/// `DIR/learner.toml` (the learner's login only), `DIR/actors.toml` (every actor's, not the
-/// learner's: a secret shared by actor replicas), `DIR/actors/actor-<id>.toml` (one actor's),
+/// `DIR/learner.toml` (the learner's login only), `DIR/actors/actor-<id>.toml` (one actor's: no
+/// file holds two actors' logins without the learner's, DECISIONS 108),
 /// `DIR/zenoh-users.txt` (the router's dictionary) and, from a router template, `DIR/router.json5`:
 /// the template with `SECRETS_DIR` replaced by `DIR` and the run's access-control list added.
 /// Refuses to overwrite existing logins.
@@ -38,11 +38,7 @@ pub fn make_cluster(
     let dir = std::path::absolute(dir)?;
     let creds = Credentials::generate(run_id, actors);
     let mut written = Vec::new();
-    for (name, part) in [
-        (CREDENTIALS_FILE, creds.clone()),
-        (LEARNER_FILE, creds.only_learner()),
-        (ACTORS_FILE, creds.only_actors(|_| true)),
-    ] {
+    for (name, part) in [(CREDENTIALS_FILE, creds.clone()), (LEARNER_FILE, creds.only_learner())] {
         part.write(&dir.join(name))?;
         written.push(dir.join(name));
     }

@@ -21,9 +21,8 @@ pub fn credentials_in(dir: &Path) -> Option<PathBuf> {
 pub const DICTIONARY_FILE: &str = "zenoh-users.txt";
 /// What `learner --make-credentials` writes for the learner's host: its login only.
 pub const LEARNER_FILE: &str = "learner.toml";
-/// ... and for actor hosts that share one secret (replicas take their ids at start): every actor's
-/// login, not the learner's. `ACTORS_DIR/actor-<id>.toml` holds one actor's.
-pub const ACTORS_FILE: &str = "actors.toml";
+/// ... and for actor `id`'s host: `ACTORS_DIR/actor-<id>.toml`, its login only (also for replicas
+/// that take their ids at start: each gets the file of its id, DECISIONS 108).
 pub const ACTORS_DIR: &str = "actors";
 /// The learner's user name.
 pub const LEARNER_USER: &str = "learner";
@@ -58,7 +57,7 @@ pub struct ActorLogin {
 #[serde(deny_unknown_fields)]
 pub struct Credentials {
     pub run_id: String,
-    /// Absent in the files an actor host gets (`actors.toml`, `actors/actor-<id>.toml`).
+    /// Absent in the file an actor host gets (`actors/actor-<id>.toml`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learner: Option<Login>,
     /// By increasing id; the ids need not be contiguous (one actor's own file has one entry).
@@ -218,8 +217,8 @@ impl Credentials {
         Credentials { run_id: self.run_id.clone(), learner: self.learner.clone(), actors: vec![] }
     }
 
-    /// The same run with only the actors' logins whose ids `keep` accepts (`actors.toml`,
-    /// `actors/actor-<id>.toml`): an actor host never holds the learner's password.
+    /// The same run with only the actors' logins whose ids `keep` accepts (`actors/actor-<id>.toml`
+    /// keeps one): an actor host never holds the learner's password.
     pub fn only_actors(&self, keep: impl Fn(u32) -> bool) -> Credentials {
         Credentials {
             run_id: self.run_id.clone(),

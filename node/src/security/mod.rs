@@ -24,7 +24,7 @@ mod tests;
 pub use acl::acl;
 pub use cluster::{SECRETS_DIR, make_cluster};
 pub use credentials::{
-    ACTORS_DIR, ACTORS_FILE, ActorLogin, CREDENTIALS_FILE, Credentials, DICTIONARY_FILE, LEARNER_FILE,
+    ACTORS_DIR, ActorLogin, CREDENTIALS_FILE, Credentials, DICTIONARY_FILE, LEARNER_FILE,
     LEARNER_USER, Login, actor_user, credentials_in,
 };
 pub use refusals::{Line, REFUSAL_TARGETS, RefusalLayer, classify, refusals};

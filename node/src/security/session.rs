@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde_json::{Value, json};
 
-use super::credentials::{CREDENTIALS_FILE, Credentials, Login};
+use super::credentials::{ACTORS_DIR, CREDENTIALS_FILE, Credentials, Login, actor_user};
 
 /// How a process's Zenoh session is secured.
 #[derive(Clone, Debug)]
@@ -81,11 +81,29 @@ pub fn client(
         path.display(),
         creds.run_id
     );
+    if let Role::Actor(id) = role {
+        only_own_login(&creds, id).with_context(|| format!("the credentials file {}", path.display()))?;
+    }
     let login = match role {
         Role::Learner => creds.learner(),
         Role::Actor(id) => creds.actor(id),
     };
     Ok(Security::Login(login.with_context(|| format!("the credentials file {}", path.display()))?.clone()))
+}
+
+/// An actor refuses a file of several actors' logins without the learner's (DECISIONS 108): such a
+/// file would let its host speak for other actor ids. A file with the learner's login is the one
+/// host that runs the learner and its actors (`credentials.toml`), which holds every login anyway.
+fn only_own_login(creds: &Credentials, id: u32) -> anyhow::Result<()> {
+    let others: Vec<u32> = creds.actors.iter().map(|a| a.id).filter(|&a| a != id).collect();
+    // one login for another id: `Credentials::actor` says which id the file is for
+    anyhow::ensure!(
+        creds.learner.is_some() || creds.actors.len() <= 1,
+        "it holds the logins of other actors too (ids {others:?}), so this host could speak for them: \
+         give actor {id} only its own login, {ACTORS_DIR}/{}.toml from `learner --make-credentials`",
+        actor_user(id)
+    );
+    Ok(())
 }
 
 /// Whether a Zenoh config (a `--zenoh-config` file) logs in or checks logins by itself.

@@ -86,7 +86,7 @@ fn a_cluster_gets_logins_a_dictionary_and_a_router_config_with_the_acl() {
     let out = dir.path().join("secrets");
     let template = Path::new(env!("CARGO_MANIFEST_DIR")).join("../broker-config/router.json5");
     let files = make_cluster(&out, "r", 3, Some(&template)).unwrap();
-    assert_eq!(files.len(), 6, "{files:?}");
+    assert_eq!(files.len(), 5, "{files:?}");
     let router = std::fs::read_to_string(out.join("router.json5")).unwrap();
     let cfg = zenoh::Config::from_json5(&router).unwrap();
     assert_eq!(cfg.get_json("access_control/enabled").unwrap(), "true");
@@ -97,8 +97,14 @@ fn a_cluster_gets_logins_a_dictionary_and_a_router_config_with_the_acl() {
     // each host gets only its own: the learner's file has no actor's login, no actor file the learner's
     let learner = Credentials::load(&out.join(LEARNER_FILE)).unwrap();
     assert_eq!((learner.learner().unwrap(), learner.actors.len()), (creds.learner().unwrap(), 0));
-    let actors = Credentials::load(&out.join(ACTORS_FILE)).unwrap();
-    assert_eq!((&actors.learner, &actors.actors), (&None, &creds.actors));
+    // ... and no file speaks for two actor ids without the learner's login (DECISIONS 108)
+    assert!(!out.join("actors.toml").exists());
+    let shared = out.join("shared.toml");
+    creds.only_actors(|_| true).write(&shared).unwrap();
+    let err = format!("{:#}", client(false, Some(&shared), "r", Role::Actor(1), true).unwrap_err());
+    assert!(err.contains("ids [0, 2]") && err.contains("actors/actor-1.toml"), "{err}");
+    let all = out.join(CREDENTIALS_FILE);
+    assert!(matches!(client(false, Some(&all), "r", Role::Actor(1), true), Ok(Security::Login(_))));
     let one = Credentials::load(&out.join(ACTORS_DIR).join("actor-2.toml")).unwrap();
     assert_eq!(one.actor(2).unwrap(), creds.actor(2).unwrap());
     let err = one.actor(1).unwrap_err().to_string();

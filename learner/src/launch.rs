@@ -9,7 +9,6 @@
 //! previous learner left running (its pid file names it; checked against the executable and the
 //! config path), for actors started by a learner without that guarantee.
 
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -187,20 +186,8 @@ impl Launcher {
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log);
-        let parent = rustix::process::getpid();
-        // SAFETY: between fork and exec the closure makes only system calls (prctl, getppid,
-        // kill: async-signal-safe) and allocates nothing.
-        unsafe {
-            command.pre_exec(move || {
-                // the actor gets SIGTERM when this learner dies, however it dies; if it already
-                // died before this line, the actor goes at once
-                rustix::process::set_parent_process_death_signal(Some(Signal::TERM))?;
-                if rustix::process::getppid() != Some(parent) {
-                    kill_process(rustix::process::getpid(), Signal::TERM)?;
-                }
-                Ok(())
-            });
-        }
+        // the actor gets SIGTERM when this learner dies, however it dies
+        node::shutdown::die_with_parent(&mut command, Signal::TERM);
         let child = command.spawn().with_context(|| format!("starting {}", self.exe.display()))?;
         tracing::info!(actor = id, pid = child.id(), "actor process started");
         let _ = std::fs::write(self.endpoints.join(format!("actor-{id}.pid")), child.id().to_string());

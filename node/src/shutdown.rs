@@ -1,5 +1,6 @@
 //! SIGINT/SIGTERM as a flag the blocking loops poll between steps, so a stop always lands between
-//! two whole steps or updates (and the learner can write its last checkpoint).
+//! two whole steps or updates (and the learner can write its last checkpoint); and children that
+//! die with the process that started them.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,6 +37,26 @@ impl Stop {
                 _ = term.recv() => tracing::info!("SIGTERM: stopping"),
             }
             stop.set();
+        });
+    }
+}
+
+/// Makes the child that `command` starts get `signal` when the thread that starts it dies, however
+/// it dies (`PR_SET_PDEATHSIG`; `kill -9` included); if this process is gone before the child has
+/// set it, the child goes at once. Start the child from a thread that lives as long as the process
+/// (the main thread, or a current-thread runtime's).
+pub fn die_with_parent(command: &mut std::process::Command, signal: rustix::process::Signal) {
+    use std::os::unix::process::CommandExt as _;
+    let parent = rustix::process::getpid();
+    // SAFETY: between fork and exec the closure makes only system calls (prctl, getppid, kill:
+    // async-signal-safe) and allocates nothing.
+    unsafe {
+        command.pre_exec(move || {
+            rustix::process::set_parent_process_death_signal(Some(signal))?;
+            if rustix::process::getppid() != Some(parent) {
+                rustix::process::kill_process(rustix::process::getpid(), signal)?;
+            }
+            Ok(())
         });
     }
 }

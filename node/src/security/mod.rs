@@ -11,7 +11,8 @@
 //!   list, a client that logs in, or the explicit `--insecure`).
 //! * [`RefusalLayer`]: Zenoh logs a failed login and an ACL denial only at debug/trace level; this
 //!   `tracing` layer counts them (`mindbridge_zenoh_refusals_total{kind}`) and logs each one once
-//!   per peer at warn level, whatever `RUST_LOG` says.
+//!   per peer at warn level, whatever `RUST_LOG` says. In a cluster the router enforces, and
+//!   [`ZenohdLog`] counts the same lines in `zenohd`'s log (the `zenohd-metrics` binary).
 
 mod acl;
 mod cluster;
@@ -20,12 +21,14 @@ mod refusals;
 mod session;
 #[cfg(test)]
 mod tests;
+mod zenohd_log;
 
 pub use acl::acl;
 pub use cluster::{SECRETS_DIR, make_cluster};
 pub use credentials::{
-    ACTORS_DIR, ActorLogin, CREDENTIALS_FILE, Credentials, DICTIONARY_FILE, LEARNER_FILE,
-    LEARNER_USER, Login, actor_user, credentials_in,
+    ACTORS_DIR, ActorLogin, CREDENTIALS_FILE, Credentials, DICTIONARY_FILE, LEARNER_FILE, LEARNER_USER,
+    Login, actor_user, credentials_in,
 };
-pub use refusals::{Line, REFUSAL_TARGETS, RefusalLayer, classify, refusals};
+pub use refusals::{Line, REFUSAL_TARGETS, RefusalCounter, RefusalLayer, classify, refusals};
 pub use session::{Role, Security, client, config_has_login, insecure_refusal};
+pub use zenohd_log::{LogLine, ZENOHD_DEFAULT_FILTER, ZenohdLog, child_filter};

@@ -34,6 +34,15 @@ pub const REFUSAL_TARGETS: [(&str, tracing::Level); 2] = [
 /// [`REFUSAL_TARGETS`] as its filter (node::logging does).
 #[derive(Default)]
 pub struct RefusalLayer {
+    counter: RefusalCounter,
+}
+
+/// Counts the refusals in a stream of Zenoh log lines and logs each distinct one once: the
+/// [`RefusalLayer`] of this process, and `zenohd-metrics` over the router's log
+/// ([`super::ZenohdLog`]). The caller keeps, per thread of the logging process, whether the
+/// access control is precomputing (see [`Line::Precomputing`]).
+#[derive(Default)]
+pub struct RefusalCounter {
     seen: Mutex<HashSet<String>>,
 }
 
@@ -107,19 +116,16 @@ thread_local! {
     static PRECOMPUTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
-    fn on_event(&self, event: &tracing::Event<'_>, _ctx: tracing_subscriber::layer::Context<'_, S>) {
-        let target = event.metadata().target();
-        let mut msg = Message::default();
-        event.record(&mut msg);
-        let line = classify(target, &msg.0);
-        let precomputing = PRECOMPUTING.with(|p| {
-            let was = p.get();
-            p.set(line == Line::Precomputing || (was && is_decision(&msg.0)));
-            was
-        });
+impl RefusalCounter {
+    /// One log line of `target` with `message`, from a thread whose precomputing flag is
+    /// `precomputing` (updated here: set by a `caching permissions` line, cleared by the next line
+    /// that is not a decision).
+    pub fn observe(&self, precomputing: &mut bool, target: &str, message: &str) {
+        let line = classify(target, message);
+        let was = *precomputing;
+        *precomputing = line == Line::Precomputing || (was && is_decision(message));
         let Line::Refused(kind, what) = line else { return };
-        if precomputing && kind == "acl" && is_decision(&msg.0) {
+        if was && kind == "acl" && is_decision(message) {
             return;
         }
         refusals().with_label_values(&[kind]).inc();
@@ -130,5 +136,17 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
         if first {
             tracing::warn!(target: "mindbridge::security", kind, "Zenoh refused: {what} (logged once)");
         }
+    }
+}
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
+    fn on_event(&self, event: &tracing::Event<'_>, _ctx: tracing_subscriber::layer::Context<'_, S>) {
+        let mut msg = Message::default();
+        event.record(&mut msg);
+        PRECOMPUTING.with(|p| {
+            let mut flag = p.get();
+            self.counter.observe(&mut flag, event.metadata().target(), &msg.0);
+            p.set(flag);
+        });
     }
 }

@@ -7,7 +7,8 @@
 # The context holds:
 #   bin/learner, bin/actor   release builds made on the host with the host's rustc 1.95 and Cargo.lock
 #                            (no Rust toolchain can be fetched into a container here: DECISIONS 70)
-#   bin/zenohd               zenohd 1.10.2, built from crates.io by scripts/env.sh (mb_setup_zenohd)
+#   bin/zenohd               zenohd 1.10.2, built by scripts/env.sh (mb_setup_zenohd)
+#   bin/zenohd-metrics       runs zenohd and counts what it refuses on /metrics (node's binary, release)
 #   wheel/                   libtorch from the torch==2.13.0 wheel (tch 0.26 needs exactly it): the wheel's
 #                            torch/lib/ and the CUDA runtime libraries that libtorch_cpu.so itself links
 #                            (libcudart, libcupti, from the wheel's nvidia-* dependencies), each file's sha256
@@ -31,14 +32,14 @@ COPY bin/ /opt/mindbridge/bin/
 RUN set -eu; cd /opt/mindbridge/bin; \
     patchelf --remove-needed libtorch.so learner actor; \
     patchelf --set-rpath '$ORIGIN/../lib' learner actor; \
-    LD_LIBRARY_PATH=/wheel/torch/lib:/wheel/nvidia/cu13/lib ldd learner actor zenohd > /tmp/ldd.txt; \
+    LD_LIBRARY_PATH=/wheel/torch/lib:/wheel/nvidia/cu13/lib ldd learner actor zenohd zenohd-metrics > /tmp/ldd.txt; \
     cat /tmp/ldd.txt; \
     if grep 'not found' /tmp/ldd.txt; then echo 'unresolved libraries (above)' >&2; exit 1; fi; \
     mkdir -p ../lib; \
     awk '$3 ~ "^/wheel/" { print $3 }' /tmp/ldd.txt | sort -u | xargs -r cp -t ../lib; \
     ls -l ../lib
 
-# Stage 2, runtime: Debian minbase, the three binaries, their libraries from the wheel, the charts' font.
+# Stage 2, runtime: Debian minbase, the four binaries, their libraries from the wheel, the charts' font.
 FROM ${BASE} AS runtime
 ENV PATH=/opt/mindbridge/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
     OMP_NUM_THREADS=1
@@ -52,8 +53,8 @@ RUN set -eu; \
     useradd --system --uid 10001 --user-group --home-dir /var/lib/mindbridge --shell /usr/sbin/nologin mindbridge; \
     mkdir -p /var/lib/mindbridge/run /run/mindbridge; \
     chown mindbridge:mindbridge /var/lib/mindbridge /var/lib/mindbridge/run; \
-    learner --help >/dev/null; actor --help >/dev/null; zenohd --version
+    learner --help >/dev/null; actor --help >/dev/null; zenohd --version; zenohd-metrics --version
 WORKDIR /var/lib/mindbridge
-EXPOSE 7447 9464 9465
+EXPOSE 7447 9463 9464 9465
 ENTRYPOINT ["/opt/mindbridge/bin/mb-entrypoint"]
 CMD ["help"]

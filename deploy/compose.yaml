@@ -2,23 +2,28 @@
 # access-control list), the learner, N actors, Prometheus and (optionally) Grafana.
 #
 #   deploy/make-image                                   # mindbridge:local and mindbridge-prometheus:bookworm
-#   deploy/make-stack "$MB_STACK" --actors 8            # certificates, logins, router.json5, run.toml
-#   MB_STACK=... docker-compose -f deploy/compose.yaml up -d --scale actor=2
-#   MB_STACK=... docker-compose -f deploy/compose.yaml down -v
+#   deploy/make-stack "$MB_STACK" --actors 8 --replicas 2   # certificates, logins, router.json5, run.toml,
+#                                                           # compose.actors.yaml (services actor-0, actor-1)
+#   MB_STACK=... docker-compose -f deploy/compose.yaml -f "$MB_STACK/compose.actors.yaml" up -d
+#   MB_STACK=... docker-compose -f deploy/compose.yaml -f "$MB_STACK/compose.actors.yaml" down -v
 #
 # For Debian 12's docker-compose 1.29 (this file has no `version:` key: the Compose Specification, which 1.27+
 # reads) and for `docker compose` v2. MB_STACK is the folder deploy/make-stack wrote; nothing secret is in git.
-# Every actor needs its own id (login actor-<id>): the entrypoint derives it from the replica number, so
-# `--scale actor=N` works up to the net.max_actors the stack was made for (deploy/make-stack --actors).
+# The actors are not here: every actor logs in as actor-<id> and may hold no other actor's login, and compose
+# cannot give the replicas of one `--scale`d service different secrets; so deploy/make-stack writes one
+# service per actor id, each with only its own login (actor-<id>.toml), into MB_STACK/compose.actors.yaml
+# (DECISIONS 108). Run it again with more --replicas, up to --actors, to add actors.
 
 x-image: &image ${MB_IMAGE:-mindbridge:local}
 
 services:
   router:
     image: *image
+    # zenohd under zenohd-metrics: the router's refusals on :9463/metrics (DECISIONS 109)
     command: ["run-router"]
     secrets: [router.json5, zenoh-users.txt, ca.pem, router.pem, router-key.pem]
     tmpfs: ["/run/mindbridge"]
+    ports: ["127.0.0.1:${MB_ROUTER_METRICS_PORT-9463}:9463"]
     networks: [mindbridge]
     restart: unless-stopped
 
@@ -35,19 +40,6 @@ services:
     networks: [mindbridge]
     # SIGTERM stops the learner gracefully with a last checkpoint
     stop_grace_period: 30s
-    restart: unless-stopped
-
-  actor:
-    image: *image
-    command: ["run-actor", "--config", "/etc/mindbridge/run.toml", "--num-actors", "${MB_ACTORS:-2}"]
-    depends_on: [router]
-    secrets: [actors.toml, ca.pem, actor.pem, actor-key.pem]
-    tmpfs: ["/run/mindbridge"]
-    volumes:
-      - ${MB_STACK}/run.toml:/etc/mindbridge/run.toml:ro
-    # each replica's metrics on a free loopback port of the host (`docker-compose port --index=I actor 9465`)
-    ports: ["127.0.0.1::9465"]
-    networks: [mindbridge]
     restart: unless-stopped
 
   prometheus:
@@ -79,13 +71,14 @@ services:
 
 secrets:
   learner.toml: {file: "${MB_STACK}/learner.toml"}
-  actors.toml: {file: "${MB_STACK}/actors.toml"}
   zenoh-users.txt: {file: "${MB_STACK}/zenoh-users.txt"}
   router.json5: {file: "${MB_STACK}/router.json5"}
   ca.pem: {file: "${MB_STACK}/ca.pem"}
   router.pem: {file: "${MB_STACK}/router.pem"}
   router-key.pem: {file: "${MB_STACK}/router-key.pem"}
   learner.pem: {file: "${MB_STACK}/learner.pem"}
+  # the actors' certificate and key, shared by the actor services of compose.actors.yaml; each of them has
+  # its own login there (actor-<id>.toml)
   learner-key.pem: {file: "${MB_STACK}/learner-key.pem"}
   actor.pem: {file: "${MB_STACK}/actor.pem"}
   actor-key.pem: {file: "${MB_STACK}/actor-key.pem"}

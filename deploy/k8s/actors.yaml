@@ -1,7 +1,11 @@
-# The actors: a StatefulSet, so that every pod has a stable ordinal (mindbridge-actor-0, -1, ...) that the
-# entrypoint takes as its actor id (MB_ORDINAL_FROM_HOSTNAME) and so its login actor-<id>. Actors are stateless
-# (no volume) and start in parallel. Scale up to the net.max_actors of the Secret's credentials, and keep
-# --num-actors (the Ape-X exploration schedule) equal to replicas.
+# The actors: a StatefulSet, so that every pod has a stable ordinal (mindbridge-actor-0, -1, ...), which is its
+# actor id (the pod's label apps.kubernetes.io/pod-index, Kubernetes 1.28+) and so its login actor-<id>. Actors
+# are stateless (no volume) and start in parallel. Scale up to the net.max_actors of the Secret's credentials,
+# and keep --num-actors (the Ape-X exploration schedule) equal to replicas.
+#
+# One login per pod (DECISIONS 108): the Secret mindbridge-actor-logins holds one key per actor id
+# (actor-0.toml, actor-1.toml, ...), and each pod mounts only the key of its own ordinal (subPathExpr), so no
+# actor container holds another actor's password (the node's kubelet holds the Secret for the pod).
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:
@@ -27,6 +31,8 @@ spec:
         prometheus.io/port: "9465"
         prometheus.io/path: /metrics
     spec:
+      # the pods need nothing of the API server; without a token they cannot ask it for the Secret either
+      automountServiceAccountToken: false
       securityContext:
         runAsUser: 10001
         runAsGroup: 10001
@@ -39,7 +45,11 @@ spec:
           args: ["run-actor", "--config", "/etc/mindbridge/run.toml", "--num-actors", "2"]
           env:
             - {name: MB_ROUTER_HOST, value: mindbridge-router}
-            - {name: MB_ORDINAL_FROM_HOSTNAME, value: "1"}
+            - name: MB_ACTOR_ID
+              valueFrom:
+                fieldRef: {fieldPath: "metadata.labels['apps.kubernetes.io/pod-index']"}
+            # the entrypoint copies this file, the pod's own login, as actor-<id>.toml
+            - {name: MB_ACTOR_LOGIN, value: /run/login/actor.toml}
           ports:
             - name: metrics
               containerPort: 9465
@@ -58,6 +68,8 @@ spec:
             limits: {memory: 2Gi}
           volumeMounts:
             - {name: secrets, mountPath: /run/secrets, readOnly: true}
+            # of the logins, only the key of this pod's ordinal
+            - {name: logins, mountPath: /run/login/actor.toml, subPathExpr: "actor-$(MB_ACTOR_ID).toml", readOnly: true}
             - {name: private, mountPath: /run/mindbridge}
             - {name: config, mountPath: /etc/mindbridge, readOnly: true}
             - {name: tmp, mountPath: /tmp}
@@ -67,10 +79,13 @@ spec:
             secretName: mindbridge-secrets
             defaultMode: 0440
             items:
-              - {key: actors.toml, path: actors.toml}
               - {key: ca.pem, path: ca.pem}
               - {key: actor.pem, path: actor.pem}
               - {key: actor-key.pem, path: actor-key.pem}
+        - name: logins
+          secret:
+            secretName: mindbridge-actor-logins
+            defaultMode: 0440
         - name: private
           emptyDir:
             medium: Memory

@@ -1,6 +1,7 @@
 # The Zenoh router (zenohd 1.10.2 in the mindbridge image): TLS on 7447, the run's logins and access-control
 # list (router.json5 from the Secret). Learner and actors reach it as mindbridge-router:7447, the name its
-# certificate must carry.
+# certificate must carry. zenohd runs under zenohd-metrics in the same container, which counts what it refuses
+# in mindbridge_zenoh_refusals_total{kind} on :9463/metrics (DECISIONS 109).
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -19,7 +20,12 @@ spec:
       labels:
         app.kubernetes.io/name: mindbridge
         app.kubernetes.io/component: router
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9463"
+        prometheus.io/path: /metrics
     spec:
+      automountServiceAccountToken: false
       securityContext:
         runAsUser: 10001
         runAsGroup: 10001
@@ -33,6 +39,8 @@ spec:
           ports:
             - name: zenoh-tls
               containerPort: 7447
+            - name: metrics
+              containerPort: 9463
           readinessProbe:
             tcpSocket:
               port: zenoh-tls

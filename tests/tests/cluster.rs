@@ -3,10 +3,12 @@
 //! `learner` and `actor` processes as its clients.
 //!
 //! * `secured_cluster_on_loopback`: everything on one loopback interface.
+//! * `one_login_speaks_for_one_actor_through_zenohd`: actor 1's login cannot put or hold a token
+//!   on actor 2's keys, and the router counts what it denies on its `/metrics`.
 //! * `three_hosts_in_network_namespaces_survive_faults`: a router host, a learner host, two actor
 //!   hosts and a rogue host, each a network namespace on one veth bridge (root only, as in CI);
-//!   a cut link, a killed router, a `kill -9`ed learner and three kinds of rogue client. It says on
-//!   stderr what it cut and what recovered.
+//!   a cut link, a killed router, a `kill -9`ed learner and three kinds of rogue client, whose
+//!   refusals the router's counter shows. It says on stderr what it cut and what recovered.
 //!
 //! Every test is bounded in time and removes what it made (processes, namespaces).
 
@@ -94,6 +96,120 @@ fn secured_cluster_on_loopback() {
     assert!(router.alive(), "zenohd died:\n{}", router.output());
     assert!(l.terminate(Duration::from_secs(30)).is_some_and(|s| s.success()), "{}", tail(&l.output(), 30));
     assert!(router.terminate(Duration::from_secs(10)).is_some());
+}
+
+// ---------------------------------------------------------------------------------------------
+// One identity per actor, enforced by the router
+
+/// The router as deployments run it: `zenohd -c ROUTER` under `zenohd-metrics`, which serves the
+/// router's refusal counts on `metrics` (DECISIONS 109).
+fn router_args(router: &Path, metrics: &str) -> Vec<String> {
+    ["--metrics-addr", metrics, "--", zenohd().to_str().unwrap(), "-c", router.to_str().unwrap()]
+        .map(String::from)
+        .to_vec()
+}
+
+/// Waits until the router's `mindbridge_zenoh_refusals_total{kind}`, as `read(kind)` scrapes it,
+/// is `more` above `from`; returns it.
+fn refusals_rise(kind: &str, from: f64, more: f64, read: impl Fn(&str) -> Option<f64>, router: &Proc) -> f64 {
+    let what = format!("the router's {kind} refusals");
+    wait_value(&what, from + more, Duration::from_secs(10), || read(kind), &[router])
+}
+
+/// A Zenoh session of this test: a client of the router through `config` (a filled
+/// broker-config client file), logged in as `user` with `password`.
+fn session(config: &Path, user: &str, password: &str) -> zenoh::Result<zenoh::Session> {
+    use zenoh::Wait;
+    let mut cfg = zenoh::Config::from_file(config)?;
+    cfg.insert_json5("transport/auth/usrpwd/user", &serde_json::json!(user).to_string())?;
+    cfg.insert_json5("transport/auth/usrpwd/password", &serde_json::json!(password).to_string())?;
+    cfg.insert_json5("connect/timeout_ms", "10000")?;
+    zenoh::open(cfg).wait()
+}
+
+/// The keys of what `sub` received within `wait`.
+fn received(sub: &zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>, wait: Duration) -> Vec<String> {
+    let t0 = Instant::now();
+    let mut keys = Vec::new();
+    while let Ok(Some(s)) = sub.recv_timeout(wait.saturating_sub(t0.elapsed())) {
+        keys.push(s.key_expr().to_string());
+    }
+    keys
+}
+
+#[test]
+fn one_login_speaks_for_one_actor_through_zenohd() {
+    use zenoh::Wait;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("identity");
+    let (port, metrics) = (free_port(), format!("127.0.0.1:{}", free_port()));
+    let run = "systest-identity";
+    let c = secure_cluster(&dir, run, "127.0.0.1", port, true);
+    for id in 0..2 {
+        assert_eq!(logins(&c.actor_credentials(id)).len(), 1, "actor {id}'s file holds others' logins");
+    }
+    assert!(!c.secrets.join("actors.toml").exists(), "a file of every actor's login is still made");
+    let mut router =
+        Proc::spawn(&bin("zenohd-metrics"), &router_args(&c.router, &metrics), &dir.join("zenohd.log"));
+    let up = wait_for(Duration::from_secs(20), || std::net::TcpStream::connect(("127.0.0.1", port)).ok());
+    assert!(up.is_some(), "zenohd did not listen:\n{}", router.output());
+    let refusals =
+        |kind: &str| scrape(&metrics, "mindbridge_zenoh_refusals_total", &format!("kind=\"{kind}\""));
+    let (acl0, auth0) = (refusals("acl").expect("the router's counter"), refusals("auth").unwrap());
+    let password = |creds: &Path, user: &str| login_args(creds, user).pop().unwrap();
+
+    let keys = proto::Keys::new(run).unwrap();
+    let learner = session(&c.learner, "learner", &password(&c.learner_credentials, "learner")).unwrap();
+    let experience = learner.declare_subscriber(keys.experience_all()).wait().unwrap();
+    let stats = learner.declare_subscriber(keys.stats_all()).wait().unwrap();
+    let tokens = learner.liveliness().declare_subscriber(keys.actors_all()).wait().unwrap();
+    let actor1 = session(&c.actor, "actor-1", &password(&c.actor_credentials(1), "actor-1")).unwrap();
+
+    // actor-1 speaks as actor 2 and then as itself, until its own batch arrives (the learner's
+    // subscription takes a moment to reach it); one session keeps its order, so actor 2's would
+    // have arrived first
+    let mut got = Vec::new();
+    let own = wait_for(Duration::from_secs(20), || {
+        actor1.put(keys.experience(2), "as actor 2").wait().unwrap();
+        actor1.put(keys.stats(2), "as actor 2").wait().unwrap();
+        actor1.put(keys.experience(1), "as actor 1").wait().unwrap();
+        actor1.put(keys.stats(1), "as actor 1").wait().unwrap();
+        got.extend(received(&experience, Duration::from_millis(300)));
+        got.contains(&keys.experience(1)).then_some(())
+    });
+    assert!(own.is_some(), "actor-1's own experience never reached the learner:\n{}", router.output());
+    let got_stats = received(&stats, Duration::from_millis(500));
+    got.extend(received(&experience, Duration::from_millis(500)));
+    assert!(got.iter().all(|k| *k == keys.experience(1)), "actor-1 spoke for another actor: {got:?}");
+    assert!(got_stats.contains(&keys.stats(1)), "{got_stats:?}");
+    assert!(got_stats.iter().all(|k| *k == keys.stats(1)), "actor-1 spoke for another actor: {got_stats:?}");
+    say(&format!(
+        "actor-1's login: {} puts on experience/1 and stats/1 reached the learner's subscriber, none on experience/2 or stats/2",
+        got.len() + got_stats.len()
+    ));
+
+    // ... nor may it hold actor 2's liveliness token, while its own is seen
+    let _as2 = actor1.liveliness().declare_token(keys.actor_token(2)).wait().unwrap();
+    let _as1 = actor1.liveliness().declare_token(keys.actor_token(1)).wait().unwrap();
+    let mut seen = Vec::new();
+    let own = wait_for(Duration::from_secs(10), || {
+        seen.extend(received(&tokens, Duration::from_millis(300)));
+        seen.contains(&keys.actor_token(1)).then_some(())
+    });
+    assert!(own.is_some(), "actor-1's own token was never seen: {seen:?}");
+    seen.extend(received(&tokens, Duration::from_millis(500)));
+    assert!(!seen.contains(&keys.actor_token(2)), "actor-1 held actor 2's token: {seen:?}");
+
+    // the router counted what it denied, and a wrong password
+    let acl = refusals_rise("acl", acl0, 1.0, refusals, &router);
+    assert!(session(&c.actor, "actor-1", "not-the-password").is_err(), "a wrong password got in");
+    let auth = refusals_rise("auth", auth0, 1.0, refusals, &router);
+    say(&format!("the router counted {} acl and {} auth refusals on its /metrics", acl - acl0, auth - auth0));
+    drop((actor1, learner));
+    assert!(router.alive(), "zenohd died:\n{}", router.output());
+    // zenohd has no handler for SIGTERM: it dies of it, and zenohd-metrics exits 128 + 15 after it
+    let status = router.terminate(Duration::from_secs(10)).expect("zenohd-metrics stops on SIGTERM");
+    assert_eq!(status.code(), Some(143), "{}", router.output());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -189,6 +305,7 @@ impl Drop for Net {
 
 const LEARNER_PORT: u16 = 9464;
 const ACTOR_PORT: u16 = 9465;
+const ROUTER_PORT: u16 = 9463;
 
 /// What python/rogue_zenoh.py (eclipse-zenoh) managed from the rogue host.
 fn rogue(net: &Net, router: &str, run: &str, extra: &[String]) -> serde_json::Value {
@@ -264,9 +381,11 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         assert_eq!(logins(&c.actor_credentials(id)).len(), 1, "actor host {id} holds others' logins");
     }
     say("secrets: the learner host gets learner.toml, each actor host only its own actors/actor-<id>.toml");
-    say("router: zenohd with TLS, mutual TLS, user/password logins and the run's access-control list");
-    let router_args = vec!["-c".to_string(), c.router.display().to_string()];
-    let mut router = net.spawn("router", &zenohd(), &router_args, &dir.join("zenohd.log"));
+    say(
+        "router: zenohd with TLS, mutual TLS, user/password logins and the run's access-control list, under zenohd-metrics",
+    );
+    let router_args = router_args(&c.router, &format!("127.0.0.1:{ROUTER_PORT}"));
+    let mut router = net.spawn("router", &bin("zenohd-metrics"), &router_args, &dir.join("zenohd.log"));
     let listening = || {
         let out = net.output("router", Path::new("ss"), &["-Hltn".into(), "sport = :7447".into()]);
         (!out.stdout.is_empty()).then_some(())
@@ -382,7 +501,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     router.kill9();
     say("fault 2: killed zenohd (SIGKILL); restarting it in 3 s");
     std::thread::sleep(Duration::from_secs(3));
-    router = net.spawn("router", &zenohd(), &router_args, &dir.join("zenohd-2.log"));
+    router = net.spawn("router", &bin("zenohd-metrics"), &router_args, &dir.join("zenohd-2.log"));
     wait_value(
         "actors alive after the router restart",
         2.0,
@@ -438,7 +557,11 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         "  recovered: the learner resumed from its checkpoint; weight versions continue upward ({v_before} → {v_dead} at the kill → {v_after})"
     ));
 
-    // 4. rogue clients from the rogue host
+    // 4. rogue clients from the rogue host; the router counts what it refuses (DECISIONS 109)
+    let rm = |kind: &str| {
+        net.scrape("router", ROUTER_PORT, "mindbridge_zenoh_refusals_total", &format!("kind=\"{kind}\""))
+    };
+    let (auth0, acl0) = (rm("auth").expect("the router's refusal counter"), rm("acl").unwrap());
     let weights = dir.join("weights.bin");
     let with_learner =
         [login_args(&c.learner_credentials, "learner"), tls_args(&c.certs, "learner")].concat();
@@ -456,7 +579,11 @@ fn three_hosts_in_network_namespaces_survive_faults() {
 
     let r = rogue(&net, &router_ip, run, &[tls_args(&c.certs, "actor"), attack.clone()].concat());
     assert_eq!(r["connected"], false, "no login: {r}");
-    say(&format!("rogue 1, the actors' certificate but no login: refused ({})", r["error"]));
+    let auth = refusals_rise("auth", auth0, 1.0, rm, &router);
+    say(&format!(
+        "rogue 1, the actors' certificate but no login: refused ({}); the router's mindbridge_zenoh_refusals_total{{kind=\"auth\"}} {auth0} → {auth}",
+        r["error"]
+    ));
 
     let r = rogue(
         &net,
@@ -471,8 +598,9 @@ fn three_hosts_in_network_namespaces_survive_faults() {
     let v = am(0, "mindbridge_weights_version", dqn).unwrap();
     assert!(v < 1000.0, "the tampered weights reached actor0: version {v}");
     assert!(actors.iter_mut().all(|a| a.alive()), "an actor obeyed a rogue stop");
+    let acl = refusals_rise("acl", acl0, 1.0, rm, &router);
     say(&format!(
-        "rogue 2, actor-1's login: in, but read 0 experience and 0 stats; its tampered weights (version +1000) and its stop reached nobody (actor0 at version {v})"
+        "rogue 2, actor-1's login: in, but read 0 experience and 0 stats; its tampered weights (version +1000) and its stop reached nobody (actor0 at version {v}); the router's kind=\"acl\" {acl0} → {acl}"
     ));
 
     let other = dir.join("other-ca");

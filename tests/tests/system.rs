@@ -114,11 +114,13 @@ fn prometheus_scrapes(dir: &Path, learner: &str, actors: &[&str]) {
     };
     let value = |r: &serde_json::Value| r["value"][1].as_str().and_then(|x| x.parse::<f64>().ok());
     let want = 1 + actors.len();
+    const UP_BUT_ROUTER: &str = "up%7Bjob%21%3D%22mindbridge-router%22%7D"; // up{job!="mindbridge-router"}
     let up = wait_for(Duration::from_secs(60), || {
-        query("up").filter(|r| r.len() == want && r.iter().all(|x| value(x) == Some(1.0)))
+        // the shipped file's router job (zenohd-metrics) has no router in this run: `up` of the others
+        query(UP_BUT_ROUTER).filter(|r| r.len() == want && r.iter().all(|x| value(x) == Some(1.0)))
     });
     let Some(up) = up else {
-        let last = query("up");
+        let last = query(UP_BUT_ROUTER);
         let log = std::fs::read_to_string(dir.join("prometheus.log")).unwrap_or_default();
         prom.terminate(Duration::from_secs(10));
         panic!("Prometheus never saw all {want} targets up (last: {last:?}); its log:\n{}", tail(&log, 20));

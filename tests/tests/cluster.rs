@@ -445,6 +445,7 @@ fn three_hosts_in_network_namespaces_survive_faults() {
 
     // 1. actor1's cable cut for 30 s
     let lost_before = lm("mindbridge_batches_lost_total", "").unwrap();
+    let dropped_before = lm("mindbridge_batches_dropped_total", "").unwrap();
     let steps_before = am(1, "mindbridge_env_steps_total", "").unwrap();
     net.cut("actor1");
     let cut_at = Instant::now();
@@ -483,16 +484,29 @@ fn three_hosts_in_network_namespaces_survive_faults() {
         || am(1, "mindbridge_weights_version", dqn),
         &[&actors[1]],
     );
-    let lost = wait_value(
-        "batches lost",
-        lost_before + 1.0,
-        STARTUP,
-        || lm("mindbridge_batches_lost_total", ""),
-        &[&learner],
+    // acknowledged delivery: what the cut kept from the learner comes again from actor1's outbox,
+    // until the learner misses nothing and actor1 holds no more than what is on its way
+    let settled = wait_for(STARTUP, || {
+        let (missing, held) =
+            (lm("mindbridge_batches_missing", "")?, am(1, "mindbridge_outbox", "unit=\"batches\"")?);
+        (missing == 0.0 && held <= 4.0).then_some(held)
+    });
+    assert!(
+        settled.is_some(),
+        "the learner still misses {:?} batches and actor1 holds {:?} unacknowledged\n{}",
+        lm("mindbridge_batches_missing", ""),
+        am(1, "mindbridge_outbox", "unit=\"batches\""),
+        tail(&actors[1].output(), 25)
     );
+    let (lost, dropped) = (
+        lm("mindbridge_batches_lost_total", "").unwrap(),
+        lm("mindbridge_batches_dropped_total", "").unwrap(),
+    );
+    assert_eq!((lost, dropped), (lost_before, dropped_before), "the cut cost experience");
     say(&format!(
-        "  recovered: actor1 rejoined by itself, has the learner's DQN version {version}, and the learner counted {} lost batches by sequence gap",
-        lost - lost_before
+        "  recovered: actor1 rejoined by itself, has the learner's DQN version {version}, and re-sent {} batches: \
+         none lost or dropped, none missing",
+        am(1, "mindbridge_batches_resent_total", "").unwrap_or(0.0)
     ));
 
     // 2. the router killed and restarted

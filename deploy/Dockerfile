@@ -48,11 +48,12 @@ COPY --from=bundle /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf /usr/share/fo
 COPY broker-config/ /opt/mindbridge/broker-config/
 COPY entrypoint /opt/mindbridge/bin/mb-entrypoint
 # The processes run as mindbridge (uid 10001); the entrypoint starts as root only to copy the secrets
-# into a private tmpfs. /var/lib/mindbridge holds the learner's run directory (a volume in compose/k8s).
+# into a private tmpfs. /var/lib/mindbridge holds the learner's run directory (a volume in compose/k8s) and an
+# actor's sequence ledger and outbox (actor/, a volume per actor: what it sent unacknowledged survives a restart).
 RUN set -eu; \
     useradd --system --uid 10001 --user-group --home-dir /var/lib/mindbridge --shell /usr/sbin/nologin mindbridge; \
-    mkdir -p /var/lib/mindbridge/run /run/mindbridge; \
-    chown mindbridge:mindbridge /var/lib/mindbridge /var/lib/mindbridge/run; \
+    mkdir -p /var/lib/mindbridge/run /var/lib/mindbridge/actor /run/mindbridge; \
+    chown mindbridge:mindbridge /var/lib/mindbridge /var/lib/mindbridge/run /var/lib/mindbridge/actor; \
     learner --help >/dev/null; actor --help >/dev/null; zenohd --version; zenohd-metrics --version
 WORKDIR /var/lib/mindbridge
 EXPOSE 7447 9463 9464 9465

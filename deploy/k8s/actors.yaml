@@ -1,6 +1,8 @@
 # The actors: a StatefulSet, so that every pod has a stable ordinal (mindbridge-actor-0, -1, ...), which is its
-# actor id (the pod's label apps.kubernetes.io/pod-index, Kubernetes 1.28+) and so its login actor-<id>. Actors
-# are stateless (no volume) and start in parallel. Scale up to the net.max_actors of the Secret's credentials,
+# actor id (the pod's label apps.kubernetes.io/pod-index, Kubernetes 1.28+) and so its login actor-<id>. Each
+# pod keeps its sequence ledger and its outbox of unacknowledged batches on a volume of its own (the claim
+# state-mindbridge-actor-<ordinal>, 1 GiB: actor.outbox_mib is 256), so what it sent and the learner has not
+# acknowledged survives a restart or a move of the pod. Actors start in parallel. Scale up to the net.max_actors of the Secret's credentials,
 # and keep --num-actors (the Ape-X exploration schedule) equal to replicas.
 #
 # One login per pod (DECISIONS 108): the Secret mindbridge-actor-logins holds one key per actor id
@@ -73,6 +75,7 @@ spec:
             - {name: private, mountPath: /run/mindbridge}
             - {name: config, mountPath: /etc/mindbridge, readOnly: true}
             - {name: tmp, mountPath: /tmp}
+            - {name: state, mountPath: /var/lib/mindbridge/actor}
       volumes:
         - name: secrets
           secret:
@@ -95,6 +98,16 @@ spec:
             name: mindbridge-run
         - name: tmp
           emptyDir: {}
+  volumeClaimTemplates:
+    - metadata:
+        name: state
+        labels:
+          app.kubernetes.io/name: mindbridge
+          app.kubernetes.io/component: actor
+      spec:
+        accessModes: ["ReadWriteOnce"]
+        resources:
+          requests: {storage: 1Gi}
 ---
 # The actors' governing Service (headless): one DNS record per pod.
 apiVersion: v1

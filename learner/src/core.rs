@@ -291,28 +291,29 @@ impl Learner {
         let mut past_mark = false;
         let limits = proto::Limits::default();
         let segment = (self.cfg.learner.replay_log_segment_mib as u64) << 20;
-        let (log, loaded) = ReplayLog::open(&run_dir.join(replay_log::DIR), segment, |index, bytes| {
-            let Ok(batch) = proto::parse_experience(bytes, &limits) else {
-                load.corrupt += 1;
-                return Ok(self.replay.written());
-            };
-            if self.check(&batch, Some(batch.actor_id)).is_err() {
-                load.corrupt += 1;
-            } else if index < mark {
-                self.replay.insert_batch(&batch);
-            } else {
-                if !past_mark {
-                    // the checkpoint's clock already counts the refill
-                    self.replay.inserted = self.counters.inserted;
-                    past_mark = true;
+        let (log, loaded) =
+            ReplayLog::open(&run_dir.join(replay_log::DIR), segment, mark, |index, bytes| {
+                let Ok(batch) = proto::parse_experience(bytes, &limits) else {
+                    load.corrupt += 1;
+                    return Ok(self.replay.written());
+                };
+                if self.check(&batch, Some(batch.actor_id)).is_err() {
+                    load.corrupt += 1;
+                } else if index < mark {
+                    self.replay.insert_batch(&batch);
+                } else {
+                    if !past_mark {
+                        // the checkpoint's clock already counts the refill
+                        self.replay.inserted = self.counters.inserted;
+                        past_mark = true;
+                    }
+                    if !self.counters.sequences.get(&batch.actor_id).is_some_and(|s| s.holds(batch.seq)) {
+                        self.take_in(&batch);
+                        load.after_checkpoint += 1;
+                    }
                 }
-                if !self.counters.sequences.get(&batch.actor_id).is_some_and(|s| s.holds(batch.seq)) {
-                    self.take_in(&batch);
-                    load.after_checkpoint += 1;
-                }
-            }
-            Ok(self.replay.written())
-        })?;
+                Ok(self.replay.written())
+            })?;
         if !past_mark {
             self.replay.inserted = self.counters.inserted;
         }

@@ -71,10 +71,13 @@ pub struct ReplayLog {
 impl ReplayLog {
     /// Opens the log in `dir` (created if missing) and hands every intact record to `record`
     /// (its index and payload), oldest first; `record` returns the replay's rows written after
-    /// taking it in. New records go to a new segment.
+    /// taking it in. New records go to a new segment, numbered from after the last record read
+    /// and from `first_new` at least (the checkpoint's mark: a log deleted or cut short must not
+    /// number new records below it, where a resume would take them for counted ones).
     pub fn open(
         dir: &Path,
         segment_bytes: u64,
+        first_new: u64,
         mut record: impl FnMut(u64, &[u8]) -> anyhow::Result<u64>,
     ) -> anyhow::Result<(ReplayLog, Loaded)> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -123,6 +126,7 @@ impl ReplayLog {
             }
             segments.push_back(Segment { path, end, bytes: at as u64, rows_end });
         }
+        let next = next.max(first_new);
         Ok((ReplayLog { dir: dir.to_path_buf(), segment_bytes, segments, file: None, next }, loaded))
     }
 
@@ -247,7 +251,7 @@ mod tests {
 
     fn read_all(dir: &Path, seg: u64) -> (ReplayLog, Vec<(u64, Vec<u8>)>, Loaded) {
         let mut got = Vec::new();
-        let (log, loaded) = ReplayLog::open(dir, seg, |i, p| {
+        let (log, loaded) = ReplayLog::open(dir, seg, 0, |i, p| {
             got.push((i, p.to_vec()));
             Ok(i * 10)
         })
@@ -261,7 +265,7 @@ mod tests {
         let (mut log, got, _) = read_all(&dir, 100);
         assert!(got.is_empty());
         for k in 0..7u64 {
-            assert_eq!(log.append(&vec![k as u8; 40]).unwrap(), k);
+            assert_eq!(log.append(&[k as u8; 40]).unwrap(), k);
             log.inserted(k * 10);
         }
         // 60 bytes a record, a new segment from 100 bytes: two records a segment
@@ -275,6 +279,11 @@ mod tests {
         // a restarted writer continues the indices in a new segment
         assert_eq!(log.append(b"eight").unwrap(), 7);
         assert_eq!(log.segments.len(), 5);
+        // a log deleted behind a checkpoint's mark numbers its new records from the mark
+        drop(log);
+        std::fs::remove_dir_all(&dir).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 100, 42, |_, _| Ok(0)).unwrap();
+        assert_eq!(log.append(b"new").unwrap(), 42);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -414,8 +414,10 @@ struct Training {
     warned: BTreeSet<(proto::RejectReason, u32)>,
     last_progress: Instant,
     steps_at_progress: u64,
+    /// When the acknowledgements last went out.
     last_ack: Instant,
-    /// The process's start, and its DQN updates then: for the first-update status line.
+    /// The process's start, and its DQN updates then (None once its first update is logged): for
+    /// the `first_update` status line.
     started: Instant,
     first_update: Option<u64>,
 }

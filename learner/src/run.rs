@@ -154,7 +154,7 @@ pub fn run(cfg: RunConfig, opts: LearnerOptions) -> anyhow::Result<()> {
     let reason = train.run(&mut learner, &mut records, &wires, launcher.as_mut(), &stop)?;
     tracing::info!(reason, "learner stopping");
     // the local actors stop first and their last batches are taken in, so that the final
-    // checkpoint counts everything they sent (sent − received = lost, exactly)
+    // checkpoint counts everything they sent (sent = received + dropped + lost + missing, exactly)
     if let Some(launcher) = launcher.take() {
         wires.drain_stopping(launcher, &mut learner);
     }

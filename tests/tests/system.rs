@@ -458,7 +458,7 @@ fn killed_actors_restart_and_a_killed_learner_resumes() {
         &l2.proc,
     );
 
-    // a clean stop leaves no actor behind, and sent − received = lost, exactly
+    // a clean stop leaves no actor behind, and every batch sent arrived once
     let status = l2.proc.terminate(Duration::from_secs(30)).expect("restarted learner did not stop");
     assert!(status.success());
     assert!(actor_processes(&dir).is_empty(), "actors left after a clean stop: {:?}", actor_processes(&dir));

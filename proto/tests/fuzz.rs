@@ -116,7 +116,7 @@ impl Fuzz {
         Fuzz { rng: ChaCha8Rng::seed_from_u64(seed), limits: Limits::default(), cases: 0, accepted: 0 }
     }
 
-    /// One case: the input through all four decoders (a message of one type sent where another is
+    /// One case: the input through all five decoders (a message of one type sent where another is
     /// expected is an input too).
     /// Runs every decoder on `input`; returns which message type accepted it (0 experience,
     /// 1 weights, 2 report, 3 control), if any.
@@ -430,13 +430,13 @@ fn a_declared_trillion_element_vector_fails_fast() {
 }
 
 /// Every input of the coverage-guided campaigns' kept corpus (`fuzz/corpus/<target>/`, made by
-/// `scripts/fuzz`) through all four decoders, under the same checks: the regression suite of what
+/// `scripts/fuzz`) through all five decoders, under the same checks: the regression suite of what
 /// libFuzzer found interesting. Fails if the corpus is missing, so it cannot pass by reading nothing.
 #[test]
 fn the_kept_fuzz_corpus_replays() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus");
     let mut f = Fuzz::new(15);
-    for target in ["experience", "weights", "report", "control"] {
+    for target in ["experience", "weights", "report", "control", "ack"] {
         let dir = root.join(target);
         let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
         let (mut n, mut accepted) = (0, 0);

@@ -36,6 +36,8 @@ fn main() -> std::io::Result<()> {
         ..models::weights::WeightsMeta::new("dqn", vs, &t.arch)
     };
     seeds.push(("weights_file", models::weights::to_bytes(vs, &meta).expect("exporting")));
+    seeds.push(("ack", encode(&sample::ack(7))));
+    seeds.push(("ack", encode(&sample::ack(8))));
     for (i, (target, bytes)) in seeds.iter().enumerate() {
         let d = dir.join(target);
         std::fs::create_dir_all(&d)?;

@@ -209,14 +209,18 @@ impl Learner {
     /// Notes a new batch's sequence number and inserts its tuples; returns how many.
     fn take_in(&mut self, batch: &ExperienceView<'_>) -> usize {
         let seq = self.counters.sequences.entry(batch.actor_id).or_default();
-        if let Arrival::New { lost } = seq.arrive(batch.seq)
+        let missing_before = seq.missing() as i64;
+        let arrival = seq.arrive(batch.seq);
+        // only this actor's gaps changed: the gauge moves by them (a sum over every actor per
+        // batch would be the same number, computed on the hot path)
+        self.metrics.missing.add(seq.missing() as i64 - missing_before);
+        if let Arrival::New { lost } = arrival
             && lost > 0
         {
             tracing::warn!(actor = batch.actor_id, lost, "a gap never filled: given up as lost");
             self.counters.batches_lost += lost;
             self.metrics.lost.inc_by(lost);
         }
-        self.metrics.missing.set(self.counters.missing() as i64);
         if batch.behaviour[ModelId::Dqn] > 0 {
             self.metrics
                 .policy_lag

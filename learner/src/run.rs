@@ -342,13 +342,7 @@ impl Wires {
     /// Tells every actor the learner knows how far it holds the actor's batches durably.
     fn acknowledge(&self, learner: &Learner) {
         for (actor, next) in learner.acknowledgements() {
-            let ack = proto::Ack {
-                schema: proto::SCHEMA_VERSION,
-                run_id: self.run_id.clone(),
-                actor_id: actor,
-                learner: self.boot,
-                next,
-            };
+            let ack = proto::Ack::new(&self.run_id, actor, self.boot, next);
             if let Err(e) = self.session.put(self.keys.ack(actor), proto::encode(&ack)).wait() {
                 tracing::debug!(actor, "acknowledging: {e}");
             }

@@ -313,6 +313,14 @@ pub struct Ack {
     pub next: u64,
 }
 
+impl Ack {
+    /// `learner`'s acknowledgement of actor `actor_id`'s batches below `next`, for run `run_id`
+    /// at this schema version.
+    pub fn new(run_id: &str, actor_id: u32, learner: u64, next: u64) -> Ack {
+        Ack { schema: crate::SCHEMA_VERSION, run_id: run_id.to_owned(), actor_id, learner, next }
+    }
+}
+
 /// What a [`Control`] message asks of its targets. A user sends the first three
 /// (`learner --send-ctl stop|pause|resume`); the rate limiter's two are the learner's own.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, SchemaWrite, SchemaRead, clap::ValueEnum)]

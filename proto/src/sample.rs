@@ -200,13 +200,7 @@ pub fn stats(finished: usize, seed: u64) -> ActorReport {
 /// An acknowledgement.
 pub fn ack(seed: u64) -> Ack {
     let mut rng = Mix(seed);
-    Ack {
-        schema: SCHEMA_VERSION,
-        run_id: RUN.to_owned(),
-        actor_id: ACTOR,
-        learner: rng.next(),
-        next: rng.below(1 << 30),
-    }
+    Ack::new(RUN, ACTOR, rng.next(), rng.below(1 << 30))
 }
 
 /// A control message.

@@ -440,6 +440,23 @@ fn fill(replay: &mut Replay, batch: &ExperienceBatch) {
     }
 }
 
+/// The next batch of the sequence, untimed, to every learner of `learners`.
+fn feed_both(
+    batches: &mut [ExperienceBatch],
+    seq: &mut u64,
+    buf: &mut Vec<u8>,
+    learners: [&mut Learner; 2],
+) -> anyhow::Result<()> {
+    let b = &mut batches[*seq as usize % DISTINCT_BATCHES];
+    b.seq = *seq;
+    *seq += 1;
+    proto::encode_into(b, buf);
+    for l in learners {
+        l.accept(buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected untimed: {why}"))?;
+    }
+    Ok(())
+}
+
 /// Times each stage for about `secs` on `batches`, one message at a time.
 fn codec_cost(
     learner: &mut Learner,
@@ -459,13 +476,7 @@ fn codec_cost(
     logged.open_replay_log(scratch.path())?;
     let mut buf = Vec::new();
     while logged.replay.inserted < 2 * logged.replay.capacity() as u64 {
-        let b = &mut batches[*seq as usize % DISTINCT_BATCHES];
-        b.seq = *seq;
-        *seq += 1;
-        proto::encode_into(b, &mut buf);
-        for l in [&mut *learner, &mut logged] {
-            l.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected while filling: {why}"))?;
-        }
+        feed_both(&mut batches, seq, &mut buf, [&mut *learner, &mut logged])?;
     }
     let (mut sum, mut n) = (Costs::default(), 0u32);
     let time = |acc: &mut f64, t: Instant| *acc += t.elapsed().as_secs_f64();
@@ -508,13 +519,7 @@ fn codec_cost(
     // a checkpoint moves the log's mark past its records; the next batch retires the segments
     // whose rows the ring overwrote: what stays on disk is the steady state, about one ring
     logged.checkpoint(scratch.path(), 0.0)?;
-    let b = &mut batches[*seq as usize % DISTINCT_BATCHES];
-    b.seq = *seq;
-    *seq += 1;
-    proto::encode_into(b, &mut buf);
-    for l in [&mut *learner, &mut logged] {
-        l.accept(&buf, Some(ACTOR_ID)).map_err(|why| anyhow!("rejected: {why}"))?;
-    }
+    feed_both(&mut batches, seq, &mut buf, [&mut *learner, &mut logged])?;
     let written = logged.metrics.replay_log.with_label_values(&["written"]).get();
     if written != logged.counters.batches {
         bail!("the replay log wrote {written} records for {} batches", logged.counters.batches);

@@ -56,16 +56,18 @@ pub struct ActorCore {
 }
 
 impl ActorCore {
-    /// Actor `id` of `num_actors`: environments seeded `cfg.seed + id`, ε from the Ape-X schedule.
+    /// Actor `id` of `num_actors`: environments and action draws seeded [`config::actor_seed`] of
+    /// (`cfg.seed`, `id`), ε from the Ape-X schedule.
     pub fn new(cfg: &RunConfig, id: u32, num_actors: usize, device: Device) -> anyhow::Result<ActorCore> {
         let b = cfg.actor.num_envs;
-        let env = BatchEnv::new(cfg.task, b, cfg.seed + id as u64)?;
+        let seed = config::actor_seed(cfg.seed, id);
+        let env = BatchEnv::new(cfg.task, b, seed)?;
         let mut obs = BatchObs::new(&cfg.task, b);
         env.observe(&mut obs);
         let models = ModelSet::new(&cfg.world_model, &cfg.bridge, &cfg.dqn, device)?;
         let provider = models::belief::provider(cfg.condition);
         let epsilon = cfg.dqn.actor_epsilon(id as usize, num_actors.max(1));
-        let rng = ChaCha8Rng::seed_from_u64((cfg.seed + id as u64) ^ 0xac70_0000);
+        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0xac70_0000);
         let batch = empty_batch(cfg, id, 0);
         let mut core = ActorCore {
             id,

@@ -356,7 +356,7 @@ impl Wires {
             pid: std::process::id(),
             num_envs: cfg.actor.num_envs as u16,
             condition: cfg.condition,
-            seed: cfg.seed + id as u64,
+            seed: config::actor_seed(cfg.seed, id),
             next_seq,
         };
         let _ = self.stats.put(proto::encode(&hello)).wait();

@@ -16,6 +16,20 @@ pub use models::{
 pub use overrides::{OverrideError, apply_override, with_overrides};
 pub use run::{ActorConfig, ConfigError, LearnerConfig, NetConfig, Protocol, RunConfig};
 
+/// The seed of actor `actor`'s environment streams and action draws in a run seeded `run_seed`: a
+/// SplitMix64 hash of the pair, so that no two (run, actor) pairs share a stream (with `seed + id`,
+/// run s's actor 1 replayed run s+1's actor 0). Environment stream i of the actor is then
+/// `(actor_seed, i)` (`gridworld::task::BatchEnv`).
+pub fn actor_seed(run_seed: u64, actor: u32) -> u64 {
+    fn splitmix64(x: u64) -> u64 {
+        let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    splitmix64(splitmix64(run_seed) ^ u64::from(actor))
+}
+
 /// Columns of the leader's relative pose features (SPEC §5; `models::tensors::pose_features`).
 pub const POSE_DIM: i64 = 8;
 
@@ -34,4 +48,18 @@ pub fn pose_dim(pose_features: bool) -> usize {
 /// follows ([`crate::DqnConfig::input_dim_for`], the run config's check).
 pub fn dqn_input_dim(n: usize, k: usize, pose_features: bool) -> usize {
     belief_dim(n, k) + pose_dim(pose_features)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn no_two_runs_or_actors_share_a_seed() {
+        let mut seen = std::collections::HashSet::new();
+        for run in 0..200u64 {
+            for actor in 0..16u32 {
+                assert!(seen.insert(super::actor_seed(run, actor)), "run {run} actor {actor} collides");
+            }
+        }
+        assert_eq!(super::actor_seed(7, 3), super::actor_seed(7, 3), "a pure function of the pair");
+    }
 }

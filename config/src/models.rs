@@ -58,6 +58,11 @@ pub struct WorldModelConfig {
     pub noise: bool,
     /// Gumbel temperature τ, annealed 1.0 → 0.5.
     pub tau: TemperatureSchedule,
+    /// The temperature of the beliefs at decision time (q(s|o) and Ṫ's predicted beliefs: what
+    /// the reference rollout, the bridge, its target and the DQN read); 0 (the default): `tau.end`,
+    /// the final training temperature (DECISIONS 59). Not part of the architecture: the same
+    /// weights serve either value (issue 28, item 5 measures τ = 1 against 0.5).
+    pub decision_tau: f64,
 }
 
 impl Default for WorldModelConfig {
@@ -85,11 +90,17 @@ impl Default for WorldModelConfig {
             hard: false,
             noise: false,
             tau: TemperatureSchedule::default(),
+            decision_tau: 0.0,
         }
     }
 }
 
 impl WorldModelConfig {
+    /// The decision-time temperature: `decision_tau` when positive, else `tau.end`.
+    pub fn decision_tau(&self) -> f64 {
+        if self.decision_tau > 0.0 { self.decision_tau } else { self.tau.end }
+    }
+
     /// This configuration with each `KEY=VALUE` applied (keys are the field names, `tau.start`
     /// for the nested schedule; values are read as TOML, else taken as a string). Unknown keys and
     /// values of the wrong type are errors.
@@ -178,6 +189,10 @@ pub struct BridgeConfig {
     pub teacher_every: usize,
     /// Adam learning rate (1e-3).
     pub lr: f64,
+    /// Whether each token carries the leader's observed relative pose x̂ (the paper's
+    /// Φ_SB(b_0, x̂, a_{0:n−1}, Ṫ); default on). Off: the plan and b_0 only, the `sb-plan` control
+    /// (SPEC §7, amended 2026-12-22), which measures what the transport carries apart from the pose.
+    pub pose_tokens: bool,
 }
 
 impl Default for BridgeConfig {
@@ -196,17 +211,30 @@ impl Default for BridgeConfig {
             exact_max_iter: 100,
             teacher_every: 4,
             lr: 1e-3,
+            pose_tokens: true,
         }
     }
 }
 
 impl BridgeConfig {
-    /// The architecture string hashed into weight files.
+    /// The architecture string hashed into weight files (`pose=8`, or `pose=0` without pose tokens).
     pub fn arch(&self) -> String {
         format!(
             "bridge v1 N={} K={} H={} A={} hidden={} attn={} alpha={} pose={}",
-            self.n, self.k, self.horizon, self.num_actions, self.hidden, self.attn_dim, self.alpha, POSE_DIM
+            self.n,
+            self.k,
+            self.horizon,
+            self.num_actions,
+            self.hidden,
+            self.attn_dim,
+            self.alpha,
+            self.pose_width()
         )
+    }
+
+    /// Columns of the pose each token carries: [`POSE_DIM`], or 0 without `pose_tokens`.
+    pub fn pose_width(&self) -> i64 {
+        if self.pose_tokens { POSE_DIM } else { 0 }
     }
 }
 

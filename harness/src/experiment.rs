@@ -20,6 +20,7 @@ use learner::records::{EvalRow, read_eval};
 use proto::Condition;
 use serde::{Serialize, Serializer};
 
+use crate::arm::Arm;
 use crate::stats;
 
 /// `summary.csv`'s columns, in order.
@@ -27,10 +28,10 @@ pub const SUMMARY_HEADER: &str = "condition,seeds,env_steps,dqn_updates,median,c
 /// The evaluation episodes per point SPEC §7 asks for (returns are bimodal: +100 or ≈ 0).
 pub const MIN_EPISODES: usize = 200;
 
-/// One run: its condition, its seed and its evaluations, oldest first.
+/// One run: its arm, its seed and its evaluations, oldest first.
 pub struct Run {
-    /// From the directory's name, `<condition>-s<seed>`.
-    pub condition: Condition,
+    /// From the directory's name, `<arm>-s<seed>`.
+    pub arm: Arm,
     pub seed: u64,
     /// Its `eval.csv`, the surviving timeline only ([`surviving_timeline`]).
     pub evals: Vec<EvalRow>,
@@ -53,11 +54,14 @@ pub struct Point {
     pub ci_high: f64,
     /// Median across seeds of the escort rate.
     pub escort_rate: f64,
+    /// Median across seeds of the mean KL(b_n ‖ b̂) to the leader's true belief over the
+    /// evaluation's decisions (NaN when a seed's `eval.csv` predates the column).
+    pub belief_kl: f64,
 }
 
-/// A condition's curve.
+/// An arm's curve.
 pub struct Curve {
-    pub condition: Condition,
+    pub arm: Arm,
     /// The seeds it is made of, ascending.
     pub seeds: Vec<u64>,
     /// One per evaluation index every seed has, in order.
@@ -115,7 +119,7 @@ impl CeilingLine {
     }
 }
 
-/// An experiment's curves, in [`Condition::ALL`] order, and what the reader should know about them.
+/// An experiment's curves, in [`Arm::order`], and what the reader should know about them.
 pub struct Summary {
     /// Conditions without runs have no curve.
     pub curves: Vec<Curve>,
@@ -128,7 +132,7 @@ pub struct Summary {
 /// One row of `summary.csv`. Fields in [`SUMMARY_HEADER`] order.
 #[derive(Serialize)]
 struct SummaryRow {
-    condition: Condition,
+    condition: Arm,
     seeds: usize,
     #[serde(serialize_with = "shortest")]
     env_steps: f64,
@@ -153,10 +157,50 @@ fn fixed4<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
     s.collect_str(&format_args!("{v:.4}"))
 }
 
+/// `seeds.csv`'s columns: each run's final evaluation (the values the paired tests compare).
+pub const SEEDS_HEADER: &str = "condition,seed,env_steps,dqn_updates,mean_return,escort_rate,belief_kl";
+
+/// One row of `seeds.csv`. Fields in [`SEEDS_HEADER`] order.
+#[derive(Serialize)]
+struct SeedRow {
+    condition: Arm,
+    seed: u64,
+    env_steps: u64,
+    dqn_updates: u64,
+    #[serde(serialize_with = "fixed4")]
+    mean_return: f64,
+    #[serde(serialize_with = "fixed4")]
+    escort_rate: f64,
+    #[serde(serialize_with = "fixed4")]
+    belief_kl: f64,
+}
+
+/// Writes `seeds.csv` (replaced atomically): the final evaluation of every run, by arm and seed.
+fn write_seeds_csv(runs: &[Run], path: &Path) -> anyhow::Result<()> {
+    let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
+    w.write_record(SEEDS_HEADER.split(','))?;
+    for run in runs {
+        let Some(last) = run.evals.last() else { continue };
+        w.serialize(SeedRow {
+            condition: run.arm,
+            seed: run.seed,
+            env_steps: last.env_steps,
+            dqn_updates: last.dqn_updates,
+            mean_return: last.mean_return,
+            escort_rate: last.escort_rate,
+            belief_kl: last.belief_kl,
+        })?;
+    }
+    let bytes = w.into_inner().context("encoding seeds.csv")?;
+    fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+}
+
 /// The files [`summarize`] writes.
 pub struct Written {
     /// `summary.csv`.
     pub csv: PathBuf,
+    /// `seeds.csv`: each run's final evaluation.
+    pub seeds: PathBuf,
     /// `fig2b.png`.
     pub png: PathBuf,
     /// `fig2b.svg`.
@@ -164,7 +208,7 @@ pub struct Written {
 }
 
 /// Reads `dir/runs/*/eval.csv` (and `dir/ceiling.csv` when there is one), writes `dir/summary.csv`,
-/// `dir/fig2b.png` and `dir/fig2b.svg`.
+/// `dir/seeds.csv`, `dir/fig2b.png` and `dir/fig2b.svg`.
 pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
     let (runs, mut warnings) = read_runs(dir)?;
     if runs.is_empty() {
@@ -183,19 +227,24 @@ pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
     }
     warnings.append(&mut summary.warnings);
     summary.warnings = warnings;
-    let written =
-        Written { csv: dir.join("summary.csv"), png: dir.join("fig2b.png"), svg: dir.join("fig2b.svg") };
+    let written = Written {
+        csv: dir.join("summary.csv"),
+        seeds: dir.join("seeds.csv"),
+        png: dir.join("fig2b.png"),
+        svg: dir.join("fig2b.svg"),
+    };
     summary.write_csv(&written.csv)?;
+    write_seeds_csv(&runs, &written.seeds)?;
     for path in [&written.png, &written.svg] {
         summary.draw(path).with_context(|| format!("drawing {}", path.display()))?;
     }
     Ok((summary, written))
 }
 
-/// The folder of one run under `runs/`: `<condition>-s<seed>`, e.g. `sb-s3` ([`parse_run_name`]
-/// reads it back).
-pub fn run_name(condition: Condition, seed: u64) -> String {
-    format!("{condition}-s{seed}")
+/// The folder of one run under `runs/`: `<arm>-s<seed>`, e.g. `sb-s3` or `none-ctx-s3`
+/// ([`parse_run_name`] reads it back).
+pub fn run_name(arm: Arm, seed: u64) -> String {
+    format!("{arm}-s{seed}")
 }
 
 /// [`summarize`], then what `mbexperiment summarize` prints: the warnings and the written files on
@@ -207,19 +256,19 @@ pub fn summarize_and_report(dir: &Path) -> anyhow::Result<()> {
         eprintln!("warning: {warning}");
     }
     print!("{}", summary.markdown());
-    for path in [&written.csv, &written.png, &written.svg] {
+    for path in [&written.csv, &written.seeds, &written.png, &written.svg] {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
 }
 
-/// `<condition>-s<seed>`, e.g. `sb-s3`, as (condition, seed).
-pub fn parse_run_name(name: &str) -> Option<(Condition, u64)> {
-    let (condition, seed) = name.rsplit_once("-s")?;
+/// `<arm>-s<seed>`, e.g. `sb-s3`, as (arm, seed).
+pub fn parse_run_name(name: &str) -> Option<(Arm, u64)> {
+    let (arm, seed) = name.rsplit_once("-s")?;
     if !seed.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
-    Some((condition.parse().ok()?, seed.parse().ok()?))
+    Some((arm.parse().ok()?, seed.parse().ok()?))
 }
 
 /// The runs under `dir/runs/`, sorted by condition and seed, and warnings about what was left out.
@@ -241,8 +290,10 @@ pub fn read_runs(dir: &Path) -> anyhow::Result<(Vec<Run>, Vec<String>)> {
     names.sort();
     let (mut runs, mut warnings) = (Vec::new(), Vec::new());
     for name in names {
-        let Some((condition, seed)) = parse_run_name(&name) else {
-            warnings.push(format!("runs/{name} is not named <condition>-s<seed> (e.g. sb-s1): left out"));
+        let Some((arm, seed)) = parse_run_name(&name) else {
+            warnings.push(format!(
+                "runs/{name} is not named <condition>-s<seed> (e.g. sb-s1, none-ctx-s1): left out"
+            ));
             continue;
         };
         let path = runs_dir.join(&name).join("eval.csv");
@@ -266,9 +317,9 @@ pub fn read_runs(dir: &Path) -> anyhow::Result<(Vec<Run>, Vec<String>)> {
             warnings.push(format!("runs/{name} has no evaluations yet: left out"));
             continue;
         }
-        runs.push(Run { condition, seed, evals });
+        runs.push(Run { arm, seed, evals });
     }
-    runs.sort_by_key(|r| (Condition::ALL.iter().position(|c| *c == r.condition), r.seed));
+    runs.sort_by_key(|r| (r.arm.order(), r.seed));
     Ok((runs, warnings))
 }
 
@@ -299,16 +350,21 @@ impl Summary {
                 warnings.push(format!(
                     "{}-s{}: evaluations of {fewest} episodes, fewer than the {MIN_EPISODES} SPEC §7 asks \
                      for (returns are bimodal): pass --set learner.eval_episodes={MIN_EPISODES}",
-                    run.condition, run.seed
+                    run.arm, run.seed
                 ));
             }
         }
         let mut curves = Vec::new();
-        for (ordinal, condition) in Condition::ALL.into_iter().enumerate() {
-            let runs: Vec<&Run> = runs.iter().filter(|r| r.condition == condition).collect();
-            if runs.is_empty() {
-                continue;
+        let mut arms: Vec<Arm> = Vec::new();
+        for run in runs {
+            if !arms.contains(&run.arm) {
+                arms.push(run.arm);
             }
+        }
+        arms.sort_by_key(|a| a.order());
+        for condition in arms {
+            let ordinal = condition.code();
+            let runs: Vec<&Run> = runs.iter().filter(|r| r.arm == condition).collect();
             let lengths = runs.iter().map(|r| r.evals.len());
             let (common, most) = (lengths.clone().min().unwrap_or(0), lengths.max().unwrap_or(0));
             if common < most {
@@ -348,10 +404,11 @@ impl Summary {
                         ci_low,
                         ci_high,
                         escort_rate: charts::median(&column(|e| e.escort_rate)),
+                        belief_kl: charts::median(&column(|e| e.belief_kl)),
                     }
                 })
                 .collect();
-            curves.push(Curve { condition, seeds: runs.iter().map(|r| r.seed).collect(), points });
+            curves.push(Curve { arm: condition, seeds: runs.iter().map(|r| r.seed).collect(), points });
         }
         Summary { curves, ceiling: None, warnings }
     }
@@ -363,7 +420,7 @@ impl Summary {
         for curve in &self.curves {
             for p in &curve.points {
                 w.serialize(SummaryRow {
-                    condition: curve.condition,
+                    condition: curve.arm,
                     seeds: p.seeds,
                     env_steps: p.env_steps,
                     dqn_updates: p.dqn_updates,
@@ -378,9 +435,9 @@ impl Summary {
         fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
     }
 
-    /// The final point of `condition`'s curve, if it has one.
-    pub fn last(&self, condition: Condition) -> Option<&Point> {
-        self.curves.iter().find(|c| c.condition == condition).and_then(|c| c.points.last())
+    /// The final point of `arm`'s curve, if it has one.
+    pub fn last(&self, arm: Arm) -> Option<&Point> {
+        self.curves.iter().find(|c| c.arm == arm).and_then(|c| c.points.last())
     }
 
     /// Draws Fig. 2(b) at `path` (PNG, or SVG for `.svg`): two panels, x = env steps and x = DQN
@@ -388,7 +445,7 @@ impl Summary {
     /// final median of `perfect`.
     pub fn draw(&self, path: &Path) -> std::io::Result<()> {
         let labels: Vec<String> =
-            self.curves.iter().map(|c| format!("{} ({} seeds)", c.condition, c.seeds.len())).collect();
+            self.curves.iter().map(|c| format!("{} ({} seeds)", c.arm, c.seeds.len())).collect();
         let by = |x: fn(&Point) -> f64| -> Vec<Vec<BandPoint>> {
             self.curves
                 .iter()
@@ -402,10 +459,10 @@ impl Summary {
         };
         let (steps, updates) = (by(|p| p.env_steps), by(|p| p.dqn_updates));
         let (steps, updates) = (bands(&self.curves, &labels, &steps), bands(&self.curves, &labels, &updates));
-        let reference_label =
-            self.last(Condition::Perfect).map(|p| format!("perfect, final median ({:.2})", p.median));
+        let perfect = Arm::paper(Condition::Perfect);
+        let reference_label = self.last(perfect).map(|p| format!("perfect, final median ({:.2})", p.median));
         let mut references: Vec<Reference> = self
-            .last(Condition::Perfect)
+            .last(perfect)
             .zip(reference_label.as_deref())
             .map(|(p, label)| Reference { label, y: p.median, rgb: [70, 70, 70] })
             .into_iter()
@@ -432,22 +489,23 @@ impl Summary {
     /// The final point of each condition as a markdown table.
     pub fn markdown(&self) -> String {
         let mut out = String::from(
-            "| condition | seeds | env steps | DQN updates | median return | 95 % CI | escort rate |\n\
-             |---|---:|---:|---:|---:|---:|---:|\n",
+            "| condition | seeds | env steps | DQN updates | median return | 95 % CI | escort rate | KL to the leader's belief |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|\n",
         );
         for curve in &self.curves {
             if let Some(p) = curve.points.last() {
                 let _ = writeln!(
                     out,
-                    "| {} | {} | {:.0} | {:.0} | {:.2} | [{:.2}, {:.2}] | {:.1} % |",
-                    curve.condition,
+                    "| {} | {} | {:.0} | {:.0} | {:.2} | [{:.2}, {:.2}] | {:.1} % | {:.3} |",
+                    curve.arm,
                     p.seeds,
                     p.env_steps,
                     p.dqn_updates,
                     p.median,
                     p.ci_low,
                     p.ci_high,
-                    100.0 * p.escort_rate
+                    100.0 * p.escort_rate,
+                    p.belief_kl
                 );
             }
         }
@@ -478,18 +536,21 @@ fn bands<'a>(curves: &[Curve], labels: &'a [String], points: &'a [Vec<BandPoint>
         .iter()
         .zip(points)
         .zip(labels)
-        .map(|((c, points), label)| Band { label, points, rgb: colour(c.condition) })
+        .map(|((c, points), label)| Band { label, points, rgb: colour(c.arm) })
         .collect()
 }
 
-/// Each condition's colour in the figure (`sb`, ours, the strongest).
-fn colour(condition: Condition) -> [u8; 3] {
-    match condition {
+/// Each arm's colour in the figure (`sb`, ours, the strongest): the condition's hue, darker with
+/// the context block; `sb-plan` purple.
+fn colour(arm: Arm) -> [u8; 3] {
+    let base = match arm.condition {
+        Condition::Sb if arm.plan_bridge => [140, 60, 170],
         Condition::Sb => [31, 90, 200],
         Condition::Perfect => [40, 150, 60],
         Condition::NoBelief => [130, 130, 130],
         Condition::Reference => [230, 120, 20],
-    }
+    };
+    if arm.ctx { base.map(|c| c / 2) } else { base }
 }
 
 #[cfg(test)]
@@ -515,6 +576,7 @@ mod tests {
             mean_return,
             median_return: mean_return,
             escort_rate,
+            belief_kl: 1.0 - escort_rate,
         }
     }
 
@@ -559,13 +621,19 @@ mod tests {
 
     #[test]
     fn run_names_are_condition_dash_s_seed() {
-        assert_eq!(parse_run_name("sb-s1"), Some((Condition::Sb, 1)));
-        assert_eq!(parse_run_name("none-s12"), Some((Condition::NoBelief, 12)));
-        assert_eq!(parse_run_name("reference-s3"), Some((Condition::Reference, 3)));
+        assert_eq!(parse_run_name("sb-s1"), Some((Arm::paper(Condition::Sb), 1)));
+        assert_eq!(parse_run_name("none-s12"), Some((Arm::paper(Condition::NoBelief), 12)));
+        assert_eq!(parse_run_name("reference-s3"), Some((Arm::paper(Condition::Reference), 3)));
+        let ctx = Arm { condition: Condition::NoBelief, ctx: true, plan_bridge: false };
+        assert_eq!(parse_run_name("none-ctx-s4"), Some((ctx, 4)));
+        let plan = Arm { condition: Condition::Sb, ctx: false, plan_bridge: true };
+        assert_eq!(parse_run_name("sb-plan-s10"), Some((plan, 10)));
         for c in Condition::ALL {
-            assert_eq!(parse_run_name(&run_name(c, 7)), Some((c, 7)));
+            for arm in [Arm::paper(c), Arm { ctx: true, ..Arm::paper(c) }] {
+                assert_eq!(parse_run_name(&run_name(arm, 7)), Some((arm, 7)));
+            }
         }
-        for bad in ["foo-s1", "sb-1", "sb-sx", "sb-s", "sb-s+1", "sb", "-s1"] {
+        for bad in ["foo-s1", "sb-1", "sb-sx", "sb-s", "sb-s+1", "sb", "-s1", "none-plan-s1", "sb-ctxs1"] {
             assert_eq!(parse_run_name(bad), None, "{bad}");
         }
     }
@@ -606,14 +674,14 @@ mod tests {
         assert!(lines[5].starts_with("none,1,1000,400,2.0000,2.0000,2.0000,0.0200"), "{}", lines[5]);
 
         let sb = &summary.curves[0];
-        assert_eq!((sb.condition, &sb.seeds[..]), (Condition::Sb, &[1, 2, 3][..]));
+        assert_eq!((sb.arm, &sb.seeds[..]), (Arm::paper(Condition::Sb), &[1, 2, 3][..]));
         for p in &sb.points {
             assert!(p.ci_low <= p.median && p.median <= p.ci_high, "{p:?}");
         }
         let first = &sb.points[0];
         assert!(first.ci_low >= 10.0 && first.ci_high <= 60.0 && first.ci_low < first.ci_high, "{first:?}");
-        assert_eq!(summary.last(Condition::Perfect).unwrap().median, 85.0);
-        assert!(summary.last(Condition::Reference).is_none());
+        assert_eq!(summary.last(Arm::paper(Condition::Perfect)).unwrap().median, 85.0);
+        assert!(summary.last(Arm::paper(Condition::Reference)).is_none());
 
         let warned = |what: &str| summary.warnings.iter().any(|w| w.contains(what));
         assert!(warned("none-s1: evaluations of 32 episodes, fewer than the 200"), "{:?}", summary.warnings);
@@ -622,11 +690,20 @@ mod tests {
         assert!(warned("sb: its seeds have 2 to 3 evaluations"), "{:?}", summary.warnings);
         assert!(!warned("sb-s1: evaluations of"), "{:?}", summary.warnings);
 
+        let seeds = std::fs::read_to_string(&written.seeds).unwrap();
+        let seeds: Vec<&str> = seeds.lines().collect();
+        assert_eq!(seeds[0], SEEDS_HEADER);
+        assert_eq!(
+            seeds[3], "sb,3,3200,1420,90.0000,0.9000,0.1000",
+            "each run's last evaluation:\n{seeds:?}"
+        );
+        assert_eq!(seeds.len(), 1 + 3 + 2 + 1);
+
         let table = summary.markdown();
         assert!(table.starts_with("| condition | seeds |"), "{table}");
         assert!(table.contains("| sb | 3 | 2100 | 910 | 70.00 | ["), "{table}");
         assert!(table.contains("| perfect | 2 | 2000 | 900 | 85.00 | ["), "{table}");
-        assert!(table.contains("| none | 1 | 1000 | 400 | 2.00 | [2.00, 2.00] | 2.0 % |"), "{table}");
+        assert!(table.contains("| none | 1 | 1000 | 400 | 2.00 | [2.00, 2.00] | 2.0 % | 0.980 |"), "{table}");
 
         // The PNG decodes, at the figure's size; the SVG has both panels and the reference line.
         let file = std::io::BufReader::new(std::fs::File::open(&written.png).unwrap());
@@ -634,7 +711,10 @@ mod tests {
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut buf).unwrap();
         assert_eq!((info.width, info.height), (1600, 560));
-        assert!(buf.chunks_exact(3).any(|p| p == colour(Condition::Sb)), "no sb curve in the PNG");
+        assert!(
+            buf.chunks_exact(3).any(|p| p == colour(Arm::paper(Condition::Sb))),
+            "no sb curve in the PNG"
+        );
         let svg = std::fs::read_to_string(&written.svg).unwrap();
         for text in ["return vs environment steps", "return vs DQN updates", "perfect, final median (85.00)"]
         {

@@ -3,12 +3,13 @@
 //! binary), the deterministic one-process twin of a distributed run; [`bench`] is the system
 //! benchmark (the `mbbench` binary: transport, actor inference, learner updates, memory, and the
 //! main job against Stable-Baselines3 in [`bench::peer`]); [`experiment`] summarises an
-//! experiment's runs into Fig. 2(b) (the `mbexperiment` binary), with the statistics in
-//! [`stats`]; [`shift_figure`] draws Fig. 2(a), one perspective
+//! experiment's runs into Fig. 2(b) (the `mbexperiment` binary), arm by arm ([`arm`]: a condition
+//! and its context), with the statistics in [`stats`]; [`shift_figure`] draws Fig. 2(a), one perspective
 //! shift with all its intermediates (`mbexperiment shift`); [`pipeline`] runs an experiment end
 //! to end (`mbexperiment run`, `scripts/experiment`); [`run_tables`] prints one run's tables
 //! (`mbexperiment summarize-run`, `scripts/summarize-run`).
 
+pub mod arm;
 pub mod bench;
 pub mod experiment;
 pub mod pipeline;

@@ -1,18 +1,23 @@
 //! An experiment end to end (`mbexperiment run NAME`, what `scripts/experiment NAME` calls after
 //! building the release binaries): SPEC §7's protocol for Fig. 2(b).
 //!
-//! Phase 1, once per experiment: `models pretrain` into `experiments/NAME/pretrained` (written to
-//! `pretrained.partial` and renamed when complete, so that `report.md` means every weight is there).
+//! Phase 1, once per phase-1 seed (`--phase1-seeds P`, default 1): `models pretrain --seed p−1`
+//! into `experiments/NAME/pretrained` for p = 1 and `pretrained-p<p>` for p ≥ 2, each its own world
+//! model and bridge (written to `….partial` and renamed when complete, so that `report.md` means
+//! every weight is there); with an `sb-plan` arm, beside each a bridge without pose tokens on the
+//! same world model (`pretrained-plan`, `pretrained-plan-p<p>`). Seed s's runs use phase-1 seed
+//! ((s − 1) mod P) + 1, so P = 3 spreads 10 seeds 4/3/3. `phase1.md` gathers the reports.
 //! Then, once, `gridworld ceiling` over the 200 evaluation episodes into `ceiling.csv`. Phase 2: one
-//! `learner` run per seed and condition, seed-major (seed 1 of every condition first, so that a
-//! partial experiment already compares them), into `runs/<condition>-s<seed>/`. Last, the summary
-//! across seeds ([`crate::experiment::summarize`]).
+//! `learner` run per seed and arm ([`Arm`]: a condition and its context), seed-major (seed 1 of
+//! every arm first, so that a partial experiment already compares them), into
+//! `runs/<arm>-s<seed>/`. Last, the summary across seeds ([`crate::experiment::summarize`]).
 //!
 //! Resumable: a run with a `DONE` marker is skipped, and a run is marked only when its learner
 //! exited 0 and its `summary.json` says the budget (not a signal) stopped it. An experiment keeps
 //! one budget: its `settings` line must match the next invocation's. The progress bar reads the
 //! learner's `status.jsonl` ([`node::status`]), never its log.
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,9 +26,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
 use indicatif::{ProgressBar, ProgressStyle};
-use proto::Condition;
 use rustix::process::Signal;
 
+use crate::arm::Arm;
 use crate::experiment::run_name;
 
 /// How big an experiment is.
@@ -112,7 +117,9 @@ pub struct Plan {
     pub name: String,
     pub size: Size,
     pub seeds: Option<u64>,
-    pub conditions: Vec<Condition>,
+    /// Phase-1 seeds, each its own world model and bridge (1: one phase 1 for every run).
+    pub phase1_seeds: u64,
+    pub conditions: Vec<Arm>,
     pub actors: u32,
     /// `--task` values in order: at most one preset (`pf9-v2`) first, then `KEY=VALUE`s.
     pub task: Vec<String>,
@@ -183,6 +190,7 @@ impl Plan {
             ensure!(!self.conditions[..i].contains(c), "--conditions names {c} twice");
         }
         ensure!(self.seeds != Some(0), "--seeds must be a positive integer");
+        ensure!(self.phase1_seeds > 0, "--phase1-seeds must be a positive integer");
         ensure!(self.actors > 0, "--actors must be a positive integer");
         TaskFlags::of(&self.task).map(|_| ())
     }
@@ -192,8 +200,18 @@ impl Plan {
     }
 
     /// The runs in the order they are trained: seed-major.
-    pub fn runs(&self) -> Vec<(Condition, u64)> {
+    pub fn runs(&self) -> Vec<(Arm, u64)> {
         (1..=self.seeds()).flat_map(|s| self.conditions.iter().map(move |&c| (c, s))).collect()
+    }
+
+    /// The phase-1 seed (1 ..= `phase1_seeds`) whose models seed `seed`'s runs use.
+    pub fn phase1_of(&self, seed: u64) -> u64 {
+        (seed.max(1) - 1) % self.phase1_seeds.max(1) + 1
+    }
+
+    /// Whether some arm needs the bridge without pose tokens.
+    fn needs_plan_bridge(&self) -> bool {
+        self.conditions.iter().any(|a| a.plan_bridge)
     }
 
     /// The learner flags every run of this experiment shares (the budget, then the task).
@@ -212,8 +230,13 @@ impl Plan {
             self.size.pretrain().join(" ")
         };
         let with = |v: &[String]| if v.is_empty() { String::new() } else { format!(" {}", v.join(" ")) };
+        // one phase-1 seed says nothing, so that experiments from before the flag still match
+        let phase1 = match self.phase1_seeds {
+            1 => String::new(),
+            p => format!(" | phase1 seeds {p}"),
+        };
         Ok(format!(
-            "quick={} | pretrain {pretrain}{} | learner {}{}{}",
+            "quick={} | pretrain {pretrain}{}{phase1} | learner {}{}{}",
             self.size.code(),
             with(&task.pretrain),
             self.learner_budget().join(" "),
@@ -399,21 +422,74 @@ fn bar(template: &str) -> ProgressBar {
     bar
 }
 
+/// Phase-1 seed `p`'s models under `exp`: `pretrained` (p = 1, where every experiment before
+/// `--phase1-seeds` has its one phase 1) or `pretrained-p<p>`; with `plan`, the bridge without pose
+/// tokens beside the same world model (`pretrained-plan`, `pretrained-plan-p<p>`).
+pub fn pretrained_dir(exp: &Path, p: u64, plan: bool) -> PathBuf {
+    let base = if plan { "pretrained-plan" } else { "pretrained" };
+    exp.join(if p <= 1 { base.to_string() } else { format!("{base}-p{p}") })
+}
+
+/// Every phase 1 the plan needs, then `phase1.md`, their reports side by side.
 fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::Result<()> {
-    if exp.join("pretrained").join(models::pretrain::REPORT_FILE).exists() {
+    let mut reports = String::from("# Phase 1 per seed\n");
+    for p in 1..=plan.phase1_seeds {
+        let full = pretrained_dir(exp, p, false);
+        pretrain(plan, paths, &full, p, task, &[])?;
+        let mut dirs = vec![full.clone()];
+        if plan.needs_plan_bridge() {
+            let variant = pretrained_dir(exp, p, true);
+            let world_model = full.join(models::weights::file_name(proto::ModelId::WorldModel));
+            let flags = ["--world-model".into(), world_model.display().to_string()]
+                .into_iter()
+                .chain(["--bridge".into(), "pose_tokens=false".into()])
+                .collect::<Vec<String>>();
+            pretrain(plan, paths, &variant, p, task, &flags)?;
+            dirs.push(variant);
+        }
+        for dir in dirs {
+            let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let report = std::fs::read_to_string(dir.join(models::pretrain::REPORT_FILE))?;
+            let _ = write!(
+                reports,
+                "\n## `{name}` (phase-1 seed {p}, `models pretrain --seed {}`)\n\n{report}",
+                p - 1
+            );
+        }
+    }
+    fsio::write_atomic(&exp.join("phase1.md"), reports.as_bytes())
+        .with_context(|| format!("writing {}", exp.join("phase1.md").display()))
+}
+
+/// One `models pretrain --seed p−1` into `done` (through `done.partial`), unless it is there.
+fn pretrain(
+    plan: &Plan,
+    paths: &Paths,
+    done: &Path,
+    p: u64,
+    task: &TaskFlags,
+    flags: &[String],
+) -> anyhow::Result<()> {
+    if done.join(models::pretrain::REPORT_FILE).exists() {
         return Ok(());
     }
-    let log_path = exp.join("pretrained.log");
-    log(format!("phase 1: pre-training the world model and the bridge (log: {}) ...", log_path.display()));
-    let (done, partial) = (exp.join("pretrained"), exp.join("pretrained.partial"));
-    for d in [&done, &partial] {
+    let name = done.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let log_path = done.with_file_name(format!("{name}.log"));
+    log(format!(
+        "phase 1 (seed {p}): pre-training {} into {name} (log: {}) ...",
+        if flags.is_empty() { "the world model and the bridge" } else { "the bridge without pose tokens" },
+        log_path.display()
+    ));
+    let partial = done.with_file_name(format!("{name}.partial"));
+    for d in [done, &partial] {
         if d.exists() {
             std::fs::remove_dir_all(d).with_context(|| format!("removing {}", d.display()))?;
         }
     }
     let mut cmd = Command::new(paths.bin.join("models"));
     cmd.args(["pretrain", "--device", "cpu", "--threads", "2", "--out"]).arg(&partial);
-    cmd.args(plan.size.pretrain()).args(&task.pretrain);
+    cmd.args(["--seed", &(p - 1).to_string()]);
+    cmd.args(plan.size.pretrain()).args(&task.pretrain).args(flags);
     let spinner = bar("[{prefix}] pre-training: {elapsed}");
     spinner.set_prefix(plan.name.clone());
     let ended = supervise(cmd, &log_path, || spinner.tick())?;
@@ -426,7 +502,7 @@ fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
             bail!("pre-training failed ({}); see {}", exit_text(code), log_path.display());
         }
     }
-    std::fs::rename(&partial, &done)
+    std::fs::rename(&partial, done)
         .with_context(|| format!("renaming {} to {}", partial.display(), done.display()))?;
     log(format!("pre-training done: {}", done.join(models::pretrain::REPORT_FILE).display()));
     Ok(())
@@ -464,12 +540,13 @@ fn ceiling(paths: &Paths, exp: &Path, rel: &Path, task: &TaskFlags) -> anyhow::R
 fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::Result<()> {
     let runs = plan.runs();
     let total = runs.len() as u64;
-    let is_done = |c: Condition, s: u64| exp.join("runs").join(run_name(c, s)).join("DONE").exists();
+    let is_done = |c: Arm, s: u64| exp.join("runs").join(run_name(c, s)).join("DONE").exists();
     let mut done = runs.iter().filter(|&&(c, s)| is_done(c, s)).count() as u64;
     log(format!(
-        "phase 2: {total} runs ({} seeds × {} conditions, {} actors each), {done} done already",
+        "phase 2: {total} runs ({} seeds × {} arms, {} actors each, {} phase-1 seed(s)), {done} done already",
         plan.seeds(),
         plan.conditions.len(),
+        plan.phase1_seeds,
         plan.actors
     ));
     let progress = bar("[{prefix}] runs {pos}/{len} done | elapsed {elapsed} | {msg}");
@@ -477,8 +554,8 @@ fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
     progress.set_length(total);
     progress.set_position(done);
     let (mut finished_here, mut spent_here) = (0u32, Duration::ZERO);
-    for (condition, seed) in runs {
-        let name = run_name(condition, seed);
+    for (arm, seed) in runs {
+        let name = run_name(arm, seed);
         let dir = exp.join("runs").join(&name);
         if dir.join("DONE").exists() {
             continue;
@@ -491,13 +568,15 @@ fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
         let _ = std::fs::remove_file(&summary_path);
         let mut cmd = Command::new(paths.bin.join("learner"));
         cmd.arg("--actors").arg(plan.actors.to_string()).arg("--run-dir").arg(&dir);
-        cmd.args(["--condition", condition.as_str(), "--pretrained"]).arg(exp.join("pretrained"));
+        let pretrained = pretrained_dir(exp, plan.phase1_of(seed), arm.plan_bridge);
+        cmd.args(["--condition", arm.condition.as_str(), "--pretrained"]).arg(pretrained);
         cmd.args([
             "--set",
             &format!("seed={seed}"),
             "--set",
-            &format!("run_id=\"{}-{condition}-s{seed}\"", plan.name),
+            &format!("run_id=\"{}-{arm}-s{seed}\"", plan.name),
         ]);
+        cmd.args(arm.learner_flags());
         cmd.args(plan.learner_budget()).args(&task.learner).args(&plan.extra);
         let t_run = Instant::now();
         let left = total - done;
@@ -564,13 +643,15 @@ fn last_env_steps(run_dir: &Path) -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proto::Condition;
 
     fn plan(size: Size, task: &[&str], extra: &[&str]) -> Plan {
         Plan {
             name: "x".into(),
             size,
             seeds: None,
-            conditions: vec![Condition::Sb, Condition::NoBelief],
+            phase1_seeds: 1,
+            conditions: vec![Arm::paper(Condition::Sb), Arm::paper(Condition::NoBelief)],
             actors: 2,
             task: task.iter().map(|s| s.to_string()).collect(),
             extra: extra.iter().map(|s| s.to_string()).collect(),
@@ -614,16 +695,35 @@ mod tests {
     #[test]
     fn runs_are_seed_major_and_the_plan_is_checked() {
         let mut p = plan(Size::Quick, &[], &[]);
-        assert_eq!(
-            p.runs(),
-            [(Condition::Sb, 1), (Condition::NoBelief, 1), (Condition::Sb, 2), (Condition::NoBelief, 2)]
-        );
+        let (sb, none) = (Arm::paper(Condition::Sb), Arm::paper(Condition::NoBelief));
+        assert_eq!(p.runs(), [(sb, 1), (none, 1), (sb, 2), (none, 2)]);
         p.validate().unwrap();
-        p.conditions.push(Condition::Sb);
+        p.phase1_seeds = 0;
+        assert!(p.validate().is_err());
+        p.phase1_seeds = 1;
+        p.conditions.push(Arm::paper(Condition::Sb));
         assert!(p.validate().is_err());
         p.conditions.pop();
         p.name = "a/b".into();
         assert!(p.validate().is_err());
+    }
+
+    #[test]
+    fn seeds_spread_over_the_phase1_seeds_and_each_has_its_models() {
+        let mut p = plan(Size::Full, &[], &[]);
+        assert_eq!((1..=4).map(|s| p.phase1_of(s)).collect::<Vec<_>>(), [1, 1, 1, 1]);
+        p.phase1_seeds = 3;
+        let spread: Vec<u64> = (1..=10).map(|s| p.phase1_of(s)).collect();
+        assert_eq!(spread, [1, 2, 3, 1, 2, 3, 1, 2, 3, 1], "10 seeds over 3 phase-1 seeds: 4/3/3");
+        assert!(p.settings().unwrap().contains(" | phase1 seeds 3 | "), "{}", p.settings().unwrap());
+        let exp = Path::new("e");
+        assert_eq!(pretrained_dir(exp, 1, false), Path::new("e/pretrained"), "where one phase 1 always was");
+        assert_eq!(pretrained_dir(exp, 2, false), Path::new("e/pretrained-p2"));
+        assert_eq!(pretrained_dir(exp, 1, true), Path::new("e/pretrained-plan"));
+        assert_eq!(pretrained_dir(exp, 3, true), Path::new("e/pretrained-plan-p3"));
+        assert!(!p.needs_plan_bridge());
+        p.conditions.push("sb-plan".parse().unwrap());
+        assert!(p.needs_plan_bridge());
     }
 
     #[test]

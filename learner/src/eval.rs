@@ -16,6 +16,10 @@ pub struct EvalResult {
     pub mean_return: f64,
     pub median_return: f64,
     pub escort_rate: f64,
+    /// Mean over every decision of every episode of KL(b_n ‖ b̂): how far the b̂ the policy acted
+    /// on was from the leader's true belief q(s | leader's view), averaged over the factors
+    /// (`models::policy::kl_to_leader`, the pre-training report's measure on these episodes).
+    pub belief_kl: f64,
 }
 
 /// Runs `episodes` greedy episodes with the policy of `trainers` (`models::policy`, as actors
@@ -28,12 +32,19 @@ pub fn evaluate(trainers: &Trainers, cfg: &config::RunConfig, episodes: usize) -
     let mut done = vec![false; n];
     let mut returns = vec![0.0f64; n];
     let mut escorted = vec![false; n];
+    let (mut kl_sum, mut decisions) = (0.0f64, 0u64);
     let policy = trainers.eval_policy();
     for _ in 0..=cfg.task.max_steps {
         if done.iter().all(|&d| d) {
             break;
         }
-        let actions = policy.greedy(&obs.obs)?;
+        let (actions, kl) = policy.greedy_and_kl(&obs.obs)?;
+        for (i, k) in kl.into_iter().enumerate() {
+            if !done[i] {
+                kl_sum += k;
+                decisions += 1;
+            }
+        }
         env.step(&actions, &mut obs)?;
         for i in 0..n {
             if !done[i] && obs.ended(i) {
@@ -53,5 +64,6 @@ pub fn evaluate(trainers: &Trainers, cfg: &config::RunConfig, episodes: usize) -
         mean_return: returns.iter().sum::<f64>() / n as f64,
         median_return: charts::median(&returns),
         escort_rate: escorted.iter().filter(|&&e| e).count() as f64 / n as f64,
+        belief_kl: kl_sum / decisions.max(1) as f64,
     })
 }

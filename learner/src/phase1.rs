@@ -60,6 +60,7 @@ pub fn prepare(cfg: &RunConfig, run_dir: &Path, device: Device) -> anyhow::Resul
         seed: cfg.seed,
         device,
         progress_every_s: cfg.learner.progress_every_s,
+        world_model_from: None,
     };
     tch::set_num_threads(threads as i32);
     let report = run(&pre);

@@ -25,7 +25,11 @@ use crate::tensorboard::{Tag, TensorBoard};
 /// `returns.csv`'s columns, in order (scripts/summarize-run and docs/RESULTS.md read them by name).
 const RETURNS_HEADER: &str = "wall_s,env_steps,actor,env,episode,return,length,end,dqn_version";
 /// `eval.csv`'s columns, in order (`harness`'s `mbexperiment summarize` reads them by name too).
-const EVAL_HEADER: &str =
+const EVAL_HEADER: &str = "wall_s,env_steps,iteration,dqn_updates,version,episodes,mean_return,median_return,\
+     escort_rate,belief_kl";
+/// `eval.csv`'s columns before `belief_kl` (2026-12-22): [`read_eval`] still reads such files, with
+/// `belief_kl` NaN; a learner does not resume on one.
+const EVAL_HEADER_BEFORE_KL: &str =
     "wall_s,env_steps,iteration,dqn_updates,version,episodes,mean_return,median_return,escort_rate";
 
 /// One row of `returns.csv`: an episode an actor reported. Fields in [`RETURNS_HEADER`] order.
@@ -72,6 +76,15 @@ pub struct EvalRow {
     /// Fraction of those episodes in which the leader was escorted.
     #[serde(serialize_with = "fixed::<4, _>")]
     pub escort_rate: f64,
+    /// Mean KL(b_n ‖ b̂) to the leader's true belief over the evaluation's decisions
+    /// ([`EvalResult::belief_kl`]); NaN in a file written before the column existed.
+    #[serde(serialize_with = "fixed::<4, _>", default = "not_measured")]
+    pub belief_kl: f64,
+}
+
+/// A value of a column the file did not have.
+fn not_measured() -> f64 {
+    f64::NAN
 }
 
 /// Writes a float with `N` decimals, as the files always had them.
@@ -185,7 +198,9 @@ pub struct CsvRows<Row> {
 /// Reads a run's `eval.csv` by column name; an error when it cannot be read or its columns are
 /// not [`EvalRow`]'s.
 pub fn read_eval(path: &Path) -> anyhow::Result<CsvRows<EvalRow>> {
-    read_csv(path, EVAL_HEADER).map(|(rows, _)| rows)
+    read_csv(path, EVAL_HEADER)
+        .or_else(|e| read_csv(path, EVAL_HEADER_BEFORE_KL).map_err(|_| e))
+        .map(|(rows, _)| rows)
 }
 
 /// Reads the rows of the non-empty file at `path` by column name, after checking that its header
@@ -375,6 +390,7 @@ impl Records {
             mean_return: r.mean_return,
             median_return: r.median_return,
             escort_rate: r.escort_rate,
+            belief_kl: r.belief_kl,
         })?;
         self.eval.flush()?;
         self.eval_points.push((env_steps as f64, r.mean_return));
@@ -487,10 +503,11 @@ mod tests {
             mean_return: 1.0 / 3.0,
             median_return: 0.5,
             escort_rate: 0.25,
+            belief_kl: 0.125,
         };
         w.serialize(r).unwrap();
         let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
-        assert_eq!(text, format!("{EVAL_HEADER}\n2.00,7,8,40,9,32,0.3333,0.5000,0.2500\n"));
+        assert_eq!(text, format!("{EVAL_HEADER}\n2.00,7,8,40,9,32,0.3333,0.5000,0.2500,0.1250\n"));
     }
 
     #[test]
@@ -499,7 +516,13 @@ mod tests {
         let mut r = Records::open(dir.path(), "t").unwrap();
         r.episode(0.5, 100, 0, &episode(0, 1.5)).unwrap();
         r.episode(1.0, 200, 1, &episode(1, -2.0)).unwrap();
-        let eval = EvalResult { episodes: 4, mean_return: 3.0, median_return: 2.0, escort_rate: 0.5 };
+        let eval = EvalResult {
+            episodes: 4,
+            mean_return: 3.0,
+            median_return: 2.0,
+            escort_rate: 0.5,
+            belief_kl: 0.25,
+        };
         r.eval(1.5, 200, 10, 6, 2, &eval).unwrap();
         drop(r);
         let mut r = Records::open(dir.path(), "t").unwrap();
@@ -567,8 +590,8 @@ mod tests {
         .unwrap();
         std::fs::write(
             dir.path().join("eval.csv"),
-            "mean_return,escort_rate,median_return,episodes,version,dqn_updates,iteration,env_steps,wall_s\n\
-             42.5,0.5,40,32,7,450,500,1500,12.5\n",
+            "mean_return,escort_rate,belief_kl,median_return,episodes,version,dqn_updates,iteration,env_steps,wall_s\n\
+             42.5,0.5,0.75,40,32,7,450,500,1500,12.5\n",
         )
         .unwrap();
         let mut r = Records::open(dir.path(), "t").unwrap();
@@ -584,7 +607,7 @@ mod tests {
             )
         );
         let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
-        assert_eq!(text, format!("{EVAL_HEADER}\n12.50,1500,500,450,7,32,42.5000,40.0000,0.5000\n"));
+        assert_eq!(text, format!("{EVAL_HEADER}\n12.50,1500,500,450,7,32,42.5000,40.0000,0.5000,0.7500\n"));
     }
 
     #[test]
@@ -602,6 +625,13 @@ mod tests {
         );
         assert!(read_eval(&path).is_err());
         assert_eq!(std::fs::read_to_string(&path).unwrap(), old, "the old file is left as it was");
+        // The columns before belief_kl are still read (belief_kl NaN), but not resumed on.
+        std::fs::write(&path, format!("{EVAL_HEADER_BEFORE_KL}\n1.50,200,10,6,2,4,3.0000,2.0000,0.5000\n"))
+            .unwrap();
+        let rows = read_eval(&path).unwrap().rows;
+        assert_eq!((rows.len(), rows[0].escort_rate), (1, 0.5));
+        assert!(rows[0].belief_kl.is_nan());
+        assert!(Records::open(dir.path(), "t").is_err());
         // An extra column is refused as well.
         std::fs::write(&path, format!("{EVAL_HEADER},extra\n")).unwrap();
         assert!(read_eval(&path).is_err());

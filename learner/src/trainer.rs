@@ -196,6 +196,8 @@ impl Trainers {
             let pose = match model {
                 // the one config key that changes the DQN's input width alone (SPEC §5 ablation)
                 ModelId::Dqn => format!(" with dqn.pose_features = {}", self.cfg.dqn.pose_features),
+                // the control's bridge without pose tokens (`sb-plan`) is another architecture
+                ModelId::Bridge => format!(" with bridge.pose_tokens = {}", self.cfg.bridge.pose_tokens),
                 _ => String::new(),
             };
             format!("loading {model} weights into this run's model ({arch_string}{pose})")

@@ -72,7 +72,7 @@ impl AmortizedBridge {
     /// The networks under `p`.
     pub fn new(p: &nn::Path, cfg: &BridgeConfig) -> AmortizedBridge {
         let (h, d) = (cfg.hidden, cfg.attn_dim);
-        let token = cfg.n * cfg.k + cfg.num_actions + POSE_DIM;
+        let token = cfg.n * cfg.k + cfg.num_actions + cfg.pose_width();
         let rnn = nn::RNNConfig { bidirectional: true, batch_first: true, ..Default::default() };
         AmortizedBridge {
             cfg: cfg.clone(),
@@ -87,7 +87,8 @@ impl AmortizedBridge {
         }
     }
 
-    /// Potentials for a rollout. `plan`: [B, n] i64; `pose`: [B, POSE_DIM].
+    /// Potentials for a rollout. `plan`: [B, n] i64; `pose`: [B, POSE_DIM] (not read without
+    /// [`BridgeConfig::pose_tokens`]).
     pub fn forward(&self, rollout: &Rollout, plan: &Tensor, pose: &Tensor) -> Potentials {
         let (n_f, k) = (self.cfg.n, self.cfg.k);
         let b = plan.size()[0];
@@ -99,8 +100,11 @@ impl AmortizedBridge {
             &[acts, Tensor::zeros([b, 1, self.cfg.num_actions], (Kind::Float, plan.device()))],
             1,
         );
-        let pose = pose.unsqueeze(1).expand([b, steps, POSE_DIM], false); // [B, n+1, P]
-        let tokens = self.input.forward(&Tensor::cat(&[beliefs, acts, pose], -1)).relu(); // [B, n+1, H]
+        let mut parts = vec![beliefs, acts];
+        if self.cfg.pose_tokens {
+            parts.push(pose.unsqueeze(1).expand([b, steps, POSE_DIM], false)); // [B, n+1, P]
+        }
+        let tokens = self.input.forward(&Tensor::cat(&parts, -1)).relu(); // [B, n+1, H]
         let (hs, _) = self.gru.seq(&tokens); // [B, n+1, 2H]
         let q = self.query.forward(&hs);
         let kk = self.key.forward(&hs);
@@ -417,6 +421,32 @@ mod tests {
                 assert!(err < bound, "{kind:?}: marginal {} is {err} from the bridge's", t + 1);
             }
         }
+    }
+
+    #[test]
+    fn without_pose_tokens_the_bridge_reads_the_plan_and_b0_only() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(4);
+        let wm = WorldModelTrainer::new(&wm_config(), CPU).unwrap();
+        let r = data(64, 4);
+        let bb = r.tensors(&(0..6).collect::<Vec<_>>(), CPU);
+        let rollout = tch::no_grad(|| reference_rollout(&wm.model, &wm.model.belief(&bb.ego), &bb.plan));
+        let moved = bb.pose.flip([0]); // other rows' poses
+        assert!(!moved.equal(&bb.pose), "the test needs poses that differ");
+        let psi = |cfg: &BridgeConfig, pose: &Tensor| {
+            tch::manual_seed(5);
+            let bridge = BridgeTrainer::new(cfg, CPU).unwrap();
+            tch::no_grad(|| bridge.bridge.forward(&rollout, &bb.plan, pose).log_psi)
+        };
+        let with = bridge_config();
+        let without = BridgeConfig { pose_tokens: false, ..bridge_config() };
+        assert!(!psi(&with, &bb.pose).equal(&psi(&with, &moved)), "pose tokens: the pose must matter");
+        assert!(
+            psi(&without, &bb.pose).equal(&psi(&without, &moved)),
+            "no pose tokens: the pose must not matter"
+        );
+        assert_ne!(with.arch(), without.arch(), "the two are different architectures");
+        assert!(with.arch().ends_with("pose=8") && without.arch().ends_with("pose=0"));
     }
 
     #[test]

@@ -171,6 +171,15 @@ impl Policy<'_> {
         Ok(greedy_actions(self.dqn, &self.dqn_input(&b, obs)))
     }
 
+    /// The greedy action of every row of `obs` and how far the b̂ it acted on is from the
+    /// leader's true belief ([`kl_to_leader`]), one value per row (how evaluation acts and
+    /// measures).
+    pub fn greedy_and_kl(&self, obs: &Observations) -> Result<(Vec<u8>, Vec<f64>), ProviderError> {
+        let (b, _) = self.beliefs(obs)?;
+        let kl = kl_to_leader(self.models.world_model, &b, obs);
+        Ok((greedy_actions(self.dqn, &self.dqn_input(&b, obs)), kl))
+    }
+
     /// One action per row of `obs` into `actions`: greedy, then [`epsilon_greedy`] with `epsilon`
     /// (how an actor acts). Returns the time it took and the beliefs it acted on ([`beliefs`]),
     /// which the actor ships with the experience.
@@ -191,6 +200,32 @@ impl Policy<'_> {
         }
         Ok((Timing { inference: t0.elapsed(), shift }, b))
     }
+}
+
+/// Per row of `obs`: KL(b_n ‖ b̂) between the leader's true belief b_n = q(s | leader_image) (the
+/// privileged view, seen with the follower's model) and the b̂ in `beliefs` (of [`beliefs`]),
+/// averaged over the N factors: the measure of the pre-training report
+/// ([`crate::bridge::factor_kl`]), per row. `perfect` scores 0, up to float rounding.
+pub fn kl_to_leader(
+    world_model: &crate::world_model::WorldModel,
+    beliefs: &Tensor,
+    obs: &Observations,
+) -> Vec<f64> {
+    tch::no_grad(|| {
+        let (n, k) = (world_model.cfg.n, world_model.cfg.k);
+        let rows = obs.len() as i64;
+        let x = ObsTensors::new(obs, beliefs.device());
+        let target = world_model.belief(&x.leader).to_kind(Kind::Float); // [B, N, K]
+        let bhat = beliefs.narrow(1, n * k, n * k).to_kind(Kind::Float).view([rows, n, k]);
+        let per_factor = (&target * ((&target + 1e-10).log() - (bhat + 1e-10).log())).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        );
+        let per_row =
+            per_factor.mean_dim(-1, false, Kind::Float).to_kind(Kind::Double).to_device(Device::Cpu);
+        Vec::<f64>::try_from(per_row).expect("a [B] tensor")
+    })
 }
 
 /// ε-greedy: each greedy action is replaced, with probability ε, by one drawn uniformly from 0..A

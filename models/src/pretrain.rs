@@ -6,6 +6,7 @@
 //! KL(b_n ‖ b̂) to the counterfactual target b_n = q(s | leader_image) and the accuracy of the
 //! decoded leader view against the true leader view.
 
+use anyhow::Context as _;
 use gridworld::task::PersonFollowingConfig;
 use proto::ModelId;
 use rand::seq::SliceRandom;
@@ -35,6 +36,11 @@ pub struct PretrainConfig {
     pub device: Device,
     /// Seconds between progress lines on stderr (5; 0: none).
     pub progress_every_s: f64,
+    /// A trained world model's weights file to load instead of training one (`models pretrain
+    /// --world-model FILE`): phase 1 then trains only the bridge on it, for a bridge variant
+    /// beside the same world model (the `sb-plan` control's bridge without pose tokens, or one at
+    /// another decision-time temperature).
+    pub world_model_from: Option<std::path::PathBuf>,
 }
 
 impl Default for PretrainConfig {
@@ -47,6 +53,7 @@ impl Default for PretrainConfig {
             seed: 0,
             device: Device::Cpu,
             progress_every_s: 5.0,
+            world_model_from: None,
         }
     }
 }
@@ -129,6 +136,21 @@ pub fn train_world_model(
 }
 
 /// The world model's accuracies over `chunks` of `data`, weighted by chunk size.
+/// A world model of `cfg`'s architecture with the weights of the file at `path` (written by
+/// [`PretrainReport::save`]); its update count is the file's.
+pub fn load_world_model(
+    cfg: &WorldModelConfig,
+    path: &std::path::Path,
+    device: Device,
+) -> anyhow::Result<WorldModelTrainer> {
+    let mut wm = WorldModelTrainer::new(cfg, device)?;
+    let arch = crate::weights::arch_hash(&wm.vs, &cfg.arch());
+    let meta = crate::weights::load_file(&mut wm.vs, path, &arch)
+        .with_context(|| format!("loading the world model {} ({})", path.display(), cfg.arch()))?;
+    wm.step = meta.step;
+    Ok(wm)
+}
+
 fn evaluate_world_model(
     wm: &WorldModelTrainer,
     data: &Rollouts,
@@ -147,7 +169,7 @@ fn evaluate_world_model(
 }
 
 /// Collects, trains and measures.
-pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
+pub fn run(cfg: &PretrainConfig) -> anyhow::Result<PretrainReport> {
     tch::manual_seed(cfg.seed as i64);
     let t_data = std::time::Instant::now();
     let every = cfg.progress_every_s;
@@ -168,16 +190,19 @@ pub fn run(cfg: &PretrainConfig) -> Result<PretrainReport, tch::TchError> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xb47c);
 
     let t0 = std::time::Instant::now();
-    let (wm, restarts) = train_world_model(
-        &cfg.world_model,
-        &train,
-        cfg.sizes.wm_steps,
-        cfg.sizes.batch,
-        &mut rng,
-        cfg.device,
-        every,
-        3,
-    )?;
+    let (wm, restarts) = match &cfg.world_model_from {
+        Some(path) => (load_world_model(&cfg.world_model, path, cfg.device)?, 0),
+        None => train_world_model(
+            &cfg.world_model,
+            &train,
+            cfg.sizes.wm_steps,
+            cfg.sizes.batch,
+            &mut rng,
+            cfg.device,
+            every,
+            3,
+        )?,
+    };
     let seconds_wm = t0.elapsed().as_secs_f64();
     if every > 0.0 {
         // the same measures on (up to 8 000) training tuples: the gap to the held-out ones

@@ -82,7 +82,8 @@ pub struct TransitionModel {
     k: i64,
     d: i64,
     alpha: f64,
-    /// Temperature of the beliefs Ṫ's predictions are turned into (the final training τ).
+    /// Temperature of the beliefs Ṫ's predictions are turned into (the decision-time τ: the
+    /// final training τ unless `decision_tau` says otherwise).
     tau: f64,
 }
 
@@ -106,7 +107,7 @@ impl TransitionModel {
             k: cfg.k,
             d,
             alpha: cfg.alpha,
-            tau: cfg.tau.end,
+            tau: cfg.decision_tau(),
         }
     }
 
@@ -309,11 +310,11 @@ impl WorldModel {
 
     /// The belief b = q(s|o) at decision time: [B, vs, vs] ids → [B, N, K] probabilities. It is
     /// the quantity Ṫ and the decoder were trained on: both coding stages as the training samples
-    /// at the final temperature τ_end, with their uniform mix and without noise
+    /// at the final temperature τ_end (or `decision_tau`), with their uniform mix and without noise
     /// ([`belief_of_logits`]). The reference rollout, the bridge, its target b_n = q(s|leader view)
     /// and the DQN all consume this, and the next-step accuracy is measured on it.
     pub fn belief(&self, ids: &Tensor) -> Tensor {
-        let tau = self.cfg.tau.end;
+        let tau = self.cfg.decision_tau();
         let c = sample(&self.obs_logits(ids), tau, self.cfg.hard, false);
         belief_of_logits(&self.state_logits(&c), tau)
     }

@@ -237,7 +237,7 @@ pub enum ActorReport {
         num_envs: u16,
         /// The belief condition it acts under.
         condition: crate::Condition,
-        /// Its environment seed (base seed + index).
+        /// Its environment seed (`config::actor_seed` of the run seed and its id).
         seed: u64,
         /// The sequence number its next new batch carries: below what the learner holds from this
         /// actor, the actor lost its ledger and started its sequence again.

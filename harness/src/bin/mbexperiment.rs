@@ -51,9 +51,16 @@ enum Command {
         /// Seeds per condition (default 5; --quick 2; --smoke 1).
         #[arg(long)]
         seeds: Option<u64>,
-        /// Belief conditions, comma-separated.
+        /// Arms, comma-separated: the paper's conditions sb, perfect, none, reference; the controls
+        /// with the same context block for every condition (none-ctx, reference-ctx, perfect-ctx,
+        /// sb-ctx) and sb-plan, the bridge without pose tokens (its own phase 1 beside each world
+        /// model).
         #[arg(long, value_delimiter = ',', default_value = "sb,perfect,none,reference")]
-        conditions: Vec<Condition>,
+        conditions: Vec<harness::arm::Arm>,
+        /// Phase-1 seeds, each its own world model and bridge; seed s's runs use phase-1 seed
+        /// ((s − 1) mod P) + 1.
+        #[arg(long, default_value_t = 1)]
+        phase1_seeds: u64,
         /// Local actors per run.
         #[arg(long, default_value_t = 2)]
         actors: u32,
@@ -169,7 +176,7 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     node::logging::init(false);
     match args.command {
-        Command::Run { name, quick, smoke, seeds, conditions, actors, task, learner_flags } => {
+        Command::Run { name, quick, smoke, seeds, conditions, phase1_seeds, actors, task, learner_flags } => {
             // the arguments after NAME, as commands.log and the resume hint repeat them
             let argv = std::env::args().skip_while(|a| *a != name).skip(1).collect();
             let size = match (quick, smoke) {
@@ -177,7 +184,17 @@ fn main() -> anyhow::Result<()> {
                 (_, true) => Size::Smoke,
                 _ => Size::Full,
             };
-            let plan = Plan { name, size, seeds, conditions, actors, task, extra: learner_flags, argv };
+            let plan = Plan {
+                name,
+                size,
+                seeds,
+                phase1_seeds,
+                conditions,
+                actors,
+                task,
+                extra: learner_flags,
+                argv,
+            };
             let bin = std::env::current_exe().context("locating mbexperiment")?;
             let bin = bin.parent().context("the folder of mbexperiment")?.to_path_buf();
             let root = std::env::current_dir().context("the current directory")?;

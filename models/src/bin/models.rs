@@ -70,6 +70,12 @@ enum Cmd {
         /// (`--set task=NAME --set task.KEY=VALUE`).
         #[arg(long = "task", value_name = "KEY=VALUE")]
         task_overrides: Vec<String>,
+        /// Load this trained world model (a `world_model.safetensors` of an earlier output, made
+        /// with the same `--wm` settings) instead of training one, and train only the bridge on
+        /// it: a bridge variant beside the same world model (`--bridge pose_tokens=false`, the
+        /// `sb-plan` control). The output holds the world model unchanged.
+        #[arg(long = "world-model", value_name = "FILE")]
+        world_model: Option<PathBuf>,
     },
     /// Decision-time latency of the belief providers and the exact bridge; updates/s.
     Bench {
@@ -106,6 +112,7 @@ fn main() -> Result<()> {
             wm_overrides,
             bridge_overrides,
             task_overrides,
+            world_model,
         } => {
             let device = models::device::parse(&device).map_err(anyhow::Error::msg)?;
             let sizes = PretrainSizes {
@@ -124,6 +131,7 @@ fn main() -> Result<()> {
                 seed,
                 device,
                 progress_every_s: progress_every,
+                world_model_from: world_model,
                 bridge: config::overrides::with_overrides(
                     &models::bridge::BridgeConfig::default(),
                     &bridge_overrides,

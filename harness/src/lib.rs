@@ -4,13 +4,15 @@
 //! benchmark (the `mbbench` binary: transport, actor inference, learner updates, memory, and the
 //! main job against Stable-Baselines3 in [`bench::peer`]); [`experiment`] summarises an
 //! experiment's runs into Fig. 2(b) (the `mbexperiment` binary), with the statistics in
-//! [`stats`]; [`shift_figure`] draws Fig. 2(a), one perspective
-//! shift with all its intermediates (`mbexperiment shift`); [`pipeline`] runs an experiment end
-//! to end (`mbexperiment run`, `scripts/experiment`); [`run_tables`] prints one run's tables
+//! [`stats`] and the paired tests between conditions (`stats.csv`) in [`paired`];
+//! [`shift_figure`] draws Fig. 2(a), one perspective shift with all its intermediates
+//! (`mbexperiment shift`); [`pipeline`] runs an experiment end to end (`mbexperiment run`,
+//! `scripts/experiment`); [`run_tables`] prints one run's tables
 //! (`mbexperiment summarize-run`, `scripts/summarize-run`).
 
 pub mod bench;
 pub mod experiment;
+pub mod paired;
 pub mod pipeline;
 pub mod run_tables;
 pub mod serial;

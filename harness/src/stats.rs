@@ -26,13 +26,12 @@ pub fn rng(stream: u64) -> ChaCha8Rng {
     rng
 }
 
-/// The percentile-bootstrap interval at coverage `level` of the median of `values`: the median of
-/// `resamples` resamples of `values` with replacement, each as large as `values`, and the
-/// `(1 − level)/2` and `(1 + level)/2` quantiles of those medians (`charts::quantile`, type 7). `(NaN, NaN)` when `values` is
-/// empty.
-pub fn bootstrap_median_ci(values: &[f64], level: f64, resamples: usize, rng: &mut impl Rng) -> (f64, f64) {
-    if values.is_empty() || resamples == 0 {
-        return (f64::NAN, f64::NAN);
+/// The medians of `resamples` resamples of `values` with replacement, each as large as `values`,
+/// sorted: the bootstrap distribution of the median that [`bootstrap_median_ci`] and
+/// [`crate::paired::paired_bootstrap`] read. Empty when `values` is.
+pub fn bootstrap_medians(values: &[f64], resamples: usize, rng: &mut impl Rng) -> Vec<f64> {
+    if values.is_empty() {
+        return Vec::new();
     }
     let mut sample = vec![0.0; values.len()];
     let mut medians: Vec<f64> = (0..resamples)
@@ -44,8 +43,23 @@ pub fn bootstrap_median_ci(values: &[f64], level: f64, resamples: usize, rng: &m
         })
         .collect();
     medians.sort_unstable_by(f64::total_cmp);
+    medians
+}
+
+/// The `(1 − level)/2` and `(1 + level)/2` quantiles (`charts::quantile`, type 7) of the sorted
+/// bootstrap `medians`: the percentile interval at coverage `level`. `(NaN, NaN)` when empty.
+pub fn percentile_interval(medians: &[f64], level: f64) -> (f64, f64) {
+    if medians.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
     let tail = (1.0 - level) / 2.0;
-    (quantile(&medians, tail), quantile(&medians, 1.0 - tail))
+    (quantile(medians, tail), quantile(medians, 1.0 - tail))
+}
+
+/// The percentile-bootstrap interval at coverage `level` of the median of `values`: the
+/// [`percentile_interval`] of its [`bootstrap_medians`]. `(NaN, NaN)` when `values` is empty.
+pub fn bootstrap_median_ci(values: &[f64], level: f64, resamples: usize, rng: &mut impl Rng) -> (f64, f64) {
+    percentile_interval(&bootstrap_medians(values, resamples, rng), level)
 }
 
 #[cfg(test)]

@@ -127,6 +127,8 @@ pub struct Summary {
     pub ceiling: Option<CeilingLine>,
     /// One sentence each: what was left out, or which assumption of the alignment did not hold.
     pub warnings: Vec<String>,
+    /// The paired tests between arms on their per-seed final escort rates (`stats.csv`).
+    pub pairs: Vec<crate::paired::PairRow>,
 }
 
 /// One row of `summary.csv`. Fields in [`SUMMARY_HEADER`] order.
@@ -195,12 +197,32 @@ fn write_seeds_csv(runs: &[Run], path: &Path) -> anyhow::Result<()> {
     fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Each arm's final escort rate per seed (its last evaluation), arms in [`Arm::order`]: what
+/// `stats.csv` pairs seed by seed (seed s of two arms shares its phase-1 models and the 200
+/// evaluation episodes).
+fn final_escort(runs: &[Run]) -> Vec<(Arm, std::collections::BTreeMap<u64, f64>)> {
+    let mut arms: Vec<(Arm, std::collections::BTreeMap<u64, f64>)> = Vec::new();
+    for run in runs {
+        let Some(last) = run.evals.last() else { continue };
+        match arms.iter_mut().find(|(a, _)| *a == run.arm) {
+            Some((_, seeds)) => {
+                seeds.insert(run.seed, last.escort_rate);
+            }
+            None => arms.push((run.arm, [(run.seed, last.escort_rate)].into())),
+        }
+    }
+    arms.sort_by_key(|(a, _)| a.order());
+    arms
+}
+
 /// The files [`summarize`] writes.
 pub struct Written {
     /// `summary.csv`.
     pub csv: PathBuf,
     /// `seeds.csv`: each run's final evaluation.
     pub seeds: PathBuf,
+    /// `stats.csv`: the paired tests between arms on their per-seed final escort rates.
+    pub stats: PathBuf,
     /// `fig2b.png`.
     pub png: PathBuf,
     /// `fig2b.svg`.
@@ -230,11 +252,13 @@ pub fn summarize(dir: &Path) -> anyhow::Result<(Summary, Written)> {
     let written = Written {
         csv: dir.join("summary.csv"),
         seeds: dir.join("seeds.csv"),
+        stats: dir.join("stats.csv"),
         png: dir.join("fig2b.png"),
         svg: dir.join("fig2b.svg"),
     };
     summary.write_csv(&written.csv)?;
     write_seeds_csv(&runs, &written.seeds)?;
+    crate::paired::write_stats_csv(&written.stats, &summary.pairs)?;
     for path in [&written.png, &written.svg] {
         summary.draw(path).with_context(|| format!("drawing {}", path.display()))?;
     }
@@ -256,7 +280,8 @@ pub fn summarize_and_report(dir: &Path) -> anyhow::Result<()> {
         eprintln!("warning: {warning}");
     }
     print!("{}", summary.markdown());
-    for path in [&written.csv, &written.seeds, &written.png, &written.svg] {
+    print!("\n{}", summary.pairs_markdown());
+    for path in [&written.csv, &written.seeds, &written.stats, &written.png, &written.svg] {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
@@ -410,7 +435,8 @@ impl Summary {
                 .collect();
             curves.push(Curve { arm: condition, seeds: runs.iter().map(|r| r.seed).collect(), points });
         }
-        Summary { curves, ceiling: None, warnings }
+        let pairs = crate::paired::paired_rows(&final_escort(runs));
+        Summary { curves, ceiling: None, warnings, pairs }
     }
 
     /// Writes `summary.csv` (replaced atomically): one row per condition per point.
@@ -484,6 +510,33 @@ impl Summary {
         let y_label = "greedy return (median over seeds, 95 % CI)";
         let bytes = band_figure(Format::of(path), y_label, &panels, &references, 1600, 560)?;
         fsio::write_atomic(path, &bytes)
+    }
+
+    /// The paired tests of `stats.csv` as a markdown table: per pair of arms, the median final
+    /// escort rates over the common seeds, the median per-seed difference with its paired
+    /// bootstrap interval, the Wilcoxon signed-rank p-value and the rank-biserial effect size.
+    pub fn pairs_markdown(&self) -> String {
+        let mut out = String::from(
+            "| a | b | seeds | escort a | escort b | median diff (95 % CI) | Wilcoxon p | effect size |\n\
+             |---|---|---:|---:|---:|---:|---:|---:|\n",
+        );
+        for r in &self.pairs {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {:.1} % | {:.1} % | {:+.1} [{:+.1}, {:+.1}] | {:.2e} | {:+.2} |",
+                r.condition_a,
+                r.condition_b,
+                r.seeds,
+                r.escort_a,
+                r.escort_b,
+                r.diff,
+                r.boot_diff_low,
+                r.boot_diff_high,
+                r.p_value,
+                r.effect_size
+            );
+        }
+        out
     }
 
     /// The final point of each condition as a markdown table.
@@ -698,6 +751,13 @@ mod tests {
             "each run's last evaluation:\n{seeds:?}"
         );
         assert_eq!(seeds.len(), 1 + 3 + 2 + 1);
+
+        let stats = std::fs::read_to_string(&written.stats).unwrap();
+        let stats: Vec<&str> = stats.lines().collect();
+        assert_eq!(stats[0], crate::paired::STATS_HEADER);
+        assert_eq!(stats.len(), 1 + 3, "sb–perfect, sb–none, perfect–none:\n{stats:?}");
+        assert!(stats[1].starts_with("sb,perfect,"), "{}", stats[1]);
+        assert!(stats[3].starts_with("perfect,none,"), "{}", stats[3]);
 
         let table = summary.markdown();
         assert!(table.starts_with("| condition | seeds |"), "{table}");

@@ -111,16 +111,38 @@ fn ceiling_prints_its_table_json_line_and_csv() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("| omniscient (exhaustive search) | 100.0 % |"), "{text}");
+    assert!(text.contains("| (d) scripted, reactive (memoryless) | "), "{text}");
+    assert!(text.contains("best follower without the leader's belief: ("), "{text}");
+    assert!(text.contains("headroom (ceiling − best) "), "{text}");
     let json: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     assert_eq!(json["task"], "pf9-v2");
     assert_eq!(json["episodes"], 12);
     assert_eq!(json["omniscient_escort"], 1.0);
-    for k in ["scripted_true_pose", "scripted_observed", "scripted_blind", "omniscient_return"] {
+    for k in [
+        "scripted_true_pose",
+        "scripted_observed",
+        "scripted_blind",
+        "scripted_reactive",
+        "omniscient_return",
+        "scripted_true_pose_return",
+        "scripted_reactive_return",
+        "headroom",
+    ] {
         assert!(json[k].is_number(), "{k}");
     }
+    let best = json["best_without_belief"].as_str().unwrap();
+    assert!(["scripted_true_pose", "scripted_observed", "scripted_reactive"].contains(&best), "{best}");
     let rows = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(rows.lines().count(), 13);
-    assert!(rows.starts_with("episode,key,d0,omniscient_escort,omniscient_return,"));
+    // The columns before the reactive follower's keep their places; its two come last.
+    let header = rows.lines().next().unwrap();
+    assert_eq!(header, gridworld::task::ceiling::CSV_HEADER.join(","));
+    assert!(header.starts_with(
+        "episode,key,d0,omniscient_escort,omniscient_return,true_pose_escort,true_pose_return,\
+         observed_escort,observed_return,blind_escort,blind_return,"
+    ));
+    assert!(header.ends_with(",reactive_escort,reactive_return"));
+    assert!(rows.lines().skip(1).all(|r| r.split(',').count() == 13));
     // A bad task is a clear error.
     let bad = gridworld(&["ceiling", "--task", "pf9-v9"]);
     assert!(!bad.status.success());

@@ -1,6 +1,9 @@
 //! The exact ceiling of a task (SPEC §2, amended 2026-12-19): what an omniscient follower can
-//! achieve, by exhaustive search over the joint state, beside three scripted followers with
-//! decreasing information about the leader.
+//! achieve, by exhaustive search over the joint state, beside scripted followers with less
+//! information about the leader: (a) its true pose, (b) what the follower observes, (c) nothing,
+//! and (d) the memoryless reactive follower, on its current view only (SPEC §7, amended
+//! 2026-12-22). None of them has the leader's belief; [`Summary::best_without_belief`] names the
+//! strongest, which the headroom is measured over.
 //!
 //! The search steps the task itself ([`PersonFollowing::step`] from [`PersonFollowing::set_joint`]
 //! in dynamics-only mode), so it cannot drift from the rules; what it must get right is the state
@@ -22,14 +25,16 @@ use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
 use super::batch::BatchEnv;
 use super::config::PersonFollowingConfig;
 use super::person_following::{
-    JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_true_pose,
+    JointState, PersonFollowing, TaskError, scripted_blind, scripted_follower, scripted_reactive,
+    scripted_true_pose,
 };
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use super::split::Split;
 
 /// The columns of `gridworld ceiling --csv`, one row per episode: its index, key and start
 /// distance, then escort (0/1) and return of the omniscient follower and of the scripted ones.
-pub const CSV_HEADER: [&str; 11] = [
+/// New columns go at the end: readers that index by position keep working.
+pub const CSV_HEADER: [&str; 13] = [
     "episode",
     "key",
     "d0",
@@ -41,6 +46,8 @@ pub const CSV_HEADER: [&str; 11] = [
     "observed_return",
     "blind_escort",
     "blind_return",
+    "reactive_escort",
+    "reactive_return",
 ];
 
 /// The follower's actions in the order the searches try them.
@@ -167,6 +174,8 @@ pub struct EpisodeCeiling {
     pub observed: Outcome,
     /// (c) the scripted follower that knows nothing of the leader (its own view only).
     pub blind: Outcome,
+    /// (d) the memoryless reactive follower (its current view and the leader when in it).
+    pub reactive: Outcome,
 }
 
 /// The ceiling of the episode `env` is at the start of.
@@ -179,6 +188,7 @@ pub fn episode(env: &PersonFollowing) -> EpisodeCeiling {
         true_pose: play(env, scripted_true_pose),
         observed: play(env, scripted_follower),
         blind: play(env, scripted_blind),
+        reactive: play(env, scripted_reactive),
     }
 }
 
@@ -251,6 +261,8 @@ pub struct Summary {
     pub observed_return: f64,
     pub blind_escort: f64,
     pub blind_return: f64,
+    pub reactive_escort: f64,
+    pub reactive_return: f64,
 }
 
 impl Ceiling {
@@ -270,6 +282,70 @@ impl Ceiling {
             observed_return: mean(&|e| e.observed.ret),
             blind_escort: rate(&|e| e.blind.escorted),
             blind_return: mean(&|e| e.blind.ret),
+            reactive_escort: rate(&|e| e.reactive.escorted),
+            reactive_return: mean(&|e| e.reactive.ret),
         }
+    }
+}
+
+/// The followers that have no access to the leader's belief and are told something of the
+/// leader: (a) true pose, (b) observed, (d) reactive. (c) knows nothing of the leader and never
+/// beats (b); the omniscient follower is the ceiling itself.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WithoutBelief {
+    TruePose,
+    Observed,
+    Reactive,
+}
+
+impl WithoutBelief {
+    /// In the order of the table; the first of equals wins.
+    pub const ALL: [WithoutBelief; 3] =
+        [WithoutBelief::TruePose, WithoutBelief::Observed, WithoutBelief::Reactive];
+
+    /// Its row's label in `gridworld ceiling`'s table.
+    pub fn label(self) -> &'static str {
+        match self {
+            WithoutBelief::TruePose => "(a) scripted, leader's true pose",
+            WithoutBelief::Observed => "(b) scripted, what it observes",
+            WithoutBelief::Reactive => "(d) scripted, reactive (memoryless)",
+        }
+    }
+
+    /// Its JSON key (`gridworld ceiling --json`).
+    pub fn key(self) -> &'static str {
+        match self {
+            WithoutBelief::TruePose => "scripted_true_pose",
+            WithoutBelief::Observed => "scripted_observed",
+            WithoutBelief::Reactive => "scripted_reactive",
+        }
+    }
+
+    /// Its escort rate in a summary.
+    pub fn escort(self, s: &Summary) -> f64 {
+        match self {
+            WithoutBelief::TruePose => s.true_pose_escort,
+            WithoutBelief::Observed => s.observed_escort,
+            WithoutBelief::Reactive => s.reactive_escort,
+        }
+    }
+}
+
+impl Summary {
+    /// The follower without the leader's belief with the highest escort rate, and that rate.
+    pub fn best_without_belief(&self) -> (WithoutBelief, f64) {
+        let mut best = (WithoutBelief::TruePose, self.true_pose_escort);
+        for f in WithoutBelief::ALL {
+            if f.escort(self) > best.1 {
+                best = (f, f.escort(self));
+            }
+        }
+        best
+    }
+
+    /// The headroom (SPEC §7, amended 2026-12-22): the omniscient escort rate minus the best
+    /// follower's without the leader's belief.
+    pub fn headroom(&self) -> f64 {
+        self.omniscient_escort - self.best_without_belief().1
     }
 }

@@ -7,6 +7,7 @@ pub mod ceiling;
 mod config;
 mod person_following;
 pub mod plan;
+pub mod reactive;
 pub mod split;
 #[cfg(test)]
 mod tests;
@@ -17,6 +18,6 @@ pub use batch::{BatchEnv, BatchObs, write_observation};
 pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig};
 pub use person_following::{
     JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep, scripted_blind,
-    scripted_follower, scripted_true_pose,
+    scripted_follower, scripted_reactive, scripted_true_pose,
 };
 pub use split::Split;

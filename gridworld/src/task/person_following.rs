@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{ConfigError, Generator, PersonFollowingConfig};
 use super::plan::{FORWARD, LEFT, PoseSearch, RIGHT, STAY, UNREACHABLE};
+use super::reactive::{LeaderInView, reactive_action, view_passable};
 use super::split::{FNV_OFFSET, Split, episode_key, fnv};
 use crate::grid::{Action, Grid, Pose};
 use crate::minigrid::{MiniGrid, MiniGridConfig};
@@ -116,17 +117,6 @@ fn passable(grid: &Grid, x: i32, y: i32) -> bool {
     match grid.get(x, y) {
         None => true,
         Some(o) => o.can_overlap() && o.kind != Kind::Lava,
-    }
-}
-
-/// Whether a view cell (by its encoding) is known to be passable, for the local planner.
-#[inline]
-fn view_passable(image: &[u8], vs: usize, vx: i32, vy: i32) -> bool {
-    let i = (vx as usize * vs + vy as usize) * 3;
-    match Kind::from_id(image[i]) {
-        Some(Kind::Empty | Kind::Floor | Kind::Goal) => true,
-        Some(Kind::Door) => image[i + 2] == crate::object::DOOR_OPEN,
-        _ => false,
     }
 }
 
@@ -971,6 +961,15 @@ pub fn scripted_blind(env: &mut PersonFollowing) -> u8 {
         Some(Kind::Empty | Kind::Floor) => FORWARD,
         _ => RIGHT,
     }
+}
+
+/// The ceiling's memoryless reactive follower (d): acts on its current observation only (its view
+/// and the leader's view cell when the leader is in it), without the map or any memory; the rule
+/// is [`reactive_action`]'s.
+pub fn scripted_reactive(env: &mut PersonFollowing) -> u8 {
+    let e = env.leader_estimate();
+    let leader = e.visible.then_some(LeaderInView { vx: e.vx as i32, vy: e.vy as i32, heading: e.heading });
+    reactive_action(&env.ego_image, env.cfg.view_size, leader, &mut env.view_search)
 }
 
 /// The action whose resulting pose is closest, in plan distance, to `target` (distance 1 counts

@@ -15,7 +15,10 @@ use rand_chacha::ChaCha8Rng;
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use obs::End;
 
-use super::{BatchEnv, BatchObs, PersonFollowing, PersonFollowingConfig, TaskError, TaskStep};
+use super::{
+    BatchEnv, BatchObs, PersonFollowing, PersonFollowingConfig, TaskError, TaskStep, scripted_follower,
+    scripted_reactive,
+};
 use crate::grid::{Grid, Pose};
 use crate::layout::Layout;
 use crate::object::{DOOR_OPEN, Kind, Object};
@@ -914,6 +917,43 @@ fn local_plan_is_all_stay_when_the_leader_was_never_seen() {
     assert_eq!(est.age, u16::MAX);
     assert_eq!(env.plan(), &[STAY; 8]);
     assert_eq!(env.plan_info(), (0, false));
+}
+
+#[test]
+fn the_reactive_follower_acts_on_its_current_view_alone() {
+    // The same current view (follower at (4,4), the leader out of view at (4,1)) reached with two
+    // histories: `seen` saw the leader ahead and turned away from it, `fresh` never saw it. The
+    // follower with memory tells them apart (it turns back to where it last saw the leader, or
+    // right when it never did); the reactive one must not.
+    for (turn, memory) in [(RIGHT, (LEFT, RIGHT)), (LEFT, (RIGHT, RIGHT))] {
+        let mut seen = default_task(OPEN, pose(4, 4, 3), pose(4, 1, 0));
+        assert!(seen.leader_estimate().visible);
+        step(&mut seen, turn);
+        let mut fresh = default_task(OPEN, seen.follower(), pose(4, 1, 0));
+        assert_eq!(seen.leader(), fresh.leader(), "the leader waited while unseen");
+        assert_eq!(seen.ego_image(), fresh.ego_image());
+        assert!(!seen.leader_estimate().visible && !fresh.leader_estimate().visible);
+        assert!(seen.leader_estimate().known && !fresh.leader_estimate().known, "the histories differ");
+        assert_eq!(
+            (scripted_reactive(&mut seen), scripted_reactive(&mut fresh)),
+            (LEFT, LEFT),
+            "turned {turn}"
+        );
+        assert_eq!((scripted_follower(&mut seen), scripted_follower(&mut fresh)), memory, "turned {turn}");
+    }
+}
+
+#[test]
+fn the_reactive_follower_heads_for_a_visible_leader_and_turns_when_it_sees_none() {
+    // Leader three cells ahead: forward; beside it on the left: left; out of view: a left turn.
+    let mut ahead = default_task(OPEN, pose(4, 4, 3), pose(4, 1, 0));
+    assert_eq!(scripted_reactive(&mut ahead), FORWARD);
+    let mut left = default_task(OPEN, pose(4, 4, 3), pose(2, 4, 0));
+    assert!(left.leader_estimate().visible);
+    assert_eq!(scripted_reactive(&mut left), LEFT);
+    let mut behind = default_task(OPEN, pose(4, 4, 2), pose(6, 6, 0));
+    assert!(!behind.leader_estimate().visible);
+    assert_eq!(scripted_reactive(&mut behind), LEFT);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -12,7 +12,9 @@ use super::ceiling::{self, evaluation_episodes};
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use obs::End;
 
-use super::{Generator, PRESETS, PersonFollowing, PersonFollowingConfig, Split};
+use super::{
+    Generator, PRESETS, PersonFollowing, PersonFollowingConfig, Split, scripted_follower, scripted_reactive,
+};
 use crate::grid::{Grid, Pose};
 use crate::layout::Layout;
 use crate::view::world_to_view;
@@ -262,7 +264,7 @@ fn the_ceiling_bounds_every_scripted_follower_and_reproduces_the_v1_figure() {
     let c = ceiling::ceiling(cfg, 30, super::split::EVAL_SEED, Split::Eval, 2).unwrap();
     for e in &c.episodes {
         assert!(e.omniscient.escort, "v2 episodes are winnable");
-        for o in [e.true_pose, e.observed, e.blind] {
+        for o in [e.true_pose, e.observed, e.blind, e.reactive] {
             assert!(o.ret <= e.omniscient.ret + 1e-9, "a scripted follower beat the exhaustive search");
             assert!(!o.escorted || e.omniscient.escort);
         }
@@ -270,8 +272,70 @@ fn the_ceiling_bounds_every_scripted_follower_and_reproduces_the_v1_figure() {
     let s = c.summary();
     assert_eq!(s.omniscient_escort, 1.0);
     assert!(s.true_pose_escort >= s.blind_escort && s.observed_escort > s.blind_escort);
+    assert!(s.reactive_escort > s.blind_escort, "seeing the leader now beats never looking for it");
     // Issue 19's independent search on pf9-v1 (streams 0..199 of seed 1 000 000, every map):
     // an omniscient follower escorts exactly 64.0 %.
     let v1 = ceiling::ceiling(preset("pf9-v1"), 200, 1_000_000, Split::Any, 2).unwrap();
     assert_eq!(v1.summary().omniscient_escort, 0.64);
+}
+
+#[test]
+fn the_reactive_follower_gets_the_same_action_from_the_same_view_whatever_came_before() {
+    // At every step of played evaluation episodes, a fresh episode started at the same poses
+    // (the same view, no history) gets the same action. The follower with memory does not.
+    let (mut steps, mut memory_told) = (0, 0);
+    for env in evaluation_episodes(preset("pf9-v2"), 20, super::split::EVAL_SEED).unwrap() {
+        let mut env = env.clone();
+        loop {
+            let mut fresh = env.clone();
+            let grid = env.grid().clone();
+            fresh.reset_custom(&grid, env.follower(), env.leader(), env.goal()).unwrap();
+            assert_eq!(fresh.ego_image(), env.ego_image());
+            let a = scripted_reactive(&mut env);
+            assert_eq!(
+                scripted_reactive(&mut fresh),
+                a,
+                "step {} of {:016x}",
+                env.step_count(),
+                env.episode_key()
+            );
+            memory_told += usize::from(scripted_follower(&mut fresh) != scripted_follower(&mut env));
+            steps += 1;
+            if env.step(a).unwrap().end != End::Running {
+                break;
+            }
+        }
+    }
+    assert!(steps > 100 && memory_told > 0, "{steps} steps, {memory_told} told apart by memory");
+}
+
+#[test]
+fn the_best_follower_without_the_leader_s_belief_sets_the_headroom() {
+    use ceiling::{Best, Ceiling, EpisodeCeiling, Outcome, WithoutBelief};
+    let o = |escorted: bool| Outcome { escorted, ret: if escorted { 100.0 } else { 0.0 } };
+    let episode = |a, b, d| EpisodeCeiling {
+        key: 0,
+        d0: 1,
+        omniscient: Best { ret: 110.0, escort: true, states: 1 },
+        true_pose: o(a),
+        observed: o(b),
+        blind: o(false),
+        reactive: o(d),
+    };
+    let c = Ceiling {
+        episodes: vec![
+            episode(true, true, true),
+            episode(false, false, true),
+            episode(true, false, true),
+            episode(false, false, false),
+        ],
+        rejection_rate: 0.0,
+    };
+    let s = c.summary();
+    assert_eq!((s.reactive_escort, s.reactive_return), (0.75, 75.0));
+    assert_eq!(s.best_without_belief(), (WithoutBelief::Reactive, 0.75));
+    assert_eq!(s.headroom(), 0.25);
+    // Ties go to the first in the table's order.
+    let tie = Ceiling { episodes: vec![episode(true, true, true), episode(false, false, false)], ..c };
+    assert_eq!(tie.summary().best_without_belief().0, WithoutBelief::TruePose);
 }

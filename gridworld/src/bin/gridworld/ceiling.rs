@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use gridworld::task::ceiling::{CSV_HEADER, Ceiling, ceiling};
+use gridworld::task::ceiling::{CSV_HEADER, Ceiling, WithoutBelief, ceiling};
 use gridworld::task::{PersonFollowingConfig, Split};
 
 /// What `gridworld ceiling` was asked for.
@@ -46,10 +46,14 @@ pub fn run(o: Options) -> Result<()> {
             "scripted_true_pose": s.true_pose_escort,
             "scripted_observed": s.observed_escort,
             "scripted_blind": s.blind_escort,
+            "scripted_reactive": s.reactive_escort,
             "omniscient_return": s.omniscient_return,
             "scripted_true_pose_return": s.true_pose_return,
             "scripted_observed_return": s.observed_return,
             "scripted_blind_return": s.blind_return,
+            "scripted_reactive_return": s.reactive_return,
+            "best_without_belief": s.best_without_belief().0.key(),
+            "headroom": s.headroom(),
             "rejection_rate": c.rejection_rate,
         });
         println!("{line}");
@@ -63,9 +67,10 @@ fn table(name: &str, c: &Ceiling, seconds: f64) -> String {
     let states: usize = c.episodes.iter().map(|e| e.omniscient.states).sum();
     let rows = [
         ("omniscient (exhaustive search)", s.omniscient_escort, s.omniscient_return),
-        ("(a) scripted, leader's true pose", s.true_pose_escort, s.true_pose_return),
-        ("(b) scripted, what it observes", s.observed_escort, s.observed_return),
+        (WithoutBelief::TruePose.label(), s.true_pose_escort, s.true_pose_return),
+        (WithoutBelief::Observed.label(), s.observed_escort, s.observed_return),
         ("(c) scripted, nothing of the leader", s.blind_escort, s.blind_return),
+        (WithoutBelief::Reactive.label(), s.reactive_escort, s.reactive_return),
     ];
     let mut out = format!(
         "task {name}: {} evaluation episodes, {:.1} % of draws rejected as unwinnable, {states} states searched in {seconds:.1} s\n\n",
@@ -76,6 +81,13 @@ fn table(name: &str, c: &Ceiling, seconds: f64) -> String {
     for (label, rate, ret) in rows {
         out += &format!("| {label} | {:.1} % | {ret:.2} |\n", 100.0 * rate);
     }
+    let (best, rate) = s.best_without_belief();
+    out += &format!(
+        "\nbest follower without the leader's belief: {} at {:.1} %; headroom (ceiling − best) {:.1} points\n",
+        best.label(),
+        100.0 * rate,
+        100.0 * s.headroom()
+    );
     out
 }
 
@@ -99,6 +111,8 @@ fn write_csv(path: &Path, c: &Ceiling) -> Result<()> {
             format!("{:.4}", e.observed.ret),
             b(e.blind.escorted),
             format!("{:.4}", e.blind.ret),
+            b(e.reactive.escorted),
+            format!("{:.4}", e.reactive.ret),
         ])?;
     }
     w.flush()?;

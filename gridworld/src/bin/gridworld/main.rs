@@ -88,7 +88,8 @@ enum Cmd {
     },
     /// The exact ceiling of a task over its evaluation episodes (SPEC §2): an omniscient follower
     /// by exhaustive search over the joint state, beside scripted followers told (a) the leader's
-    /// true pose, (b) what they observe, (c) nothing about the leader.
+    /// true pose, (b) what they observe, (c) nothing about the leader, and (d) a memoryless
+    /// reactive follower on its current view only.
     Ceiling {
         /// A task preset: pf9-v1, pf9-v2, pf11-v2, pf13-v2.
         #[arg(long, default_value = "pf9-v1")]

@@ -76,6 +76,9 @@ pub struct CeilingLine {
     /// Escort rates of the scripted followers (a) true pose, (b) observed, (c) blind.
     pub scripted_escort: [f64; 3],
     pub scripted_return: [f64; 3],
+    /// (d) the memoryless reactive follower's escort rate and mean return; `None` for a file
+    /// written before it had its columns.
+    pub reactive: Option<(f64, f64)>,
 }
 
 impl CeilingLine {
@@ -89,10 +92,16 @@ impl CeilingLine {
                 .position(|h| h == name)
                 .with_context(|| format!("{} has no column {name}", path.display()))
         };
-        // The escort and return columns of the omniscient follower, then of (a), (b), (c).
+        // The escort and return columns of the omniscient follower, then of (a), (b), (c), and
+        // of (d) when the file has them (it is read by name: older files lack the last two).
         let names = &gridworld::task::ceiling::CSV_HEADER[3..];
-        let cols = names.iter().map(|n| col(n)).collect::<anyhow::Result<Vec<_>>>()?;
-        let mut sums = [0.0f64; 8];
+        let (required, reactive) = names.split_at(8);
+        let mut cols = required.iter().map(|n| col(n)).collect::<anyhow::Result<Vec<_>>>()?;
+        let reactive_cols: Option<Vec<usize>> =
+            reactive.iter().map(|n| headers.iter().position(|h| h == *n)).collect();
+        let has_reactive = reactive_cols.is_some();
+        cols.extend(reactive_cols.into_iter().flatten());
+        let mut sums = [0.0f64; 10];
         let mut n = 0;
         for row in r.records() {
             let row = row.with_context(|| format!("reading {}", path.display()))?;
@@ -111,6 +120,7 @@ impl CeilingLine {
             omniscient_return: m[1],
             scripted_escort: [m[2], m[4], m[6]],
             scripted_return: [m[3], m[5], m[7]],
+            reactive: has_reactive.then_some((m[8], m[9])),
         })
     }
 }
@@ -458,13 +468,32 @@ impl Summary {
                 c.omniscient_return,
                 100.0 * c.omniscient_escort
             );
-            let names = ["(a) scripted, true pose", "(b) scripted, observed", "(c) scripted, blind"];
-            for (i, name) in names.iter().enumerate() {
+            // (name, escort rate, mean return, whether it is told anything of the leader)
+            let (e, r) = (c.scripted_escort, c.scripted_return);
+            let mut rows = vec![
+                ("(a) scripted, true pose", e[0], r[0], true),
+                ("(b) scripted, observed", e[1], r[1], true),
+                ("(c) scripted, blind", e[2], r[2], false),
+            ];
+            if let Some((escort, ret)) = c.reactive {
+                rows.push(("(d) scripted, reactive (memoryless)", escort, ret, true));
+            }
+            for &(name, escort, ret, _) in &rows {
+                let _ =
+                    writeln!(out, "| {name} | – | – | – | {ret:.2} (mean) | – | {:.1} % |", 100.0 * escort);
+            }
+            // SPEC §7 (amended 2026-12-22): the headroom is over the best follower without the
+            // leader's belief that is told something of the leader; the first of equals wins.
+            let best = rows.iter().filter(|row| row.3).fold(None::<(&str, f64)>, |b, row| match b {
+                Some(b) if b.1 >= row.1 => Some(b),
+                _ => Some((row.0, row.1)),
+            });
+            if let Some((name, escort)) = best {
                 let _ = writeln!(
                     out,
-                    "| {name} | – | – | – | {:.2} (mean) | – | {:.1} % |",
-                    c.scripted_return[i],
-                    100.0 * c.scripted_escort[i]
+                    "\nbest follower without the leader's belief: {name} at {:.1} %; headroom (ceiling − best) {:.1} points",
+                    100.0 * escort,
+                    100.0 * (c.omniscient_escort - escort)
                 );
             }
         }
@@ -664,7 +693,16 @@ mod tests {
         let c = summary.ceiling.unwrap();
         assert_eq!((c.episodes, c.omniscient_return, c.omniscient_escort), (2, 112.0, 1.0));
         assert_eq!((c.scripted_escort, c.scripted_return), ([0.5, 0.5, 0.0], [57.0, 54.0, 2.0]));
+        assert_eq!(c.reactive, None, "a file from before the reactive follower still reads");
         let table = summary.markdown();
+        assert!(!table.contains("(d) scripted"), "{table}");
+        assert!(
+            table.contains(
+                "best follower without the leader's belief: (a) scripted, true pose at 50.0 %; \
+                 headroom (ceiling − best) 50.0 points"
+            ),
+            "{table}"
+        );
         assert!(
             table.contains(
                 "| ceiling: omniscient (exhaustive search) | – | – | – | 112.00 (mean) | – | 100.0 % |"
@@ -680,6 +718,40 @@ mod tests {
         std::fs::write(dir.path().join("ceiling.csv"), "episode,key\n0,1\n").unwrap();
         let e = format!("{:#}", summarize(dir.path()).err().unwrap());
         assert!(e.contains("ceiling.csv has no column omniscient_escort"), "{e}");
+    }
+
+    #[test]
+    fn the_reactive_follower_s_columns_add_its_row_and_can_be_the_best_without_the_leader_s_belief() {
+        let dir = tempfile::tempdir().unwrap();
+        experiment(dir.path());
+        let header = gridworld::task::ceiling::CSV_HEADER.join(",");
+        std::fs::write(
+            dir.path().join("ceiling.csv"),
+            format!(
+                "{header}\n\
+                 0,00000000000000a0,2,1,110.0000,1,104.0000,1,100.0000,0,1.0000,1,103.0000\n\
+                 1,00000000000000b0,3,1,114.0000,0,10.0000,0,8.0000,0,3.0000,1,101.0000\n"
+            ),
+        )
+        .unwrap();
+        let (summary, _) = summarize(dir.path()).unwrap();
+        let c = summary.ceiling.unwrap();
+        assert_eq!((c.scripted_escort, c.scripted_return), ([0.5, 0.5, 0.0], [57.0, 54.0, 2.0]));
+        assert_eq!(c.reactive, Some((1.0, 102.0)));
+        let table = summary.markdown();
+        assert!(
+            table.contains(
+                "| (d) scripted, reactive (memoryless) | – | – | – | 102.00 (mean) | – | 100.0 % |"
+            ),
+            "{table}"
+        );
+        assert!(
+            table.contains(
+                "best follower without the leader's belief: (d) scripted, reactive (memoryless) at \
+                 100.0 %; headroom (ceiling − best) 0.0 points"
+            ),
+            "{table}"
+        );
     }
 
     #[test]

@@ -455,7 +455,8 @@ fn ceiling(paths: &Paths, exp: &Path, rel: &Path, task: &TaskFlags) -> anyhow::R
     ensure!(status.success(), "gridworld ceiling failed; see {}", txt.display());
     std::fs::rename(paths.root.join(&partial), &csv)?;
     let text = std::fs::read_to_string(&txt).unwrap_or_default();
-    for line in text.lines().take(8) {
+    // The table and its headroom line (what follows is the CSV's path and the JSON line).
+    for line in text.lines().take_while(|l| !l.starts_with("wrote ")) {
         eprintln!("{line}");
     }
     Ok(())

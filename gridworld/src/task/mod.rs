@@ -7,6 +7,8 @@ pub mod ceiling;
 mod config;
 mod person_following;
 pub mod plan;
+#[cfg(test)]
+mod pin_tests;
 pub mod split;
 #[cfg(test)]
 mod tests;

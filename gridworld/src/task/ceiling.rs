@@ -26,10 +26,13 @@ use super::person_following::{
 };
 use super::plan::{FORWARD, LEFT, RIGHT, STAY};
 use super::split::Split;
+use super::v3::{scripted_belief, scripted_belief_pose, scripted_front_pose, scripted_memoryless};
 
 /// The columns of `gridworld ceiling --csv`, one row per episode: its index, key and start
 /// distance, then escort (0/1) and return of the omniscient follower and of the scripted ones.
-pub const CSV_HEADER: [&str; 11] = [
+/// Task v3's columns (DECISIONS 113) come last: the memoryless, front-of-the-true-pose and
+/// belief-told followers, and whether the leader's belief is false at the start.
+pub const CSV_HEADER: [&str; 20] = [
     "episode",
     "key",
     "d0",
@@ -41,6 +44,15 @@ pub const CSV_HEADER: [&str; 11] = [
     "observed_return",
     "blind_escort",
     "blind_return",
+    "memoryless_escort",
+    "memoryless_return",
+    "front_pose_escort",
+    "front_pose_return",
+    "belief_escort",
+    "belief_return",
+    "belief_pose_escort",
+    "belief_pose_return",
+    "false_belief_at_start",
 ];
 
 /// The follower's actions in the order the searches try them.
@@ -51,6 +63,10 @@ const ACTIONS: [u8; 4] = [FORWARD, LEFT, RIGHT, STAY];
 /// there an episode ends within `lost_limit` steps unless `end_unseen_at_goal` is off.
 fn step_matters(env: &PersonFollowing) -> bool {
     let c = env.config();
+    if c.leader_searches {
+        // A searching leader's way to the goal is longer than its plan from here: keep the step.
+        return true;
+    }
     let to_goal = env.leader_to_goal() as u64;
     !c.end_unseen_at_goal
         || (c.max_waits as u64 + 1) * to_goal + c.lost_limit as u64 + 1 >= c.max_steps as u64
@@ -139,16 +155,23 @@ fn value(
 pub struct Outcome {
     pub escorted: bool,
     pub ret: f64,
+    /// The follower's decisions, and those taken while the leader's belief was false (v3).
+    pub steps: u32,
+    pub false_belief_steps: u32,
 }
 
 /// Plays `follower` on a copy of `env` (at an episode's start) to the episode's end.
 pub fn play(env: &PersonFollowing, follower: fn(&mut PersonFollowing) -> u8) -> Outcome {
     let mut e = env.clone();
+    let (mut steps, mut false_belief_steps) = (0, 0);
     loop {
+        steps += 1;
+        false_belief_steps += u32::from(e.leader_belief_false());
         let a = follower(&mut e);
         let step = e.step(a).expect("scripted actions are valid");
         if step.end != End::Running {
-            return Outcome { escorted: step.end == End::Escorted, ret: e.episode_return() };
+            let escorted = step.end == End::Escorted;
+            return Outcome { escorted, ret: e.episode_return(), steps, false_belief_steps };
         }
     }
 }
@@ -167,6 +190,15 @@ pub struct EpisodeCeiling {
     pub observed: Outcome,
     /// (c) the scripted follower that knows nothing of the leader (its own view only).
     pub blind: Outcome,
+    /// v3's followers ([`super::v3`]): its current view only; in front of the true pose; told
+    /// the leader's belief with the observed pose; told the belief and the true pose.
+    pub memoryless: Outcome,
+    pub front_pose: Outcome,
+    pub belief: Outcome,
+    pub belief_pose: Outcome,
+    /// Whether the leader's belief is false at the start (v3: the goal is not where it first
+    /// looks for it).
+    pub false_belief_at_start: bool,
 }
 
 /// The ceiling of the episode `env` is at the start of.
@@ -179,6 +211,11 @@ pub fn episode(env: &PersonFollowing) -> EpisodeCeiling {
         true_pose: play(env, scripted_true_pose),
         observed: play(env, scripted_follower),
         blind: play(env, scripted_blind),
+        memoryless: play(env, scripted_memoryless),
+        front_pose: play(env, scripted_front_pose),
+        belief: play(env, scripted_belief),
+        belief_pose: play(env, scripted_belief_pose),
+        false_belief_at_start: env.leader_belief_false(),
     }
 }
 
@@ -251,6 +288,27 @@ pub struct Summary {
     pub observed_return: f64,
     pub blind_escort: f64,
     pub blind_return: f64,
+    pub memoryless_escort: f64,
+    pub memoryless_return: f64,
+    pub front_pose_escort: f64,
+    pub front_pose_return: f64,
+    pub belief_escort: f64,
+    pub belief_return: f64,
+    pub belief_pose_escort: f64,
+    pub belief_pose_return: f64,
+}
+
+/// One follower's episodes split by whether the leader's belief was ever false (v3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FalseBeliefSplit {
+    /// Share of the follower's decisions taken while the leader's belief was false.
+    pub share: f64,
+    /// Episodes with such a moment, and the escort rate on them.
+    pub with: usize,
+    pub with_escort: f64,
+    /// Episodes without one, and the escort rate on them.
+    pub without: usize,
+    pub without_escort: f64,
 }
 
 impl Ceiling {
@@ -270,6 +328,34 @@ impl Ceiling {
             observed_return: mean(&|e| e.observed.ret),
             blind_escort: rate(&|e| e.blind.escorted),
             blind_return: mean(&|e| e.blind.ret),
+            memoryless_escort: rate(&|e| e.memoryless.escorted),
+            memoryless_return: mean(&|e| e.memoryless.ret),
+            front_pose_escort: rate(&|e| e.front_pose.escorted),
+            front_pose_return: mean(&|e| e.front_pose.ret),
+            belief_escort: rate(&|e| e.belief.escorted),
+            belief_return: mean(&|e| e.belief.ret),
+            belief_pose_escort: rate(&|e| e.belief_pose.escorted),
+            belief_pose_return: mean(&|e| e.belief_pose.ret),
+        }
+    }
+
+    /// The follower `pick` chooses, split by whether the leader's belief was ever false.
+    pub fn false_belief_split(&self, pick: fn(&EpisodeCeiling) -> Outcome) -> FalseBeliefSplit {
+        let outcomes: Vec<Outcome> = self.episodes.iter().map(pick).collect();
+        let steps: u64 = outcomes.iter().map(|o| o.steps as u64).sum();
+        let false_steps: u64 = outcomes.iter().map(|o| o.false_belief_steps as u64).sum();
+        let part = |with: bool| {
+            let v: Vec<&Outcome> = outcomes.iter().filter(|o| (o.false_belief_steps > 0) == with).collect();
+            let escorted = v.iter().filter(|o| o.escorted).count();
+            (v.len(), if v.is_empty() { 0.0 } else { escorted as f64 / v.len() as f64 })
+        };
+        let ((with, with_escort), (without, without_escort)) = (part(true), part(false));
+        FalseBeliefSplit {
+            share: if steps == 0 { 0.0 } else { false_steps as f64 / steps as f64 },
+            with,
+            with_escort,
+            without,
+            without_escort,
         }
     }
 }

@@ -46,8 +46,21 @@ pub enum Generator {
     V2,
 }
 
+/// Who must see whom for the seen bonus, the escort and the unseen-on-goal ending, and what the
+/// leader waits for (task v3, DECISIONS 113).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Witness {
+    /// v1/v2: the follower must see the leader; the leader waits while the follower cannot see
+    /// it or is farther than `near`.
+    Follower,
+    /// v3: the leader must see the follower (its cell in the leader's view, visible with the
+    /// follower's perception model); the leader waits while it does not see the follower.
+    Leader,
+}
+
 /// The named tasks (`--task NAME`): [`PersonFollowingConfig::preset`].
-pub const PRESETS: [&str; 4] = ["pf9-v1", "pf9-v2", "pf11-v2", "pf13-v2"];
+pub const PRESETS: [&str; 7] = ["pf9-v1", "pf9-v2", "pf11-v2", "pf13-v2", "pf9-v3", "pf11-v3", "pf13-v3"];
 
 /// The person-following task's parameters. `Default` is PersonFollowing-9x9 (`pf9-v1`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -79,6 +92,13 @@ pub struct PersonFollowingConfig {
     /// `unescorted` (v2 presets: true; closes the loophole of waiting unseen beside a leader on
     /// the goal, which otherwise out-earns escorting it).
     pub end_unseen_at_goal: bool,
+    /// Task v3: the leader does not know where the goal is. It believes it is on the first cell
+    /// of its search list (the corners, v1's goal cell first) that it has not found empty, walks
+    /// its shortest plan there, and believes the goal is where it is once it sees it (DECISIONS
+    /// 113). False: the leader knows the goal (v1/v2).
+    pub leader_searches: bool,
+    /// Who must see whom ([`Witness`]; v1/v2: the follower).
+    pub witness: Witness,
     pub rewards: RewardConfig,
 }
 
@@ -97,6 +117,8 @@ impl Default for PersonFollowingConfig {
             lost_limit: 3,
             min_goal_distance: 6,
             end_unseen_at_goal: false,
+            leader_searches: false,
+            witness: Witness::Follower,
             rewards: RewardConfig::default(),
         }
     }
@@ -115,7 +137,7 @@ pub enum ConfigError {
     MaxSteps,
     #[error("horizon must be between 1 and 255, got {0}")]
     Horizon(usize),
-    #[error("no task preset {0:?} (presets: pf9-v1, pf9-v2, pf11-v2, pf13-v2)")]
+    #[error("no task preset {0:?} (presets: pf9-v1, pf9-v2, pf11-v2, pf13-v2, pf9-v3, pf11-v3, pf13-v3)")]
     Preset(String),
     #[error("lost_limit must be at least 1")]
     LostLimit,
@@ -124,7 +146,9 @@ pub enum ConfigError {
 impl PersonFollowingConfig {
     /// A named task ([`PRESETS`]): `pf9-v1` is today's default task (kept for its numbers);
     /// `pf9-v2` (9×9, 1 river), `pf11-v2` (11×11, 2 rivers) and `pf13-v2` (13×13, 2 rivers) are
-    /// task v2 with the goal at least `size − 3` plan steps from the leader's start.
+    /// task v2 with the goal at least `size − 3` plan steps from the leader's start; the v3 presets
+    /// at the same sizes are task v3 (DECISIONS 113): v2's generator, occluding walls, a
+    /// searching leader, and the leader as the witness.
     pub fn preset(name: &str) -> Result<PersonFollowingConfig, ConfigError> {
         let v2 = |size: usize, rivers: usize| PersonFollowingConfig {
             generator: Generator::V2,
@@ -134,11 +158,20 @@ impl PersonFollowingConfig {
             end_unseen_at_goal: true,
             ..PersonFollowingConfig::default()
         };
+        let v3 = |size: usize, rivers: usize| PersonFollowingConfig {
+            see_through: false,
+            leader_searches: true,
+            witness: Witness::Leader,
+            ..v2(size, rivers)
+        };
         match name {
             "pf9-v1" => Ok(PersonFollowingConfig::default()),
             "pf9-v2" => Ok(v2(9, 1)),
             "pf11-v2" => Ok(v2(11, 2)),
             "pf13-v2" => Ok(v2(13, 2)),
+            "pf9-v3" => Ok(v3(9, 1)),
+            "pf11-v3" => Ok(v3(11, 2)),
+            "pf13-v3" => Ok(v3(13, 2)),
             other => Err(ConfigError::Preset(other.to_string())),
         }
     }

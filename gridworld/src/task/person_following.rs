@@ -16,7 +16,7 @@ use obs::End;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{ConfigError, Generator, PersonFollowingConfig};
+use super::config::{ConfigError, Generator, PersonFollowingConfig, Witness};
 use super::plan::{FORWARD, LEFT, PoseSearch, RIGHT, STAY, UNREACHABLE};
 use super::split::{FNV_OFFSET, Split, episode_key, fnv};
 use crate::grid::{Action, Grid, Pose};
@@ -33,6 +33,16 @@ pub use obs::NUM_ACTIONS;
 /// Draws a reset may make before it gives up on a configuration (no admissible episode).
 const MAX_DRAWS: u32 = 100_000;
 
+/// [`JointState::belief`] of a leader that knows where the goal is (v1/v2, and a v3 leader once
+/// it has seen the goal).
+pub const BELIEF_GOAL: u8 = u8::MAX;
+
+/// Cells a searching leader (task v3) may believe the goal is on, in its order: v1's goal cell
+/// (the bottom-right corner) first, then the other corners. `n` is the map's size.
+fn search_cells(n: i32) -> [(i32, i32); 4] {
+    [(n - 2, n - 2), (1, n - 2), (n - 2, 1), (1, 1)]
+}
+
 /// Everything the task's dynamics depend on besides the map and the goal: what the exact search
 /// of [`super::ceiling`] keys its states by. Rewards, endings and next states are functions of
 /// this and the action (checked against random episodes by the tests).
@@ -48,6 +58,10 @@ pub struct JointState {
     pub home_unseen: u32,
     /// Steps taken this episode.
     pub step: u32,
+    /// Where the leader believes the goal is: [`BELIEF_GOAL`] when it knows (v1/v2, or a v3
+    /// leader that has seen it), else the index of the cell of its search list it is walking to
+    /// (task v3, `leader_searches`).
+    pub belief: u8,
 }
 
 /// Draws a stream's resets threw away, by reason (task v2 reports its rejection rate from these).
@@ -142,6 +156,16 @@ pub struct PersonFollowing {
     waits: u32,
     lost: u32,
     home_unseen: u32,
+    /// [`JointState::belief`].
+    belief: u8,
+    /// v3: the searching leader's list of cells it can reach ([`search_cells`]) and their
+    /// distance fields (`search_len` of them, each `n·n·4`).
+    search: [(i32, i32); 4],
+    search_len: usize,
+    search_fields: Vec<u16>,
+    /// The pose `leader_scratch`/`leader_image` were generated from (the map is fixed within an
+    /// episode); `None` after the map changed.
+    leader_view_pose: Option<Pose>,
     /// Steps update only what the dynamics need (no leader view, estimate or local plan): how the
     /// exact search and the generator's winnability check step.
     dynamics_only: bool,
@@ -219,6 +243,11 @@ impl PersonFollowing {
             waits: 0,
             lost: 0,
             home_unseen: 0,
+            belief: BELIEF_GOAL,
+            search: [(0, 0); 4],
+            search_len: 0,
+            search_fields: if cfg.leader_searches { vec![UNREACHABLE; 4 * n * n * 4] } else { Vec::new() },
+            leader_view_pose: None,
             dynamics_only: false,
             redraws: Redraws::default(),
             episode_key: 0,
@@ -595,6 +624,11 @@ impl PersonFollowing {
         self.waits = 0;
         self.lost = 0;
         self.home_unseen = 0;
+        self.leader_view_pose = None;
+        self.belief = BELIEF_GOAL;
+        if self.cfg.leader_searches {
+            self.start_search();
+        }
         self.last_seen = None;
         self.age = u16::MAX;
         self.episode_return = 0.0;
@@ -635,7 +669,12 @@ impl PersonFollowing {
             reward -= r.share;
         }
         let d = self.distance();
-        let seen = self.sees_leader();
+        let follower_sees = self.sees_leader();
+        // Who must see whom (v1/v2: the follower sees the leader; v3: the leader the follower).
+        let seen = match self.cfg.witness {
+            Witness::Follower => follower_sees,
+            Witness::Leader => self.leader_sees_follower(),
+        };
         let leader_home = (self.leader.x, self.leader.y) == self.goal;
         self.home_unseen = if leader_home && !seen { self.home_unseen + 1 } else { 0 };
         let mut terminated = mg.terminated;
@@ -683,7 +722,7 @@ impl PersonFollowing {
         if mg.truncated && end == End::Running {
             end = End::MaxSteps;
         }
-        self.visible = seen;
+        self.visible = follower_sees;
         if !self.dynamics_only {
             self.observe_leader();
         }
@@ -692,22 +731,33 @@ impl PersonFollowing {
         Ok(self.last)
     }
 
-    /// The leader's move: wait while unseen or far (at most `max_waits` in a row), else follow
-    /// its shortest plan to the goal. The plan is read off the goal's distance field, cached per
-    /// episode: the first of forward, left, right that lowers the distance by one.
+    /// The leader's move: wait (at most `max_waits` in a row) while unseen or far (v1/v2) or
+    /// while it does not see the follower (v3, [`Witness::Leader`]), else follow its shortest
+    /// plan to where it believes the goal is; then a searching leader looks (v3). The plan is
+    /// read off the target's distance field, cached per episode: the first of forward, left,
+    /// right that lowers the distance by one.
     fn leader_act(&mut self) {
+        self.leader_move();
+        if self.cfg.leader_searches {
+            self.update_belief();
+        }
+    }
+
+    fn leader_move(&mut self) {
         let p = self.leader;
         if (p.x, p.y) == self.goal {
             return;
         }
-        let wants_wait = !self.sees_leader() || self.distance() > self.cfg.near;
+        let wants_wait = match self.cfg.witness {
+            Witness::Follower => !self.sees_leader() || self.distance() > self.cfg.near,
+            Witness::Leader => !self.leader_sees_follower(),
+        };
         if wants_wait && self.waits < self.cfg.max_waits {
             self.waits += 1;
             return;
         }
         self.waits = 0;
-        let field =
-            |q: Pose| self.goal_field[((q.y * self.cfg.size as i32 + q.x) * 4 + q.dir as i32) as usize];
+        let field = |q: Pose| self.belief_field()[((q.y * self.cfg.size as i32 + q.x) * 4 + q.dir as i32) as usize];
         let here = field(p);
         if here == UNREACHABLE {
             return;
@@ -721,6 +771,102 @@ impl PersonFollowing {
         } else {
             p.right()
         };
+    }
+
+    /// The distance field of the cell the leader believes the goal is on.
+    fn belief_field(&self) -> &[u16] {
+        if self.belief == BELIEF_GOAL {
+            &self.goal_field
+        } else {
+            let p = self.goal_field.len();
+            let k = self.belief as usize;
+            &self.search_fields[k * p..(k + 1) * p]
+        }
+    }
+
+    /// v3: the searching leader's list (the [`search_cells`] it can reach from its start) and
+    /// their fields; it believes the goal is on the first, then looks from its start pose.
+    fn start_search(&mut self) {
+        let n = self.cfg.size as i32;
+        let p = self.goal_field.len();
+        let start = self.leader;
+        self.search_len = 0;
+        for cell in search_cells(n) {
+            let k = self.search_len;
+            let grid = &self.world.grid;
+            let field = &mut self.search_fields[k * p..(k + 1) * p];
+            self.world_search.field_to_cell(|x, y| passable(grid, x, y), cell, field);
+            if field[((start.y * n + start.x) * 4 + start.dir as i32) as usize] != UNREACHABLE {
+                self.search[k] = cell;
+                self.search_len += 1;
+            }
+        }
+        self.belief = 0;
+        self.update_belief();
+    }
+
+    /// v3: what the searching leader believes after it looked from its pose: the goal once it
+    /// sees the goal's cell (in its view, visible); else, standing on the cell it believed the
+    /// goal was on (and seeing it empty), the next cell of its list, cyclically.
+    fn update_belief(&mut self) {
+        if self.belief == BELIEF_GOAL {
+            return;
+        }
+        if self.leader_sees_cell(self.goal) {
+            self.belief = BELIEF_GOAL;
+            return;
+        }
+        let here = (self.leader.x, self.leader.y);
+        for _ in 0..self.search_len {
+            if self.search[self.belief as usize] != here {
+                break;
+            }
+            self.belief = ((self.belief as usize + 1) % self.search_len) as u8;
+        }
+    }
+
+    /// The cell the leader believes the goal is on (task v3's belief; the goal itself for a
+    /// leader that knows it).
+    pub fn leader_belief(&self) -> (i32, i32) {
+        if self.belief == BELIEF_GOAL { self.goal } else { self.search[self.belief as usize] }
+    }
+
+    /// Whether the leader's belief is false now: the cell it believes the goal is on is not the
+    /// goal's (always false for a leader that knows the goal, v1/v2).
+    pub fn leader_belief_false(&self) -> bool {
+        self.leader_belief() != self.goal
+    }
+
+    /// Makes `leader_scratch`/`leader_image` the leader's current view (generated only when its
+    /// pose changed since the last one; the map is fixed within an episode).
+    fn leader_look(&mut self) {
+        if self.leader_view_pose == Some(self.leader) {
+            return;
+        }
+        gen_view(
+            &self.world.grid,
+            self.leader,
+            self.cfg.see_through,
+            None,
+            &mut self.leader_scratch,
+            &mut self.leader_image,
+        );
+        self.leader_view_pose = Some(self.leader);
+    }
+
+    /// Whether `cell` is in the leader's current view and visible (the follower's perception
+    /// model: same view size, same see-through setting).
+    fn leader_sees_cell(&mut self, cell: (i32, i32)) -> bool {
+        self.leader_look();
+        let vs = self.cfg.view_size as i32;
+        let (vx, vy) = world_to_view(self.leader, self.cfg.view_size, cell.0, cell.1);
+        (0..vs).contains(&vx) && (0..vs).contains(&vy) && self.leader_scratch.visible(vx as usize, vy as usize)
+    }
+
+    /// Whether the leader sees the follower now (task v3's witness).
+    pub fn leader_sees_follower(&mut self) -> bool {
+        let f = self.world.agent;
+        self.leader_sees_cell((f.x, f.y))
     }
 
     /// Plan distance from the follower's pose to the leader's cell.
@@ -762,6 +908,7 @@ impl PersonFollowing {
             &mut self.leader_scratch,
             &mut self.leader_image,
         );
+        self.leader_view_pose = Some(self.leader);
         if self.visible {
             self.last_seen = Some(self.leader);
             self.age = 0;
@@ -806,6 +953,12 @@ impl PersonFollowing {
                 }
             }
         }
+    }
+
+    /// The leader's last seen global pose (what [`PersonFollowing::leader_estimate`] carries by
+    /// odometry), for the scripted followers.
+    pub(super) fn last_seen_pose(&self) -> Option<Pose> {
+        self.last_seen
     }
 
     /// The follower's view, leader removed (`[vx][vy][c]`, `vs × vs × 3`).
@@ -902,6 +1055,7 @@ impl PersonFollowing {
             lost: self.lost,
             home_unseen: self.home_unseen,
             step: self.world.step_count,
+            belief: self.belief,
         }
     }
 
@@ -914,6 +1068,7 @@ impl PersonFollowing {
         self.waits = state.waits;
         self.lost = state.lost;
         self.home_unseen = state.home_unseen;
+        self.belief = state.belief;
     }
 
     /// Whether steps skip what only observations need (the leader's view, the estimate, the
@@ -971,6 +1126,55 @@ pub fn scripted_blind(env: &mut PersonFollowing) -> u8 {
         Some(Kind::Empty | Kind::Floor) => FORWARD,
         _ => RIGHT,
     }
+}
+
+/// [`towards`] on the cells other than the goal (the follower stepping on it ends the episode).
+pub(super) fn towards_off_goal(env: &mut PersonFollowing, target: (i32, i32)) -> u8 {
+    let f = env.world.agent;
+    let goal = env.goal;
+    let grid = &env.world.grid;
+    let enters = |x: i32, y: i32| passable(grid, x, y) && (x, y) != goal;
+    let (fx, fy) = f.front();
+    let forward = if enters(fx, fy) { Pose::new(fx, fy, f.dir) } else { f };
+    let mut best = (u16::MAX, STAY);
+    for (pose, a) in [(forward, FORWARD), (f.left(), LEFT), (f.right(), RIGHT), (f, STAY)] {
+        let d = env.world_search.distance_to_cell(enters, pose, target);
+        let score = d.max(1);
+        if score < best.0 {
+            best = (score, a);
+        }
+    }
+    best.1
+}
+
+/// Where the leader would stand after `moves` moves of its plan from `from` to the cell it now
+/// believes the goal is on (no waits; it stops on that cell).
+pub(super) fn leader_ahead(env: &PersonFollowing, from: Pose, moves: usize) -> Pose {
+    let n = env.cfg.size as i32;
+    let field = env.belief_field();
+    let at = |q: Pose| field[((q.y * n + q.x) * 4 + q.dir as i32) as usize];
+    let mut p = from;
+    for _ in 0..moves {
+        let here = at(p);
+        if here == 0 || here == UNREACHABLE {
+            break;
+        }
+        let (fx, fy) = p.front();
+        let fwd = Pose::new(fx, fy, p.dir);
+        p = if passable(&env.world.grid, fx, fy) && at(fwd) + 1 == here {
+            fwd
+        } else if at(p.left()) + 1 == here {
+            p.left()
+        } else {
+            p.right()
+        };
+    }
+    p
+}
+
+/// Whether a task agent may stand on `(x, y)` and it is not the goal.
+pub(super) fn free_off_goal(env: &PersonFollowing, x: i32, y: i32) -> bool {
+    env.world.grid.contains(x, y) && passable(&env.world.grid, x, y) && (x, y) != env.goal
 }
 
 /// The action whose resulting pose is closest, in plan distance, to `target` (distance 1 counts

@@ -4,8 +4,25 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use gridworld::task::ceiling::{CSV_HEADER, Ceiling, ceiling};
-use gridworld::task::{PersonFollowingConfig, Split};
+use gridworld::task::ceiling::{CSV_HEADER, Ceiling, EpisodeCeiling, Outcome, ceiling};
+use gridworld::task::{PersonFollowingConfig, Split, Witness};
+
+/// Whether a task has v3's rules, whose followers the table and the JSON line add.
+fn is_v3(cfg: &PersonFollowingConfig) -> bool {
+    cfg.leader_searches || cfg.witness == Witness::Leader
+}
+
+/// v3's followers: label, JSON name and how to pick each one's outcome.
+type Pick = fn(&EpisodeCeiling) -> Outcome;
+const V3_FOLLOWERS: [(&str, &str, Pick); 7] = [
+    ("(a) scripted, leader's true pose", "true_pose", |e| e.true_pose),
+    ("(b) scripted, what it observes", "observed", |e| e.observed),
+    ("(c) scripted, nothing of the leader", "blind", |e| e.blind),
+    ("memoryless, its current view only", "memoryless", |e| e.memoryless),
+    ("in front of the leader's true pose", "front_pose", |e| e.front_pose),
+    ("(d) told the leader's belief, observed pose", "belief", |e| e.belief),
+    ("(d') told the leader's belief and true pose", "belief_pose", |e| e.belief_pose),
+];
 
 /// What `gridworld ceiling` was asked for.
 pub struct Options<'a> {
@@ -33,13 +50,16 @@ pub fn run(o: Options) -> Result<()> {
         name += &format!(" ({split:?} streams)");
     }
     print!("{}", table(&name, &c, seconds));
+    if is_v3(&cfg) {
+        print!("{}", v3_table(&c));
+    }
     if let Some(path) = csv {
         write_csv(path, &c).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
     if json {
         let s = c.summary();
-        let line = serde_json::json!({
+        let mut line = serde_json::json!({
             "task": name,
             "episodes": s.episodes,
             "omniscient_escort": s.omniscient_escort,
@@ -51,10 +71,56 @@ pub fn run(o: Options) -> Result<()> {
             "scripted_observed_return": s.observed_return,
             "scripted_blind_return": s.blind_return,
             "rejection_rate": c.rejection_rate,
+            "seconds": seconds,
         });
+        if is_v3(&cfg) {
+            let map = line.as_object_mut().expect("an object");
+            for (_, key, pick) in &V3_FOLLOWERS {
+                let f = c.false_belief_split(*pick);
+                let n = c.episodes.len().max(1) as f64;
+                let escort = c.episodes.iter().filter(|e| pick(e).escorted).count() as f64 / n;
+                let ret = c.episodes.iter().map(|e| pick(e).ret).sum::<f64>() / n;
+                map.insert(format!("v3_{key}"), serde_json::json!({
+                    "escort": escort,
+                    "return": ret,
+                    "false_belief_share": f.share,
+                    "episodes_with_false_belief": f.with,
+                    "escort_with_false_belief": f.with_escort,
+                    "episodes_without_false_belief": f.without,
+                    "escort_without_false_belief": f.without_escort,
+                }));
+            }
+        }
         println!("{line}");
     }
     Ok(())
+}
+
+/// v3's table: every scripted follower's escort rate, its share of decisions taken while the
+/// leader's belief was false, and its escort rates on episodes with and without such a moment.
+fn v3_table(c: &Ceiling) -> String {
+    let n = c.episodes.len().max(1) as f64;
+    let at_start = c.episodes.iter().filter(|e| e.false_belief_at_start).count();
+    let mut out = format!(
+        "\nthe leader's belief is false at the start of {at_start} of {} episodes\n\n",
+        c.episodes.len()
+    );
+    out += "| follower | escort rate | mean return | steps with a false belief | escort, episodes with one | escort, episodes without |\n|---|---:|---:|---:|---:|---:|\n";
+    for (label, _, pick) in &V3_FOLLOWERS {
+        let f = c.false_belief_split(*pick);
+        let escort = c.episodes.iter().filter(|e| pick(e).escorted).count() as f64 / n;
+        let ret = c.episodes.iter().map(|e| pick(e).ret).sum::<f64>() / n;
+        out += &format!(
+            "| {label} | {:.1} % | {ret:.2} | {:.1} % | {:.1} % ({}) | {:.1} % ({}) |\n",
+            100.0 * escort,
+            100.0 * f.share,
+            100.0 * f.with_escort,
+            f.with,
+            100.0 * f.without_escort,
+            f.without
+        );
+    }
+    out
 }
 
 /// The markdown table of a ceiling.
@@ -99,6 +165,15 @@ fn write_csv(path: &Path, c: &Ceiling) -> Result<()> {
             format!("{:.4}", e.observed.ret),
             b(e.blind.escorted),
             format!("{:.4}", e.blind.ret),
+            b(e.memoryless.escorted),
+            format!("{:.4}", e.memoryless.ret),
+            b(e.front_pose.escorted),
+            format!("{:.4}", e.front_pose.ret),
+            b(e.belief.escorted),
+            format!("{:.4}", e.belief.ret),
+            b(e.belief_pose.escorted),
+            format!("{:.4}", e.belief_pose.ret),
+            b(e.false_belief_at_start),
         ])?;
     }
     w.flush()?;

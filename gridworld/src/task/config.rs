@@ -99,6 +99,10 @@ pub struct PersonFollowingConfig {
     pub leader_searches: bool,
     /// Who must see whom ([`Witness`]; v1/v2: the follower).
     pub witness: Witness,
+    /// [`Witness::Leader`]: whether the leader sees a follower that shares its cell (its own
+    /// cell is in its view, as the follower's is in the follower's). True in the v3 presets
+    /// (DECISIONS 113, design A); false is design B.
+    pub leader_sees_own_cell: bool,
     pub rewards: RewardConfig,
 }
 
@@ -119,6 +123,7 @@ impl Default for PersonFollowingConfig {
             end_unseen_at_goal: false,
             leader_searches: false,
             witness: Witness::Follower,
+            leader_sees_own_cell: false,
             rewards: RewardConfig::default(),
         }
     }
@@ -162,6 +167,7 @@ impl PersonFollowingConfig {
             see_through: false,
             leader_searches: true,
             witness: Witness::Leader,
+            leader_sees_own_cell: true,
             ..v2(size, rivers)
         };
         match name {

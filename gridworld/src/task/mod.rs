@@ -6,20 +6,22 @@ mod batch;
 pub mod ceiling;
 mod config;
 mod person_following;
-pub mod plan;
 #[cfg(test)]
 mod pin_tests;
+pub mod plan;
 pub mod split;
-pub mod v3;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
 mod v2_tests;
+pub mod v3;
+#[cfg(test)]
+mod v3_tests;
 
 pub use batch::{BatchEnv, BatchObs, write_observation};
 pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig, Witness};
 pub use person_following::{
-    BELIEF_GOAL, JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep, scripted_blind,
-    scripted_follower, scripted_true_pose,
+    BELIEF_GOAL, JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep,
+    scripted_blind, scripted_follower, scripted_true_pose,
 };
 pub use split::Split;

@@ -757,7 +757,8 @@ impl PersonFollowing {
             return;
         }
         self.waits = 0;
-        let field = |q: Pose| self.belief_field()[((q.y * self.cfg.size as i32 + q.x) * 4 + q.dir as i32) as usize];
+        let field =
+            |q: Pose| self.belief_field()[((q.y * self.cfg.size as i32 + q.x) * 4 + q.dir as i32) as usize];
         let here = field(p);
         if here == UNREACHABLE {
             return;
@@ -860,13 +861,18 @@ impl PersonFollowing {
         self.leader_look();
         let vs = self.cfg.view_size as i32;
         let (vx, vy) = world_to_view(self.leader, self.cfg.view_size, cell.0, cell.1);
-        (0..vs).contains(&vx) && (0..vs).contains(&vy) && self.leader_scratch.visible(vx as usize, vy as usize)
+        (0..vs).contains(&vx)
+            && (0..vs).contains(&vy)
+            && self.leader_scratch.visible(vx as usize, vy as usize)
     }
 
-    /// Whether the leader sees the follower now (task v3's witness).
+    /// Whether the leader sees the follower now (task v3's witness): the follower's cell is in
+    /// the leader's view and visible, and it is not the leader's own cell (the leader looks
+    /// ahead; a follower standing on its cell is not in sight) unless `leader_sees_own_cell`.
     pub fn leader_sees_follower(&mut self) -> bool {
         let f = self.world.agent;
-        self.leader_sees_cell((f.x, f.y))
+        let shared = (f.x, f.y) == (self.leader.x, self.leader.y);
+        (self.cfg.leader_sees_own_cell || !shared) && self.leader_sees_cell((f.x, f.y))
     }
 
     /// Plan distance from the follower's pose to the leader's cell.
@@ -1128,7 +1134,8 @@ pub fn scripted_blind(env: &mut PersonFollowing) -> u8 {
     }
 }
 
-/// [`towards`] on the cells other than the goal (the follower stepping on it ends the episode).
+/// [`towards`] on the cells other than the goal (the follower stepping on it ends the episode),
+/// and onto `target` itself (distance 1 does not count as 0).
 pub(super) fn towards_off_goal(env: &mut PersonFollowing, target: (i32, i32)) -> u8 {
     let f = env.world.agent;
     let goal = env.goal;
@@ -1139,9 +1146,8 @@ pub(super) fn towards_off_goal(env: &mut PersonFollowing, target: (i32, i32)) ->
     let mut best = (u16::MAX, STAY);
     for (pose, a) in [(forward, FORWARD), (f.left(), LEFT), (f.right(), RIGHT), (f, STAY)] {
         let d = env.world_search.distance_to_cell(enters, pose, target);
-        let score = d.max(1);
-        if score < best.0 {
-            best = (score, a);
+        if d < best.0 {
+            best = (d, a);
         }
     }
     best.1

@@ -21,6 +21,12 @@ fn preset(name: &str) -> PersonFollowingConfig {
     PersonFollowingConfig::preset(name).unwrap()
 }
 
+/// The v1 and v2 presets (task v3's have their own tests in `v3_tests`: their resets run the
+/// exact search far more often, too slow for these draws).
+fn v1_v2_presets() -> impl Iterator<Item = &'static str> {
+    PRESETS.into_iter().filter(|name| !name.ends_with("-v3"))
+}
+
 /// Cell-level breadth-first distance with turns, written independently of `plan.rs`: the least
 /// number of left/right/forward actions from `from` to any pose on `cell`.
 fn plan_distance(g: &Grid, from: Pose, cell: (i32, i32)) -> Option<u16> {
@@ -172,7 +178,7 @@ fn a_leader_on_the_goal_unseen_for_lost_limit_steps_ends_the_episode() {
 
 #[test]
 fn no_evaluation_episode_can_occur_in_training() {
-    for name in PRESETS {
+    for name in v1_v2_presets() {
         let cfg = preset(name);
         let eval: Vec<u64> = evaluation_episodes(cfg, 50, super::split::EVAL_SEED)
             .unwrap()
@@ -222,7 +228,7 @@ fn the_search_state_key_determines_every_reward_ending_and_next_state() {
     // the ending, the distance and the next joint state must match.
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let actions = [LEFT, RIGHT, FORWARD, STAY];
-    for name in PRESETS {
+    for name in v1_v2_presets() {
         let mut cfg = preset(name);
         cfg.max_steps = 60; // so that the max_steps ending is exercised too
         let mut env = PersonFollowing::with_split(cfg, 9, 1, Split::Any).unwrap();

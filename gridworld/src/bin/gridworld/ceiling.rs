@@ -80,15 +80,18 @@ pub fn run(o: Options) -> Result<()> {
                 let n = c.episodes.len().max(1) as f64;
                 let escort = c.episodes.iter().filter(|e| pick(e).escorted).count() as f64 / n;
                 let ret = c.episodes.iter().map(|e| pick(e).ret).sum::<f64>() / n;
-                map.insert(format!("v3_{key}"), serde_json::json!({
-                    "escort": escort,
-                    "return": ret,
-                    "false_belief_share": f.share,
-                    "episodes_with_false_belief": f.with,
-                    "escort_with_false_belief": f.with_escort,
-                    "episodes_without_false_belief": f.without,
-                    "escort_without_false_belief": f.without_escort,
-                }));
+                map.insert(
+                    format!("v3_{key}"),
+                    serde_json::json!({
+                        "escort": escort,
+                        "return": ret,
+                        "false_belief_share": f.share,
+                        "episodes_with_false_belief": f.with,
+                        "escort_with_false_belief": f.with_escort,
+                        "episodes_without_false_belief": f.without,
+                        "escort_without_false_belief": f.without_escort,
+                    }),
+                );
             }
         }
         println!("{line}");

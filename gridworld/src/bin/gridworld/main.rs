@@ -90,7 +90,7 @@ enum Cmd {
     /// by exhaustive search over the joint state, beside scripted followers told (a) the leader's
     /// true pose, (b) what they observe, (c) nothing about the leader.
     Ceiling {
-        /// A task preset: pf9-v1, pf9-v2, pf11-v2, pf13-v2.
+        /// A task preset: pf9-v1, pf9-v2, pf11-v2, pf13-v2, pf9-v3, pf11-v3, pf13-v3.
         #[arg(long, default_value = "pf9-v1")]
         task: String,
         /// Override a task setting, KEY=VALUE (repeatable), e.g. `--set lost_limit=8`.

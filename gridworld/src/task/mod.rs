@@ -6,6 +6,8 @@ mod batch;
 pub mod ceiling;
 mod config;
 mod person_following;
+#[cfg(test)]
+mod pin_tests;
 pub mod plan;
 pub mod reactive;
 pub mod split;
@@ -13,11 +15,14 @@ pub mod split;
 mod tests;
 #[cfg(test)]
 mod v2_tests;
+pub mod v3;
+#[cfg(test)]
+mod v3_tests;
 
 pub use batch::{BatchEnv, BatchObs, write_observation};
-pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig};
+pub use config::{ConfigError, Generator, PRESETS, PersonFollowingConfig, RewardConfig, Witness};
 pub use person_following::{
-    JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep, scripted_blind,
-    scripted_follower, scripted_reactive, scripted_true_pose,
+    BELIEF_GOAL, JointState, LeaderEstimate, NUM_ACTIONS, PersonFollowing, Redraws, TaskError, TaskStep,
+    scripted_blind, scripted_follower, scripted_reactive, scripted_true_pose,
 };
 pub use split::Split;

@@ -5,7 +5,7 @@
 //! and, when the leader stands in that view, the leader's view cell. Nothing is carried from one
 //! step to the next (no last-seen pose, no odometry, no counter), which [`reactive_action`]'s
 //! signature makes structural: it is handed the current observation and a scratch search whose
-//! contents never outlive a call. The rule (DECISIONS 113):
+//! contents never outlive a call. The rule (DECISIONS 118):
 //! * **leader in view:** the action whose next pose is closest to the leader's cell in plan
 //!   distance *inside the current view* (its known passable cells), distance 1 counted as 0 (it
 //!   keeps a cell of room), preferring forward, then left, right, stay: the rule of the other

@@ -424,7 +424,7 @@ impl Summary {
                     let column =
                         |f: fn(&EvalRow) -> f64| runs.iter().map(|r| f(&r.evals[k])).collect::<Vec<_>>();
                     let returns = column(|e| e.mean_return);
-                    let stream = ((ordinal as u64) << 32) | k as u64;
+                    let stream = (ordinal << 32) | k as u64;
                     let (ci_low, ci_high) = stats::bootstrap_median_ci(
                         &returns,
                         stats::LEVEL,

@@ -318,7 +318,12 @@ fn the_reactive_follower_gets_the_same_action_from_the_same_view_whatever_came_b
 #[test]
 fn the_best_follower_without_the_leader_s_belief_sets_the_headroom() {
     use ceiling::{Best, Ceiling, EpisodeCeiling, Outcome, WithoutBelief};
-    let o = |escorted: bool| Outcome { escorted, ret: if escorted { 100.0 } else { 0.0 } };
+    let o = |escorted: bool| Outcome {
+        escorted,
+        ret: if escorted { 100.0 } else { 0.0 },
+        steps: 10,
+        false_belief_steps: 0,
+    };
     let episode = |a, b, d| EpisodeCeiling {
         key: 0,
         d0: 1,
@@ -327,6 +332,11 @@ fn the_best_follower_without_the_leader_s_belief_sets_the_headroom() {
         observed: o(b),
         blind: o(false),
         reactive: o(d),
+        memoryless: o(false),
+        front_pose: o(false),
+        belief: o(false),
+        belief_pose: o(false),
+        false_belief_at_start: false,
     };
     let c = Ceiling {
         episodes: vec![

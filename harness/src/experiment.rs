@@ -99,7 +99,8 @@ impl CeilingLine {
         // The escort and return columns of the omniscient follower, then of (a), (b), (c), and
         // of (d) when the file has them (it is read by name: older files lack the last two).
         let names = &gridworld::task::ceiling::CSV_HEADER[3..];
-        let (required, reactive) = names.split_at(8);
+        let (required, rest) = names.split_at(8);
+        let reactive = &rest[..2]; // reactive_escort, reactive_return (task v3's columns follow)
         let mut cols = required.iter().map(|n| col(n)).collect::<anyhow::Result<Vec<_>>>()?;
         let reactive_cols: Option<Vec<usize>> =
             reactive.iter().map(|n| headers.iter().position(|h| h == *n)).collect();
@@ -864,7 +865,8 @@ mod tests {
     fn the_reactive_follower_s_columns_add_its_row_and_can_be_the_best_without_the_leader_s_belief() {
         let dir = tempfile::tempdir().unwrap();
         experiment(dir.path());
-        let header = gridworld::task::ceiling::CSV_HEADER.join(",");
+        // the columns up to the reactive follower's (a v2 file before task v3's columns)
+        let header = gridworld::task::ceiling::CSV_HEADER[..13].join(",");
         std::fs::write(
             dir.path().join("ceiling.csv"),
             format!(

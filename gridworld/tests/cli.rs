@@ -134,15 +134,19 @@ fn ceiling_prints_its_table_json_line_and_csv() {
     assert!(["scripted_true_pose", "scripted_observed", "scripted_reactive"].contains(&best), "{best}");
     let rows = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(rows.lines().count(), 13);
-    // The columns before the reactive follower's keep their places; its two come last.
+    // The columns before the reactive follower's keep their places; its two follow them, and
+    // task v3's come last.
     let header = rows.lines().next().unwrap();
     assert_eq!(header, gridworld::task::ceiling::CSV_HEADER.join(","));
     assert!(header.starts_with(
         "episode,key,d0,omniscient_escort,omniscient_return,true_pose_escort,true_pose_return,\
          observed_escort,observed_return,blind_escort,blind_return,"
     ));
-    assert!(header.ends_with(",reactive_escort,reactive_return"));
-    assert!(rows.lines().skip(1).all(|r| r.split(',').count() == 13));
+    assert!(header.contains(",blind_return,reactive_escort,reactive_return,memoryless_escort,"));
+    assert!(header.ends_with(",false_belief_at_start"));
+    let width = gridworld::task::ceiling::CSV_HEADER.len();
+    assert_eq!(width, 22);
+    assert!(rows.lines().skip(1).all(|r| r.split(',').count() == width));
     // A bad task is a clear error.
     let bad = gridworld(&["ceiling", "--task", "pf9-v9"]);
     assert!(!bad.status.success());

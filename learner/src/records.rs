@@ -542,7 +542,7 @@ mod tests {
             ]
         );
         let eval_text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
-        assert_eq!(eval_text, format!("{EVAL_HEADER}\n1.50,200,10,6,2,4,3.0000,2.0000,0.5000\n"));
+        assert_eq!(eval_text, format!("{EVAL_HEADER}\n1.50,200,10,6,2,4,3.0000,2.0000,0.5000,0.2500\n"));
         let back = read_eval(&dir.path().join("eval.csv")).unwrap();
         assert_eq!((back.rows.len(), back.skipped), (1, 0));
         assert_eq!((back.rows[0].iteration, back.rows[0].dqn_updates, back.rows[0].episodes), (10, 6, 4));

@@ -547,8 +547,8 @@ fn phase2(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
         "phase 2: {total} runs ({} seeds × {} arms, {} actors each, {} phase-1 seed(s)), {done} done already",
         plan.seeds(),
         plan.conditions.len(),
-        plan.phase1_seeds,
-        plan.actors
+        plan.actors,
+        plan.phase1_seeds
     ));
     let progress = bar("[{prefix}] runs {pos}/{len} done | elapsed {elapsed} | {msg}");
     progress.set_prefix(plan.name.clone());

@@ -831,9 +831,13 @@ impl PersonFollowing {
     /// Makes `leader_scratch`/`leader_image` the leader's current view (generated only when its
     /// pose changed since the last one; the map is fixed within an episode).
     fn leader_look(&mut self) {
-        if self.leader_view_pose == Some(self.leader) {
-            return;
+        if self.leader_view_pose != Some(self.leader) {
+            self.generate_leader_view();
         }
+    }
+
+    /// Generates `leader_scratch`/`leader_image` from the leader's pose now.
+    fn generate_leader_view(&mut self) {
         gen_view(
             &self.world.grid,
             self.leader,
@@ -896,15 +900,7 @@ impl PersonFollowing {
 
     /// Refreshes the leader's view, the follower's estimate of the leader and the local plan.
     fn observe_leader(&mut self) {
-        gen_view(
-            &self.world.grid,
-            self.leader,
-            self.cfg.see_through,
-            None,
-            &mut self.leader_scratch,
-            &mut self.leader_image,
-        );
-        self.leader_view_pose = Some(self.leader);
+        self.generate_leader_view();
         if self.visible {
             self.last_seen = Some(self.leader);
             self.age = 0;

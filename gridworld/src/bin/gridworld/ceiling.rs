@@ -169,30 +169,25 @@ fn write_csv(path: &Path, c: &Ceiling) -> Result<()> {
     w.write_record(CSV_HEADER)?;
     for (i, e) in c.episodes.iter().enumerate() {
         let b = |v: bool| u8::from(v).to_string();
-        w.write_record([
-            i.to_string(),
-            format!("{:016x}", e.key),
-            e.d0.to_string(),
-            b(e.omniscient.escort),
-            format!("{:.4}", e.omniscient.ret),
-            b(e.true_pose.escorted),
-            format!("{:.4}", e.true_pose.ret),
-            b(e.observed.escorted),
-            format!("{:.4}", e.observed.ret),
-            b(e.blind.escorted),
-            format!("{:.4}", e.blind.ret),
-            b(e.reactive.escorted),
-            format!("{:.4}", e.reactive.ret),
-            b(e.memoryless.escorted),
-            format!("{:.4}", e.memoryless.ret),
-            b(e.front_pose.escorted),
-            format!("{:.4}", e.front_pose.ret),
-            b(e.belief.escorted),
-            format!("{:.4}", e.belief.ret),
-            b(e.belief_pose.escorted),
-            format!("{:.4}", e.belief_pose.ret),
-            b(e.false_belief_at_start),
-        ])?;
+        let mut row =
+            vec![i.to_string(), format!("{:016x}", e.key), e.d0.to_string(), b(e.omniscient.escort)];
+        row.push(format!("{:.4}", e.omniscient.ret));
+        // the scripted followers in CSV_HEADER's order: escort, then return
+        let followers = [
+            e.true_pose,
+            e.observed,
+            e.blind,
+            e.reactive,
+            e.memoryless,
+            e.front_pose,
+            e.belief,
+            e.belief_pose,
+        ];
+        for o in followers {
+            row.extend([b(o.escorted), format!("{:.4}", o.ret)]);
+        }
+        row.push(b(e.false_belief_at_start));
+        w.write_record(&row)?;
     }
     w.flush()?;
     Ok(())

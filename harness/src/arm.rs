@@ -64,15 +64,18 @@ impl Arm {
     /// plan bridge, + 8 with the context block): the paper's four keep the bootstrap streams they
     /// had when the summary knew only conditions.
     pub fn code(self) -> u64 {
-        let c = Condition::ALL.iter().position(|&c| c == self.condition).unwrap_or(0) as u64;
-        c + 4 * u64::from(self.plan_bridge) + 8 * u64::from(self.ctx)
+        self.condition_index() as u64 + 4 * u64::from(self.plan_bridge) + 8 * u64::from(self.ctx)
+    }
+
+    /// The condition's place in [`Condition::ALL`].
+    fn condition_index(self) -> usize {
+        Condition::ALL.iter().position(|&c| c == self.condition).expect("ALL lists every condition")
     }
 
     /// Where the arm sorts in tables and figures: the paper's four in [`Condition::ALL`] order,
     /// then `sb-plan`, then the arms with the context block.
     pub fn order(self) -> (bool, bool, usize) {
-        let c = Condition::ALL.iter().position(|&c| c == self.condition).unwrap_or(usize::MAX);
-        (self.ctx, self.plan_bridge, c)
+        (self.ctx, self.plan_bridge, self.condition_index())
     }
 }
 

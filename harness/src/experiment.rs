@@ -190,11 +190,9 @@ struct SeedRow {
 
 /// Writes `seeds.csv` (replaced atomically): the final evaluation of every run, by arm and seed.
 fn write_seeds_csv(runs: &[Run], path: &Path) -> anyhow::Result<()> {
-    let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
-    w.write_record(SEEDS_HEADER.split(','))?;
-    for run in runs {
-        let Some(last) = run.evals.last() else { continue };
-        w.serialize(SeedRow {
+    let rows = runs.iter().filter_map(|run| {
+        let last = run.evals.last()?;
+        Some(SeedRow {
             condition: run.arm,
             seed: run.seed,
             env_steps: last.env_steps,
@@ -202,10 +200,9 @@ fn write_seeds_csv(runs: &[Run], path: &Path) -> anyhow::Result<()> {
             mean_return: last.mean_return,
             escort_rate: last.escort_rate,
             belief_kl: last.belief_kl,
-        })?;
-    }
-    let bytes = w.into_inner().context("encoding seeds.csv")?;
-    fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+        })
+    });
+    crate::csv_file::write_rows(path, SEEDS_HEADER, rows)
 }
 
 /// Each arm's final escort rate per seed (its last evaluation), arms in [`Arm::order`]: what
@@ -452,24 +449,19 @@ impl Summary {
 
     /// Writes `summary.csv` (replaced atomically): one row per condition per point.
     pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
-        let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
-        w.write_record(SUMMARY_HEADER.split(','))?;
-        for curve in &self.curves {
-            for p in &curve.points {
-                w.serialize(SummaryRow {
-                    condition: curve.arm,
-                    seeds: p.seeds,
-                    env_steps: p.env_steps,
-                    dqn_updates: p.dqn_updates,
-                    median: p.median,
-                    ci_low: p.ci_low,
-                    ci_high: p.ci_high,
-                    escort_rate: p.escort_rate,
-                })?;
-            }
-        }
-        let bytes = w.into_inner().context("encoding summary.csv")?;
-        fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+        let rows = self.curves.iter().flat_map(|curve| {
+            curve.points.iter().map(|p| SummaryRow {
+                condition: curve.arm,
+                seeds: p.seeds,
+                env_steps: p.env_steps,
+                dqn_updates: p.dqn_updates,
+                median: p.median,
+                ci_low: p.ci_low,
+                ci_high: p.ci_high,
+                escort_rate: p.escort_rate,
+            })
+        });
+        crate::csv_file::write_rows(path, SUMMARY_HEADER, rows)
     }
 
     /// The final point of `arm`'s curve, if it has one.

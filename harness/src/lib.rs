@@ -12,6 +12,7 @@
 
 pub mod arm;
 pub mod bench;
+pub mod csv_file;
 pub mod experiment;
 pub mod paired;
 pub mod pipeline;

@@ -24,7 +24,6 @@ use std::collections::BTreeMap;
 use std::fmt::Display;
 use std::path::Path;
 
-use anyhow::Context;
 use charts::median;
 use rand::Rng;
 use serde::{Serialize, Serializer};
@@ -316,13 +315,7 @@ fn to_grid(pp: f64) -> f64 {
 
 /// Writes `stats.csv` (replaced atomically): [`STATS_HEADER`], then `rows`.
 pub fn write_stats_csv(path: &Path, rows: &[PairRow]) -> anyhow::Result<()> {
-    let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
-    w.write_record(STATS_HEADER.split(','))?;
-    for row in rows {
-        w.serialize(row)?;
-    }
-    let bytes = w.into_inner().context("encoding stats.csv")?;
-    fsio::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+    crate::csv_file::write_rows(path, STATS_HEADER, rows)
 }
 
 #[cfg(test)]

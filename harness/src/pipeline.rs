@@ -440,10 +440,12 @@ fn phase1(plan: &Plan, paths: &Paths, exp: &Path, task: &TaskFlags) -> anyhow::R
         if plan.needs_plan_bridge() {
             let variant = pretrained_dir(exp, p, true);
             let world_model = full.join(models::weights::file_name(proto::ModelId::WorldModel));
-            let flags = ["--world-model".into(), world_model.display().to_string()]
-                .into_iter()
-                .chain(["--bridge".into(), "pose_tokens=false".into()])
-                .collect::<Vec<String>>();
+            let flags = vec![
+                "--world-model".to_string(),
+                world_model.display().to_string(),
+                "--bridge".into(),
+                "pose_tokens=false".into(),
+            ];
             pretrain(plan, paths, &variant, p, task, &flags)?;
             dirs.push(variant);
         }

@@ -143,7 +143,18 @@ pub fn tilt(rollout: &Rollout, pot: &Potentials) -> (Vec<Tensor>, Vec<Tensor>) {
 
 /// Mean over factors and batch of KL(p ‖ q) for per-factor categoricals [B, N, K].
 pub fn factor_kl(p: &Tensor, q: &Tensor) -> Tensor {
-    (p * ((p + 1e-10).log() - (q + 1e-10).log())).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
+    per_factor_kl(p, q).mean(Kind::Float)
+}
+
+/// KL(p ‖ q) per row, averaged over the factors: [B] for per-factor categoricals [B, N, K] (the
+/// rows of [`factor_kl`]).
+pub fn factor_kl_rows(p: &Tensor, q: &Tensor) -> Tensor {
+    per_factor_kl(p, q).mean_dim(-1, false, Kind::Float)
+}
+
+/// KL(p ‖ q) of each factor of each row: [B, N].
+fn per_factor_kl(p: &Tensor, q: &Tensor) -> Tensor {
+    (p * ((p + 1e-10).log() - (q + 1e-10).log())).sum_dim_intlist(-1, false, Kind::Float)
 }
 
 /// Losses of one bridge update.

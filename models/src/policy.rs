@@ -204,8 +204,8 @@ impl Policy<'_> {
 
 /// Per row of `obs`: KL(b_n ‖ b̂) between the leader's true belief b_n = q(s | leader_image) (the
 /// privileged view, seen with the follower's model) and the b̂ in `beliefs` (of [`beliefs`]),
-/// averaged over the N factors: the measure of the pre-training report
-/// ([`crate::bridge::factor_kl`]), per row. `perfect` scores 0, up to float rounding.
+/// averaged over the N factors: the measure of the pre-training report, per row
+/// ([`crate::bridge::factor_kl_rows`]). `perfect` scores 0, up to float rounding.
 pub fn kl_to_leader(
     world_model: &crate::world_model::WorldModel,
     beliefs: &Tensor,
@@ -213,17 +213,11 @@ pub fn kl_to_leader(
 ) -> Vec<f64> {
     tch::no_grad(|| {
         let (n, k) = (world_model.cfg.n, world_model.cfg.k);
-        let rows = obs.len() as i64;
-        let x = ObsTensors::new(obs, beliefs.device());
-        let target = world_model.belief(&x.leader).to_kind(Kind::Float); // [B, N, K]
-        let bhat = beliefs.narrow(1, n * k, n * k).to_kind(Kind::Float).view([rows, n, k]);
-        let per_factor = (&target * ((&target + 1e-10).log() - (bhat + 1e-10).log())).sum_dim_intlist(
-            -1,
-            false,
-            Kind::Float,
-        );
+        let leader = tensors::object_ids(&obs.leader_image, obs, beliefs.device());
+        let target = world_model.belief(&leader); // [B, N, K]
+        let bhat = beliefs.narrow(1, n * k, n * k).to_kind(Kind::Float).view([obs.len() as i64, n, k]);
         let per_row =
-            per_factor.mean_dim(-1, false, Kind::Float).to_kind(Kind::Double).to_device(Device::Cpu);
+            crate::bridge::factor_kl_rows(&target, &bhat).to_kind(Kind::Double).to_device(Device::Cpu);
         Vec::<f64>::try_from(per_row).expect("a [B] tensor")
     })
 }
@@ -395,6 +389,41 @@ mod tests {
             let mut b = vec![9u8; 40];
             let _ = p.act(&obs, 1.0, &mut rng, &mut b).unwrap();
             assert!(b.iter().all(|&x| x < 4) && b != a, "ε = 1 acts uniformly");
+        }
+    }
+
+    #[test]
+    fn the_evaluation_kl_is_the_report_s_per_row_and_zero_for_perfect() {
+        let _rng = crate::pyref::torch_rng();
+        tch::manual_seed(6);
+        let cfg = crate::world_model::WorldModelConfig {
+            hidden: 32,
+            attn_dim: 8,
+            trans_hidden: 16,
+            ..Default::default()
+        };
+        let wm = crate::world_model::WorldModelTrainer::new(&cfg, Device::Cpu).unwrap();
+        let r =
+            crate::rollouts::Rollouts::collect(gridworld::task::PersonFollowingConfig::default(), 30, 4, 0.5);
+        let obs = r.data.s.gather(&(0..30).collect::<Vec<_>>());
+        let models = Models { world_model: &wm.model, bridge: None };
+        let x = ObsTensors::new(&obs, Device::Cpu);
+        let target = wm.model.belief(&x.leader);
+        for condition in [proto::Condition::Perfect, proto::Condition::NoBelief, proto::Condition::Reference]
+        {
+            let provider = crate::belief::provider(condition);
+            let (b, _) = beliefs(&models, &*provider, &obs, Device::Cpu, None).unwrap();
+            let kl = kl_to_leader(&wm.model, &b, &obs);
+            assert_eq!(kl.len(), 30);
+            let bhat = provider.estimate(&models, &x).unwrap();
+            let report = crate::bridge::factor_kl(&target, &bhat).double_value(&[]);
+            let mean = kl.iter().sum::<f64>() / 30.0;
+            assert!((mean - report).abs() < 1e-5, "{condition}: rows {mean} against the report's {report}");
+            if condition == proto::Condition::Perfect {
+                assert!(kl.iter().all(|k| k.abs() < 1e-5), "perfect: {kl:?}");
+            } else {
+                assert!(kl.iter().all(|&k| k > 1e-4), "{condition}: {kl:?}");
+            }
         }
     }
 }

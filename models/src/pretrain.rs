@@ -135,7 +135,6 @@ pub fn train_world_model(
     }
 }
 
-/// The world model's accuracies over `chunks` of `data`, weighted by chunk size.
 /// A world model of `cfg`'s architecture with the weights of the file at `path` (written by
 /// [`PretrainReport::save`]); its update count is the file's.
 pub fn load_world_model(
@@ -151,6 +150,7 @@ pub fn load_world_model(
     Ok(wm)
 }
 
+/// The world model's accuracies over `chunks` of `data`, weighted by chunk size.
 fn evaluate_world_model(
     wm: &WorldModelTrainer,
     data: &Rollouts,
